@@ -1,0 +1,276 @@
+"""The exploration world: a true map, one shared belief map, and the robots that explore it.
+
+Three pieces of state are kept apart so that several robots can share one map later:
+
+* :class:`~envs.maps.GridMap` — the truth (never changes);
+* :class:`BeliefMap` — what has been seen: -1 unknown, 0 free, 1 occupied (shared by all robots);
+* :class:`Robot` — a position, the path driven so far and the targets chosen.
+
+:class:`ExplorationWorld` ties them together with the sensor and the planner. Its single-robot
+properties (``position``, ``distances()``, ``move_to``) refer to robot 0 unless a ``robot``
+index is given.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .maps import GridMap, MapError
+from .planning import (
+    DistanceField,
+    FrontierClusters,
+    clearance,
+    distance_field,
+    frontier_clusters,
+    frontier_mask,
+    path_length,
+)
+from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor, pad_grid
+
+Cell = tuple[int, int]
+
+
+class BeliefMap:
+    """The shared map estimate, stored with a border of known-occupied cells for the sensor."""
+
+    def __init__(self, shape: tuple[int, int], pad: int) -> None:
+        h, w = shape
+        self.shape = (h, w)
+        self.pad = pad
+        self.padded = np.full((h + 2 * pad, w + 2 * pad), OCCUPIED, dtype=np.int8)
+        self.padded[pad : pad + h, pad : pad + w] = UNKNOWN
+        self.version = 0  # bumped on every change; derived fields are cached against it
+
+    @property
+    def array(self) -> np.ndarray:
+        """(H, W) int8 view: -1 unknown, 0 free, 1 occupied. Read-only."""
+        view = self.padded[self.pad : self.pad + self.shape[0], self.pad : self.pad + self.shape[1]]
+        view = view.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def padded_width(self) -> int:
+        return self.padded.shape[1]
+
+    def flat_index(self, cells: np.ndarray) -> np.ndarray:
+        """Flat indices into the padded grid of (N, 2) interior cells."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        return (cells[:, 0] + self.pad) * self.padded_width + cells[:, 1] + self.pad
+
+    def reveal(self, flat: np.ndarray, truth_padded_flat: np.ndarray) -> None:
+        """Copy the true state of the given padded cells (flat indices) into the belief."""
+        current = self.padded.reshape(-1)
+        unknown = flat[current[flat] == UNKNOWN]
+        if len(unknown):
+            current[unknown] = truth_padded_flat[unknown]
+            self.version += 1
+
+    @property
+    def n_unknown(self) -> int:
+        return int(np.count_nonzero(self.array == UNKNOWN))
+
+
+class TruthVisibility:
+    """What a scan from each cell reveals on the true map, computed in batches and cached.
+
+    The true map never changes, so the cells visible from a position never change either: the
+    first scan from a cell runs the vectorised ray march, later ones are a lookup. One cache is
+    shared by every world on the same map and sensor.
+    """
+
+    def __init__(self, grid_map: GridMap, sensor: BeamSensor) -> None:
+        self.sensor = sensor
+        self.truth = pad_grid(grid_map.occupied.astype(np.int8), sensor.pad, OCCUPIED)
+        self.truth_flat = self.truth.reshape(-1)
+        self.width = self.truth.shape[1]
+        self.offsets = sensor.reveal_offsets(self.width)
+        n_bytes = -(-len(self.offsets) // 8)
+        self._bits = np.zeros((self.truth.size, n_bytes), dtype=np.uint8)  # calloc: lazy pages
+        self._known = np.zeros(self.truth.size, dtype=bool)
+
+    def revealed(self, origins: np.ndarray) -> np.ndarray:
+        """Padded flat indices of every cell revealed by scans from the origins (with repeats)."""
+        origins = np.asarray(origins, dtype=np.int64).reshape(-1)
+        missing = np.unique(origins[~self._known[origins]])
+        if len(missing):
+            visible = self.sensor.visibility(self.truth_flat, self.width, missing)
+            self._bits[missing] = np.packbits(visible, axis=1)
+            self._known[missing] = True
+        mask = np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).astype(bool)
+        rows, cols = np.nonzero(mask)
+        return origins[rows] + self.offsets[cols]
+
+
+_VISIBILITY_CACHE: "weakref.WeakKeyDictionary[GridMap, dict]" = weakref.WeakKeyDictionary()
+
+
+def truth_visibility(grid_map: GridMap, sensor: BeamSensor) -> TruthVisibility:
+    """The shared :class:`TruthVisibility` of a map and sensor."""
+    per_map = _VISIBILITY_CACHE.setdefault(grid_map, {})
+    key = (sensor.radius, sensor.beams)
+    if key not in per_map:
+        per_map[key] = TruthVisibility(grid_map, sensor)
+    return per_map[key]
+
+
+@dataclass
+class Robot:
+    """One robot's state: where it is, how far it has driven, and where it was sent."""
+
+    position: Cell
+    start: Cell
+    path_length: float = 0.0
+    targets: list[Cell] = field(default_factory=list)
+
+
+class ExplorationWorld:
+    """A map being explored by one or more robots with a shared belief (paper section 6.2).
+
+    Args:
+        grid_map: the true map.
+        start: the first robot's start cell; ``None`` draws it uniformly from the largest free
+            component with ``seed``.
+        sensor: the beam sensor (default: 720 beams, radius 20 cells).
+        starts: several start cells (one robot each); overrides ``start``.
+        seed: seed for a random start.
+    """
+
+    def __init__(
+        self,
+        grid_map: GridMap,
+        start: Cell | None = None,
+        sensor: BeamSensor | None = None,
+        *,
+        starts: Sequence[Cell] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self.map = grid_map
+        self.sensor = sensor if sensor is not None else BeamSensor()
+        if starts is None:
+            if start is None:
+                start = grid_map.random_start(np.random.default_rng(seed))
+            starts = [start]
+        if len(starts) == 0:
+            raise MapError(f"{grid_map.name}: at least one start cell is needed")
+        cells = [grid_map.check_start(s) for s in starts]
+        self.robots = [Robot(position=c, start=c) for c in cells]
+        self.belief = BeliefMap(grid_map.shape, self.sensor.pad)
+        self._visibility = truth_visibility(grid_map, self.sensor)
+        component = np.zeros(grid_map.shape, dtype=bool)
+        for c in cells:
+            component |= grid_map.component_of(c)
+        self._component = component
+        self._component_size = int(component.sum())
+        self.initial_entropy = float(grid_map.height * grid_map.width)  # H0: all cells unknown
+        self._cache: dict[str, tuple[object, object]] = {}
+        self.sense(np.array(cells))
+        self.trace: list[tuple[float, float]] = [(0.0, self.explored_rate)]
+
+    # ----------------------------------------------------------------- state and metrics
+    @property
+    def position(self) -> Cell:
+        """Robot 0's cell (row, col)."""
+        return self.robots[0].position
+
+    @property
+    def path_length(self) -> float:
+        """Total path driven by all robots, in cells (straight step 1, diagonal sqrt(2))."""
+        return float(sum(r.path_length for r in self.robots))
+
+    @property
+    def entropy(self) -> float:
+        """Shannon entropy of the belief (eq. 4): one bit per unknown cell."""
+        return float(self.belief.n_unknown)
+
+    @property
+    def explored_rate(self) -> float:
+        """Known-free cells of the start's free component over that component's size (eq. 15)."""
+        known_free = self.belief.array == FREE
+        return float(np.count_nonzero(known_free & self._component)) / self._component_size
+
+    @property
+    def efficiency(self) -> float:
+        """Exploration efficiency (eq. 17): (H0 - H) / path length; 0 before the first move."""
+        length = self.path_length
+        return (self.initial_entropy - self.entropy) / length if length > 0 else 0.0
+
+    @property
+    def free_cells(self) -> int:
+        """Free cells of the component being explored (the explored rate's denominator)."""
+        return self._component_size
+
+    # ----------------------------------------------------------------- sensing
+    def sense(self, cells: np.ndarray) -> int:
+        """Scan from every given (N, 2) cell; returns the number of cells that became known."""
+        before = self.belief.n_unknown
+        flat = self.belief.flat_index(cells)
+        revealed = self._visibility.revealed(flat)
+        self.belief.reveal(revealed, self._visibility.truth_flat)
+        return before - self.belief.n_unknown
+
+    def mi_gain(self, points: np.ndarray) -> np.ndarray:
+        """MI gain (eq. 5) of a scan from each (N, 2) cell over the current belief -> (N,) counts."""
+        points = np.asarray(points, dtype=np.int64).reshape(-1, 2)
+        h, w = self.map.shape
+        inside = (points[:, 0] >= 0) & (points[:, 0] < h) & (points[:, 1] >= 0) & (points[:, 1] < w)
+        if not inside.all():
+            bad = points[~inside][0].tolist()
+            raise ValueError(f"mi_gain: point {tuple(bad)} is outside the {h}x{w} map")
+        flat = self.belief.flat_index(points)
+        return self.sensor.gain(self.belief.padded.reshape(-1), self.belief.padded_width, flat)
+
+    # ----------------------------------------------------------------- planning
+    def _cached(self, key: str, compute):
+        stamp = (self.belief.version, tuple(r.position for r in self.robots))
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
+        value = compute()
+        self._cache[key] = (stamp, value)
+        return value
+
+    def distance_field(self, robot: int = 0) -> DistanceField:
+        """Shortest paths over known-free cells from the robot (cached until the world changes)."""
+        source = self.robots[robot].position
+        return self._cached(f"dist{robot}", lambda: distance_field(self.belief.array == FREE, source))
+
+    def distances(self, robot: int = 0) -> np.ndarray:
+        """(H, W) path lengths from the robot over known-free cells; inf where unreachable."""
+        return self.distance_field(robot).distances
+
+    def path_to(self, target: Cell, robot: int = 0) -> np.ndarray:
+        """(K, 2) shortest path of cells from the robot to ``target``, both ends included."""
+        return self.distance_field(robot).path_to(target)
+
+    def clearance(self) -> np.ndarray:
+        """(H, W) distance from each cell to the nearest known-occupied cell (or the map edge)."""
+        return self._cached("clearance", lambda: clearance(self.belief.array == OCCUPIED))
+
+    def frontiers(self) -> np.ndarray:
+        """(K, 2) frontier cells: known-free cells with an unknown 4-neighbour."""
+        return self.frontier_clusters().cells
+
+    def frontier_clusters(self) -> FrontierClusters:
+        """Frontier cells grouped into 8-connected clusters with representative cells."""
+        return self._cached("frontiers", lambda: frontier_clusters(frontier_mask(self.belief.array)))
+
+    # ----------------------------------------------------------------- acting
+    def move_to(self, target: Cell, robot: int = 0) -> float:
+        """Drive the robot along the shortest known-free path to ``target``, scanning at every
+        cell of the path. Returns the length moved. Raises ValueError if unreachable."""
+        target = (int(target[0]), int(target[1]))
+        path = self.path_to(target, robot)
+        bot = self.robots[robot]
+        moved = path_length(path)
+        if len(path) > 1:
+            self.sense(path[1:])
+        bot.position = target
+        bot.path_length += moved
+        bot.targets.append(target)
+        self.trace.append((self.path_length, self.explored_rate))
+        return moved
