@@ -8,6 +8,7 @@ termination) in numpy; :class:`envs.torchrl_env.ExplorationEnv` and
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -18,6 +19,8 @@ from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
 from .world import ExplorationWorld
 
 STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
+# the maps this project generated itself (maps/train, maps/test), the default for training
+EMBEDDED_MAPS = Path(__file__).resolve().parents[1] / "maps"
 
 
 @dataclass

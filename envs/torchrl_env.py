@@ -11,7 +11,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .maps import GridMap
-from .task import STOP_REASONS, ExplorationTask, TaskConfig
+from .task import EMBEDDED_MAPS, STOP_REASONS, ExplorationTask, TaskConfig
 
 
 class ExplorationEnv(EnvBase):
@@ -34,7 +34,7 @@ class ExplorationEnv(EnvBase):
 
     def __init__(
         self,
-        maps: GridMap | str | Sequence[GridMap | str] = "maps/train",
+        maps: GridMap | str | Sequence[GridMap | str] = EMBEDDED_MAPS / "train",
         config: TaskConfig | None = None,
         *,
         seed: int | None = None,

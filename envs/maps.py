@@ -1,0 +1,469 @@
+"""Occupancy-grid maps: the :class:`GridMap` container, loaders and a small CLI.
+
+Convention: ``occupied[r, c]`` is True for a wall (or outside); rows are y, columns x.
+PNG maps are 8-bit greyscale, one pixel per cell, pixel < 128 = wall, >= 128 = free;
+written as 0 = wall, 255 = free. Everything outside the grid counts as wall.
+
+CLI::
+
+    python -m envs.maps generate --size 60x80 --count 3 --seed 0 --out maps/train
+    python -m envs.maps info maps/train maps/test/gen_95x95_s3_0.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+from scipy import ndimage
+
+__all__ = ["MapError", "GridMap", "load_map", "find_maps", "main"]
+
+_FOUR = ndimage.generate_binary_structure(2, 1)  # 4-connectivity
+WALL_THRESHOLD = 128  # pixel < 128 = wall
+MANIFEST = "manifest.json"
+
+
+class MapError(ValueError):
+    """Bad map input; the message names the file (or map name) and the problem."""
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    """A validated, read-only 2-D occupancy grid (True = wall)."""
+
+    occupied: np.ndarray
+    name: str
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        label = self.source or self.name
+        try:
+            arr = np.asarray(self.occupied)
+        except (TypeError, ValueError) as exc:
+            raise MapError(f"{label}: map is not an array ({_one_line(exc)})") from None
+        if arr.ndim != 2:
+            raise MapError(f"{label}: map must be a 2-D array, got shape {arr.shape}")
+        if arr.size == 0:
+            raise MapError(f"{label}: map is empty (shape {arr.shape})")
+        occ = np.array(arr, dtype=bool, copy=True)
+        occ.flags.writeable = False
+        object.__setattr__(self, "occupied", occ)
+        if not (~occ).any():
+            raise MapError(f"{label}: map has no free cell")
+        if self._largest_size == 1:
+            raise MapError(f"{label}: free space is a single cell; nothing to explore")
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_array(cls, occupied: Any, name: str = "array", source: str | None = None) -> GridMap:
+        """Validate ``occupied`` (2-D, truthy = wall) and wrap it (the array is copied)."""
+        return cls(occupied=occupied, name=name, source=source)
+
+    @classmethod
+    def from_png(cls, path: str | os.PathLike[str]) -> GridMap:
+        """Load a PNG (any mode, converted to 8-bit grey): pixel < 128 = wall, one pixel per cell."""
+        path = _existing_file(path)
+        try:
+            with Image.open(path) as img:
+                img.load()
+                grey = img if img.mode == "L" else img.convert("L")
+                pixels = np.asarray(grey, dtype=np.uint8)
+        except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+            raise MapError(f"{path}: not a readable image ({_one_line(exc)})") from None
+        return cls.from_array(pixels < WALL_THRESHOLD, name=path.stem, source=str(path))
+
+    @classmethod
+    def from_houseexpo_json(
+        cls,
+        path: str | os.PathLike[str],
+        meters_per_cell: float = 0.15,
+        free_fraction: float = 0.75,
+        border: int = 1,
+    ) -> GridMap:
+        """Rasterise a HouseExpo JSON house (``verts`` polygon in metres) to a grid.
+
+        The polygon is sampled at <= 1 cm (pixel centres), area-averaged to
+        ``meters_per_cell``; a cell is free iff >= ``free_fraction`` of it is inside. The
+        largest 4-connected free component is kept and ``border`` wall cells are added
+        around. Rows are y (row 0 = smallest y), columns x.
+        """
+        path = _existing_file(path)
+        if not meters_per_cell > 0 or not 0 < free_fraction <= 1 or int(border) != border or border < 0:
+            raise MapError(
+                f"{path}: bad rasterisation parameters (meters_per_cell={meters_per_cell}, "
+                f"free_fraction={free_fraction}, border={border})"
+            )
+        verts = _read_verts(path)
+        free = _rasterise(verts, float(meters_per_cell), float(free_fraction))
+        labels, n = ndimage.label(free, structure=_FOUR)
+        if n == 0:
+            raise MapError(f"{path}: map has no free cell at {meters_per_cell} m per cell")
+        sizes = np.bincount(labels.ravel())
+        sizes[0] = 0
+        occupied = labels != int(np.argmax(sizes))
+        occupied = np.pad(occupied, int(border), constant_values=True)
+        return cls.from_array(occupied, name=path.stem, source=str(path))
+
+    # ------------------------------------------------------------------ basic properties
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W)."""
+        return (int(self.occupied.shape[0]), int(self.occupied.shape[1]))
+
+    @property
+    def height(self) -> int:
+        return self.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.shape[1]
+
+    @cached_property
+    def free(self) -> np.ndarray:
+        """Read-only bool array, True = free."""
+        return _readonly(~self.occupied)
+
+    @property
+    def n_free(self) -> int:
+        return int(self.free.sum())
+
+    @property
+    def label(self) -> str:
+        """What error messages call this map: its source path, else its name."""
+        return self.source or self.name
+
+    def __repr__(self) -> str:
+        return f"GridMap(name={self.name!r}, shape={self.shape}, n_free={self.n_free}, source={self.source!r})"
+
+    # ------------------------------------------------------------------ components
+    @cached_property
+    def _labels(self) -> tuple[np.ndarray, int]:
+        labels, n = ndimage.label(~self.occupied, structure=_FOUR)
+        return _readonly(labels), int(n)
+
+    @cached_property
+    def _largest_label(self) -> int:
+        labels, n = self._labels
+        sizes = np.bincount(labels.ravel(), minlength=n + 1)
+        sizes[0] = 0
+        return int(np.argmax(sizes))
+
+    @property
+    def _largest_size(self) -> int:
+        return int(np.count_nonzero(self._labels[0] == self._largest_label))
+
+    @cached_property
+    def _largest_mask(self) -> np.ndarray:
+        return _readonly(self._labels[0] == self._largest_label)
+
+    @cached_property
+    def _largest_flat(self) -> np.ndarray:
+        return np.flatnonzero(self._largest_mask)
+
+    def components(self) -> tuple[np.ndarray, int]:
+        """4-connected labels of the free cells (0 = wall, 1..n) and their number n."""
+        return self._labels
+
+    def largest_component(self) -> np.ndarray:
+        """Bool mask of the largest 4-connected free component (ties: lowest label)."""
+        return self._largest_mask
+
+    def component_of(self, cell: Sequence[int]) -> np.ndarray:
+        """Bool mask of the 4-connected free component containing ``cell`` (must be free)."""
+        r, c = self.check_start(cell)
+        labels = self._labels[0]
+        return labels == labels[r, c]
+
+    def random_start(self, rng: np.random.Generator) -> tuple[int, int]:
+        """A cell drawn uniformly from the largest free component."""
+        flat = int(self._largest_flat[rng.integers(len(self._largest_flat))])
+        r, c = divmod(flat, self.width)
+        return int(r), int(c)
+
+    def check_start(self, start: Sequence[int]) -> tuple[int, int]:
+        """Return ``start`` as (row, col) ints; MapError if outside the map or inside a wall."""
+        try:
+            r, c = (int(v) for v in start)
+            if any(int(v) != v for v in start):
+                raise ValueError
+        except (TypeError, ValueError):
+            raise MapError(f"{self.label}: start {start!r} is not a (row, col) pair of integers") from None
+        if not (0 <= r < self.height and 0 <= c < self.width):
+            raise MapError(f"{self.label}: start ({r}, {c}) is outside the {self.height}x{self.width} map")
+        if self.occupied[r, c]:
+            raise MapError(f"{self.label}: start ({r}, {c}) is inside a wall")
+        return r, c
+
+    # ------------------------------------------------------------------ output
+    def to_png(self, path: str | os.PathLike[str]) -> None:
+        """Write as 8-bit greyscale PNG (0 = wall, 255 = free), atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pixels = np.where(self.occupied, 0, 255).astype(np.uint8)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                Image.fromarray(pixels).save(fh, format="PNG")
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def summary(self) -> dict[str, Any]:
+        """Size, free cells and component statistics (JSON-able)."""
+        labels, n = self._labels
+        return {
+            "name": self.name,
+            "height": self.height,
+            "width": self.width,
+            "free_cells": self.n_free,
+            "free_fraction": round(self.n_free / (self.height * self.width), 4),
+            "components": n,
+            "largest_component": self._largest_size,
+        }
+
+
+# ---------------------------------------------------------------------- loaders
+def load_map(path: str | os.PathLike[str]) -> GridMap:
+    """Load a map file: ``.png`` via :meth:`GridMap.from_png`, ``.json`` as HouseExpo."""
+    path = _existing_file(path)
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        return GridMap.from_png(path)
+    if suffix == ".json":
+        return GridMap.from_houseexpo_json(path)
+    raise MapError(f"{path}: unsupported map format {path.suffix!r} (expected .png or .json)")
+
+
+def find_maps(paths: Iterable[str | os.PathLike[str]] | str | os.PathLike[str]) -> list[Path]:
+    """Expand files and folders (a folder gives its ``*.png``, sorted) into a list of map files."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    found: list[Path] = []
+    for item in paths:
+        p = Path(item)
+        if p.is_dir():
+            pngs = sorted(q for q in p.glob("*.png") if q.is_file())
+            if not pngs:
+                raise MapError(f"{p}: folder has no .png maps")
+            found.extend(pngs)
+        elif p.is_file():
+            found.append(p)
+        else:
+            raise MapError(f"{p}: no such file or folder")
+    if not found:
+        raise MapError("no map paths given")
+    return found
+
+
+def _existing_file(path: str | os.PathLike[str]) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise MapError(f"{path}: no such file")
+    if not path.is_file():
+        raise MapError(f"{path}: not a file")
+    return path
+
+
+def _read_verts(path: Path) -> np.ndarray:
+    """The (N, 2) float ``verts`` polygon of a HouseExpo JSON file."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapError(f"{path}: not valid JSON ({_one_line(exc)})") from None
+    if not isinstance(data, dict) or "verts" not in data:
+        raise MapError(f"{path}: no 'verts' polygon in the HouseExpo JSON")
+    try:
+        verts = np.asarray(data["verts"], dtype=float)
+    except (TypeError, ValueError):
+        verts = np.empty((0,))
+    if verts.ndim != 2 or verts.shape[1] != 2 or len(verts) < 3 or not np.isfinite(verts).all():
+        raise MapError(f"{path}: 'verts' is not a list of at least 3 [x, y] points")
+    return verts
+
+
+_MAX_PIXELS = 30_000_000  # supersampled canvas cap (coarser than 1 cm only for huge houses)
+
+
+def _rasterise(verts: np.ndarray, mpc: float, free_fraction: float) -> np.ndarray:
+    """Bool (ny, nx) grid: True where >= free_fraction of the cell lies inside the polygon."""
+    lo = verts.min(axis=0)
+    extent = verts.max(axis=0) - lo
+    nx, ny = (max(1, math.ceil(e / mpc - 1e-9)) for e in extent)
+    sub = max(1, math.ceil(mpc / 0.01 - 1e-9))  # subsamples per cell side: pixels <= 1 cm
+    sub = max(1, min(sub, math.isqrt(_MAX_PIXELS // (nx * ny))))
+    pix = (verts - lo) / (mpc / sub)  # polygon in pixel units, pixel i spans [i, i+1)
+    counts = np.zeros((ny, nx), dtype=np.int32)
+    band = max(1, 2048 // sub)  # cell rows per chunk, bounds the scanline matrix
+    for r0 in range(0, ny, band):
+        r1 = min(ny, r0 + band)
+        inside = _fill_polygon(pix, r0 * sub, r1 * sub, nx * sub)
+        counts[r0:r1] = inside.reshape(r1 - r0, sub, nx, sub).sum(axis=(1, 3), dtype=np.int32)
+    return counts >= free_fraction * sub * sub - 1e-6
+
+
+def _fill_polygon(pts: np.ndarray, row0: int, row1: int, cols: int) -> np.ndarray:
+    """Even-odd scanline fill of pixel rows [row0, row1): True where the pixel centre is inside."""
+    x0, y0 = pts[:, 0], pts[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    rows = row1 - row0
+    yc = np.arange(row0, row1)[:, None] + 0.5
+    crosses = (y0 <= yc) != (y1 <= yc)  # half-open rule: each vertex counted once
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = x0 + (yc - y0) * (x1 - x0) / (y1 - y0)
+    xs = np.sort(np.where(crosses, xs, np.inf), axis=1)
+    k = xs.shape[1] // 2
+    starts, stops = xs[:, 0:2 * k:2], xs[:, 1:2 * k:2]
+    valid = np.isfinite(starts) & np.isfinite(stops)
+    row_idx = np.broadcast_to(np.arange(rows)[:, None], starts.shape)[valid]
+    first = np.clip(np.ceil(starts[valid] - 0.5), 0, cols).astype(np.intp)  # centre >= start
+    last = np.clip(np.ceil(stops[valid] - 0.5), 0, cols).astype(np.intp)  # centre < stop
+    diff = np.zeros((rows, cols + 1), dtype=np.int16)
+    np.add.at(diff, (row_idx, first), 1)
+    np.add.at(diff, (row_idx, last), -1)
+    return np.cumsum(diff[:, :cols], axis=1, dtype=np.int16) > 0
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr.flags.writeable = False
+    return arr
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+# ---------------------------------------------------------------------- CLI
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like HxW (e.g. 60x80), got {text!r}") from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
+    return h, w
+
+
+def _write_json_atomic(path: Path, data: Any) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _load_manifest(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapError(f"{path}: not valid JSON ({_one_line(exc)})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("maps", []), list):
+        raise MapError(f"{path}: not a map manifest (expected an object with a 'maps' list)")
+    return data
+
+
+def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from envs.mapgen import FloorPlanParams, generate_floor_plan  # noqa: PLC0415
+
+    height, width = args.size
+    if args.count < 1:
+        raise MapError(f"--count must be >= 1, got {args.count}")
+    params = FloorPlanParams()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / MANIFEST
+    manifest = _load_manifest(manifest_path)
+    command = "python -m envs.maps " + shlex.join(argv)
+    entries: list[dict[str, Any]] = []
+    for i in range(args.count):
+        rng = np.random.default_rng([args.seed, i])
+        occ = generate_floor_plan(height, width, rng, params)
+        fname = f"{args.prefix}_{height}x{width}_s{args.seed}_{i}.png"
+        gmap = GridMap.from_array(occ, name=Path(fname).stem, source=str(out / fname))
+        gmap.to_png(out / fname)
+        info = gmap.summary()
+        entries.append({
+            "file": fname,
+            "size": [height, width],
+            "seed": args.seed,
+            "index": i,
+            "rng": f"numpy.random.default_rng([{args.seed}, {i}])",
+            "generator": "envs.mapgen.generate_floor_plan",
+            "params": params.as_dict(),
+            "free_cells": info["free_cells"],
+            "free_fraction": info["free_fraction"],
+            "components": info["components"],
+            "command": command,
+        })
+        print(f"wrote {out / fname}  {height}x{width}  free={info['free_cells']} ({info['free_fraction']:.1%})")
+    new_files = {e["file"] for e in entries}
+    kept = [e for e in manifest.get("maps", []) if e.get("file") not in new_files]
+    manifest = {
+        "convention": "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; "
+                      "free cells form one 4-connected component",
+        "maps": sorted(kept + entries, key=lambda e: str(e.get("file"))),
+    }
+    _write_json_atomic(manifest_path, manifest)
+    print(f"updated {manifest_path} ({len(manifest['maps'])} maps)")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    for path in find_maps(args.paths):
+        s = load_map(path).summary()
+        print(
+            f"{path}: {s['height']}x{s['width']}  free={s['free_cells']} ({s['free_fraction']:.1%})  "
+            f"components={s['components']}  largest={s['largest_component']}"
+        )
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m envs.maps", description="Occupancy-grid map tools.")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    gen = sub.add_parser("generate", help="write procedural floor plans as PNG + manifest.json")
+    gen.add_argument("--size", type=_parse_size, required=True, help="HxW in cells, e.g. 60x80")
+    gen.add_argument("--count", type=int, default=1, help="number of maps (default 1)")
+    gen.add_argument("--seed", type=int, default=0, help="map i uses default_rng([seed, i])")
+    gen.add_argument("--out", required=True, help="output folder (manifest.json is updated there)")
+    gen.add_argument("--prefix", default="gen", help="file name prefix (default 'gen')")
+    gen.set_defaults(func=_cmd_generate)
+    info = sub.add_parser("info", help="print size, free cells and components of maps")
+    info.add_argument("paths", nargs="+", help="map files (.png/.json) and/or folders of .png")
+    info.set_defaults(func=_cmd_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit status (1 on a map error, with a one-line message)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = _parser().parse_args(argv)
+    try:
+        return int(args.func(args, argv))
+    except (MapError, ValueError, OSError) as exc:
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
