@@ -1,0 +1,132 @@
+"""Navigation against independent references: scipy Dijkstra on a hand-built graph, by-hand cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import distance_transform_bf
+from scipy.sparse import lil_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from envs.planning import (
+    clearance,
+    distance_field,
+    frontier_clusters,
+    frontier_mask,
+    path_length,
+)
+
+
+def reference_distances(free: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+    """Dijkstra on an explicitly built 8-connected graph without corner cutting."""
+    h, w = free.shape
+    graph = lil_matrix((h * w, h * w))
+    for r in range(h):
+        for c in range(w):
+            if not free[r, c]:
+                continue
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    r2, c2 = r + dr, c + dc
+                    if (dr, dc) == (0, 0) or not (0 <= r2 < h and 0 <= c2 < w) or not free[r2, c2]:
+                        continue
+                    if dr and dc and not (free[r, c2] and free[r2, c]):
+                        continue  # would cut a corner
+                    graph[r * w + c, r2 * w + c2] = math.hypot(dr, dc)
+    return dijkstra(graph.tocsr(), indices=source[0] * w + source[1]).reshape(h, w)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_distance_field_matches_scipy_on_random_grids(seed):
+    rng = np.random.default_rng(seed)
+    free = rng.random((17, 23)) > 0.3
+    source = tuple(int(x) for x in np.argwhere(free)[rng.integers(free.sum())])
+    field = distance_field(free, source)
+    expected = reference_distances(free, source)
+    assert np.array_equal(np.isinf(field.distances), np.isinf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(field.distances[finite], expected[finite], rtol=0, atol=1e-9)
+
+
+def test_no_corner_cutting():
+    free = np.array([[1, 0], [0, 1]], dtype=bool)
+    field = distance_field(free, (0, 0))
+    assert np.isinf(field.distances[1, 1])
+    free = np.ones((3, 3), dtype=bool)
+    free[1, 1] = False  # a pillar: going round it diagonally past its corners is not allowed
+    field = distance_field(free, (0, 0))
+    assert field.distances[2, 2] == pytest.approx(4.0)
+    assert field.distances[0, 2] == pytest.approx(2.0)
+
+
+def test_paths_are_shortest_and_connected():
+    rng = np.random.default_rng(11)
+    free = rng.random((25, 25)) > 0.25
+    source = tuple(int(x) for x in np.argwhere(free)[0])
+    field = distance_field(free, source)
+    for target in np.argwhere(np.isfinite(field.distances))[::17]:
+        path = field.path_to(tuple(target))
+        assert tuple(path[0]) == source and tuple(path[-1]) == tuple(target)
+        assert free[path[:, 0], path[:, 1]].all()
+        steps = np.abs(np.diff(path, axis=0))
+        assert (steps.max(axis=1) == 1).all()  # 8-connected unit moves
+        for (r, c), (r2, c2) in zip(path[:-1], path[1:]):
+            if r != r2 and c != c2:
+                assert free[r, c2] and free[r2, c]
+        assert path_length(path) == pytest.approx(field.distances[tuple(target)])
+
+
+def test_unreachable_target_and_wall_source_raise():
+    free = np.ones((3, 5), dtype=bool)
+    free[:, 2] = False
+    field = distance_field(free, (1, 0))
+    with pytest.raises(ValueError, match="not reachable"):
+        field.path_to((1, 4))
+    with pytest.raises(ValueError, match="not a free cell"):
+        distance_field(free, (0, 2))
+
+
+def test_path_length_by_hand():
+    path = np.array([[0, 0], [1, 1], [1, 2], [2, 3]])
+    assert path_length(path) == pytest.approx(1 + 2 * math.sqrt(2))
+    assert path_length(path[:1]) == 0.0
+
+
+def test_clearance_matches_brute_force():
+    rng = np.random.default_rng(2)
+    occupied = rng.random((20, 30)) < 0.1
+    padded = np.pad(~occupied, 1, constant_values=False)
+    expected = distance_transform_bf(padded)[1:-1, 1:-1]
+    np.testing.assert_allclose(clearance(occupied), expected)
+    assert clearance(np.zeros((5, 5), dtype=bool))[2, 2] == 3.0  # the map edge is a wall
+
+
+def test_frontiers_by_hand():
+    belief = np.array(
+        [
+            [0, 0, 0, -1, -1],
+            [0, 1, 0, -1, -1],
+            [0, 0, 0, 0, -1],
+            [-1, 0, 1, 1, 1],
+        ],
+        dtype=np.int8,
+    )
+    mask = frontier_mask(belief)
+    expected = {(0, 2), (1, 2), (2, 3), (2, 0), (3, 1)}
+    assert {tuple(x) for x in np.argwhere(mask)} == expected
+    clusters = frontier_clusters(mask)
+    assert len(clusters) == 2  # {(0,2),(1,2),(2,3)} and {(2,0),(3,1)} (8-connected)
+    assert sorted(clusters.sizes.tolist()) == [2, 3]
+    for rep, label in zip(clusters.representatives, range(len(clusters))):
+        members = clusters.cells[clusters.labels == label]
+        assert any((rep == m).all() for m in members)
+    big = int(np.argmax(clusters.sizes))
+    assert tuple(clusters.representatives[big]) == (1, 2)  # nearest the centroid (1, 2.33)
+
+
+def test_no_frontiers_when_nothing_unknown():
+    belief = np.zeros((4, 4), dtype=np.int8)
+    clusters = frontier_clusters(frontier_mask(belief))
+    assert len(clusters) == 0 and clusters.cells.shape == (0, 2)

@@ -1,0 +1,170 @@
+"""ExplorationWorld: metrics by hand, sensing along paths, shared belief, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from reference import brute_force_gain, brute_force_scan
+
+from envs import BeamSensor, ExplorationWorld, GridMap, MapError
+from envs.sensor import FREE, OCCUPIED, UNKNOWN
+
+
+def corridor_map() -> GridMap:
+    """A 5 x 30 room: wall border, free 3 x 28 inside."""
+    occ = np.ones((5, 30), dtype=bool)
+    occ[1:4, 1:29] = False
+    return GridMap.from_array(occ, name="corridor")
+
+
+def two_rooms() -> GridMap:
+    """Two 6 x 8 rooms joined by a one-cell door, plus an isolated closet."""
+    occ = np.ones((8, 22), dtype=bool)
+    occ[1:7, 1:9] = False
+    occ[1:7, 10:18] = False
+    occ[3, 9] = False  # door
+    occ[2:4, 19:21] = False  # closet, another component
+    return GridMap.from_array(occ, name="two_rooms")
+
+
+def test_initial_state_by_hand():
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 360))
+    belief = world.belief.array
+    assert belief.dtype == np.int8
+    # radius 3 from (2, 2) in a 3-row corridor: free columns 1..5 (centres within 3)
+    known_free = {tuple(x) for x in np.argwhere(belief == FREE)}
+    expected = {(r, c) for r in range(1, 4) for c in range(1, 29) if (r - 2) ** 2 + (c - 2) ** 2 <= 9}
+    assert known_free == expected
+    assert world.explored_rate == pytest.approx(len(expected) / (3 * 28))
+    assert world.entropy == np.count_nonzero(belief == UNKNOWN)
+    assert world.initial_entropy == 5 * 30
+    assert world.path_length == 0.0 and world.efficiency == 0.0
+    assert world.trace == [(0.0, world.explored_rate)]
+
+
+def test_move_senses_along_the_path():
+    sensor = BeamSensor(3, 360)
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=sensor)
+    total = 0.0
+    for column in (5, 8, 11, 14):  # each target is at the edge of what is known
+        total += world.move_to((2, column))
+    assert total == pytest.approx(12.0)
+    assert world.position == (2, 14) and world.path_length == pytest.approx(12.0)
+    # a scan at every cell of the path: known = union of the scans from columns 2..14
+    expected = set()
+    for c in range(2, 15):
+        expected |= brute_force_scan(corridor_map().occupied, (2, c), 3, 360)
+    known = {tuple(x) for x in np.argwhere(world.belief.array != UNKNOWN)}
+    assert known == expected
+    assert [length for length, _ in world.trace] == pytest.approx([0, 3, 6, 9, 12])
+    assert world.trace[-1][1] == world.explored_rate
+    h0 = 150
+    assert world.efficiency == pytest.approx((h0 - world.entropy) / 12.0)
+
+
+def test_diagonal_move_length():
+    world = ExplorationWorld(corridor_map(), start=(1, 1), sensor=BeamSensor(4, 360))
+    assert world.move_to((3, 3)) == pytest.approx(2 * math.sqrt(2))
+
+
+def test_full_exploration_reaches_rate_one_and_ignores_other_components():
+    world = ExplorationWorld(two_rooms(), start=(3, 3), sensor=BeamSensor(20, 720))
+    world.move_to((3, 9))
+    world.move_to((3, 14))
+    assert world.free_cells == 6 * 8 * 2 + 1  # the closet is not part of the explored component
+    assert world.explored_rate == 1.0
+    assert len(world.frontiers()) == 0
+
+
+def test_mi_gain_matches_brute_force_on_the_belief():
+    world = ExplorationWorld(two_rooms(), start=(3, 3), sensor=BeamSensor(6, 180))
+    points = np.argwhere(world.map.free)
+    gains = world.mi_gain(points)
+    belief = np.asarray(world.belief.array)
+    expected = [brute_force_gain(belief, (int(r), int(c)), 6, 180) for r, c in points]
+    assert gains.tolist() == expected
+    assert world.mi_gain(np.array([world.position]))[0] == 0  # nothing left to see from here
+
+
+def test_mi_gain_rejects_points_outside():
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 90))
+    with pytest.raises(ValueError, match="outside"):
+        world.mi_gain(np.array([[2, 30]]))
+
+
+def test_distances_and_frontiers_follow_the_belief():
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 360))
+    d = world.distances()
+    assert d[2, 2] == 0 and d[2, 5] == pytest.approx(3.0)
+    assert np.isinf(d[2, 10])  # not known yet
+    frontier = {tuple(x) for x in world.frontiers()}
+    assert frontier and all(world.belief.array[f] == FREE for f in frontier)
+    assert all(c >= 4 for _, c in frontier)  # only at the known end of the corridor
+    world.move_to((2, 5))
+    assert np.isfinite(world.distances()[2, 7])
+    with pytest.raises(ValueError, match="not reachable"):
+        world.move_to((2, 27))
+
+
+def test_clearance_counts_known_obstacles_only():
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 360))
+    clearance = world.clearance()
+    assert clearance[2, 2] == 2.0  # walls at rows 0 and 4
+    assert clearance[1, 2] == 1.0
+
+
+def test_two_robots_share_one_belief():
+    sensor = BeamSensor(3, 360)
+    world = ExplorationWorld(corridor_map(), starts=[(2, 2), (2, 26)], sensor=sensor)
+    left = ExplorationWorld(corridor_map(), start=(2, 2), sensor=sensor)
+    right = ExplorationWorld(corridor_map(), start=(2, 26), sensor=sensor)
+    union = (left.belief.array != UNKNOWN) | (right.belief.array != UNKNOWN)
+    assert np.array_equal(world.belief.array != UNKNOWN, union)
+    world.move_to((2, 24), robot=1)
+    assert world.robots[1].position == (2, 24) and world.robots[0].position == (2, 2)
+    assert world.path_length == pytest.approx(2.0)
+    assert np.isfinite(world.distances(robot=0)[2, 4])
+
+
+def test_random_start_is_seeded_and_in_the_largest_component():
+    m = two_rooms()
+    starts = {ExplorationWorld(m, seed=s, sensor=BeamSensor(3, 90)).position for s in range(20)}
+    assert all(m.largest_component()[s] for s in starts)
+    assert len(starts) > 5
+    a = ExplorationWorld(m, seed=7, sensor=BeamSensor(3, 90)).position
+    b = ExplorationWorld(m, seed=7, sensor=BeamSensor(3, 90)).position
+    assert a == b
+
+
+def test_bad_starts_raise_naming_the_map():
+    m = corridor_map()
+    with pytest.raises(MapError, match="corridor.*inside a wall"):
+        ExplorationWorld(m, start=(0, 0))
+    with pytest.raises(MapError, match="corridor.*outside"):
+        ExplorationWorld(m, start=(9, 3))
+
+
+def test_cached_truth_scans_equal_fresh_ones(test_maps_dir):
+    m = GridMap.from_png(test_maps_dir / "gen_77x93_s2_0.png")
+    sensor = BeamSensor(20, 720)
+    world = ExplorationWorld(m, seed=1, sensor=sensor)
+    for target in np.argwhere(np.isfinite(world.distances()))[::97][:4]:
+        world.move_to(tuple(target))
+    again = ExplorationWorld(m, seed=1, sensor=sensor)  # same map object: warm cache
+    for target in world.robots[0].targets:
+        again.move_to(target)
+    assert np.array_equal(world.belief.array, again.belief.array)
+    fresh = {tuple(x) for x in np.argwhere(world.belief.array != UNKNOWN)}
+    expected = set()
+    path_cells = [world.robots[0].start]
+    probe = ExplorationWorld(m, start=world.robots[0].start, sensor=sensor)
+    for target in world.robots[0].targets:
+        path_cells += [tuple(p) for p in probe.path_to(target)]
+        probe.move_to(target)
+    for cell in set(path_cells):
+        expected |= brute_force_scan(m.occupied, cell, 20, 720)
+    assert fresh == expected
+    assert world.belief.array[world.belief.array != UNKNOWN].min() >= FREE
+    assert OCCUPIED in world.belief.array
