@@ -31,15 +31,15 @@ class ExplorationGymEnv(gym.Env):
         self.task = ExplorationTask(maps, config)
         k = self.task.config.max_candidates
         h, w = self.task.image_size
-        big = np.float32(np.inf)
+        longest = float(h * w) * np.sqrt(2.0)  # no path is longer than visiting every cell
         self.observation_space = spaces.Dict(
             {
                 "image": spaces.Box(0.0, 1.0, shape=(3, h, w), dtype=np.float32),
                 "position": spaces.Box(0, max(h, w), shape=(2,), dtype=np.int64),
                 "candidate_points": spaces.Box(0, max(h, w), shape=(k, 2), dtype=np.int64),
                 "candidate_mi": spaces.Box(0.0, float(self.task.sensor.max_gain), shape=(k,), dtype=np.float32),
-                "candidate_distance": spaces.Box(0.0, big, shape=(k,), dtype=np.float32),
-                "candidate_clearance": spaces.Box(0.0, big, shape=(k,), dtype=np.float32),
+                "candidate_distance": spaces.Box(0.0, longest, shape=(k,), dtype=np.float32),
+                "candidate_clearance": spaces.Box(0.0, float(max(h, w)), shape=(k,), dtype=np.float32),
                 "candidate_is_local": spaces.MultiBinary(k),
                 "candidate_mask": spaces.MultiBinary(k),
                 "action_mask": spaces.MultiBinary(k + 1),

@@ -24,56 +24,57 @@ MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), 
 
 @dataclass(frozen=True)
 class GridGraph:
-    """Every potential 8-connected edge of an H x W grid, sorted by source cell (CSR order)."""
+    """The CSR pattern of an H x W grid with 8 edge slots per cell (one per move).
+
+    A slot whose move leaves the grid points back at its own cell; it only ever gets weight
+    inf. Keeping one fixed pattern per shape means a new belief only changes the weights.
+    """
 
     shape: tuple[int, int]
-    indptr: np.ndarray  # (H * W + 1,) int32 CSR row pointers over ``source``
-    source: np.ndarray  # (E,) flat index of the edge's first cell
-    target: np.ndarray  # (E,) int32 flat index of its second cell
-    corner_a: np.ndarray  # (E,) the two cells a diagonal step passes between (= target if straight)
-    corner_b: np.ndarray
-    weight: np.ndarray  # (E,) 1 or sqrt(2)
+    indptr: np.ndarray  # (H * W + 1,) int32: 0, 8, 16, ...
+    indices: np.ndarray  # (H * W * 8,) int32: target cell of each slot
 
 
 @cache
 def grid_graph(shape: tuple[int, int]) -> GridGraph:
-    """The edge list of an H x W grid, built once per shape."""
+    """The fixed 8-slot CSR pattern of an H x W grid, built once per shape."""
     h, w = shape
     rows, cols = np.divmod(np.arange(h * w), w)
-    parts = []
-    for d_row, d_col in MOVES:
+    targets = np.empty((h * w, len(MOVES)), dtype=np.int32)
+    for k, (d_row, d_col) in enumerate(MOVES):
         r2, c2 = rows + d_row, cols + d_col
-        ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-        src = np.flatnonzero(ok)
-        dst = r2[ok] * w + c2[ok]
-        if d_row and d_col:
-            a = rows[ok] * w + c2[ok]  # same row, new column
-            b = r2[ok] * w + cols[ok]  # new row, same column
-            weight = SQRT2
-        else:
-            a = b = dst
-            weight = 1.0
-        parts.append((src, dst, a, b, np.full(len(src), weight)))
-    src, dst, a, b, weight = (np.concatenate(x) for x in zip(*parts))
-    order = np.argsort(src, kind="stable")
-    indptr = np.zeros(h * w + 1, dtype=np.int32)
-    np.cumsum(np.bincount(src, minlength=h * w), out=indptr[1:])
-    return GridGraph(
-        (h, w), indptr, src[order], dst[order].astype(np.int32), a[order], b[order], weight[order]
-    )
+        inside = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+        targets[:, k] = np.where(inside, r2 * w + c2, rows * w + cols)
+    indptr = np.arange(0, h * w * len(MOVES) + 1, len(MOVES), dtype=np.int32)
+    return GridGraph((h, w), indptr, targets.reshape(-1))
+
+
+_MOVE_COST = np.where(np.abs(MOVES).sum(axis=1) == 2, SQRT2, 1.0)
+
+
+def allowed_moves(free: np.ndarray) -> np.ndarray:
+    """(H, W, 8) bool: the move from each cell is allowed (both ends free, no corner cut)."""
+    h, w = free.shape
+    padded = np.pad(free, 1, constant_values=False)
+    out = np.empty((h, w, len(MOVES)), dtype=bool)
+    for k, (d_row, d_col) in enumerate(MOVES):
+        ok = free & padded[1 + d_row : 1 + d_row + h, 1 + d_col : 1 + d_col + w]
+        if d_row and d_col:  # the two cells the diagonal passes between
+            ok &= padded[1 : 1 + h, 1 + d_col : 1 + d_col + w] & padded[1 + d_row : 1 + d_row + h, 1 : 1 + w]
+        out[:, :, k] = ok
+    return out
 
 
 def free_space_graph(free: np.ndarray) -> csr_matrix:
     """Sparse graph of the moves allowed between the cells of a boolean free-space grid.
 
-    The sparsity pattern is the full grid's (built once per shape); a move that is not allowed
-    gets weight inf, which Dijkstra never relaxes. This is faster than rebuilding the pattern.
+    The sparsity pattern is the full grid's (:func:`grid_graph`); a move that is not allowed
+    gets weight inf, which Dijkstra never relaxes. This is faster than building a new pattern.
     """
     graph = grid_graph(free.shape)
-    flat = free.ravel()
-    allowed = flat[graph.source] & flat[graph.target] & flat[graph.corner_a] & flat[graph.corner_b]
-    weights = np.where(allowed, graph.weight, np.inf)
-    return csr_matrix((weights, graph.target, graph.indptr), shape=(flat.size, flat.size))
+    weights = np.where(allowed_moves(free), _MOVE_COST, np.inf).reshape(-1)
+    n = free.size
+    return csr_matrix((weights, graph.indices, graph.indptr), shape=(n, n))
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,21 @@ def clearance(occupied: np.ndarray) -> np.ndarray:
     """
     padded = np.pad(~occupied, 1, constant_values=False)
     return ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
+
+
+def clearance_at(occupied: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """:func:`clearance` at a few (N, 2) cells only, without transforming the whole grid."""
+    points = np.asarray(points, dtype=np.int64).reshape(-1, 2)
+    h, w = occupied.shape
+    rows, cols = points[:, 0], points[:, 1]
+    # the nearest cell outside the grid
+    best = np.minimum.reduce([rows + 1, cols + 1, h - rows, w - cols]).astype(np.float64) ** 2
+    obstacles = np.argwhere(occupied)
+    for lo in range(0, len(obstacles), 4096):  # bounded memory: N x 4096 distances at a time
+        block = obstacles[lo : lo + 4096]
+        d2 = (rows[:, None] - block[None, :, 0]) ** 2 + (cols[:, None] - block[None, :, 1]) ** 2
+        best = np.minimum(best, d2.min(axis=1))
+    return np.sqrt(best)
 
 
 _FOUR = ndimage.generate_binary_structure(2, 1)

@@ -201,7 +201,7 @@ class ExplorationTask:
         clearance = np.zeros(k, dtype=np.float32)
         if n:
             distance[:n] = world.distances()[cand.points[:, 0], cand.points[:, 1]]
-            clearance[:n] = world.clearance()[cand.points[:, 0], cand.points[:, 1]]
+            clearance[:n] = world.clearance_at(cand.points)
         is_local = np.zeros(k, dtype=bool)
         is_local[:n] = cand.is_local
         mask = np.zeros(k, dtype=bool)

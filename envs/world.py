@@ -24,6 +24,7 @@ from .planning import (
     DistanceField,
     FrontierClusters,
     clearance,
+    clearance_at,
     distance_field,
     frontier_clusters,
     frontier_mask,
@@ -44,6 +45,8 @@ class BeliefMap:
         self.padded = np.full((h + 2 * pad, w + 2 * pad), OCCUPIED, dtype=np.int8)
         self.padded[pad : pad + h, pad : pad + w] = UNKNOWN
         self.version = 0  # bumped on every change; derived fields are cached against it
+        self._n_unknown = h * w
+        self._counted_version = 0
 
     @property
     def array(self) -> np.ndarray:
@@ -72,7 +75,11 @@ class BeliefMap:
 
     @property
     def n_unknown(self) -> int:
-        return int(np.count_nonzero(self.array == UNKNOWN))
+        """Unknown cells of the grid (counted once per belief version)."""
+        if self._counted_version != self.version:
+            self._n_unknown = int(np.count_nonzero(self.array == UNKNOWN))
+            self._counted_version = self.version
+        return self._n_unknown
 
 
 class TruthVisibility:
@@ -190,8 +197,12 @@ class ExplorationWorld:
     @property
     def explored_rate(self) -> float:
         """Known-free cells of the start's free component over that component's size (eq. 15)."""
-        known_free = self.belief.array == FREE
-        return float(np.count_nonzero(known_free & self._component)) / self._component_size
+
+        def rate() -> float:
+            known_free = self.belief.array == FREE
+            return float(np.count_nonzero(known_free & self._component)) / self._component_size
+
+        return self._cached("explored_rate", rate, per_position=False)
 
     @property
     def efficiency(self) -> float:
@@ -225,8 +236,9 @@ class ExplorationWorld:
         return self.sensor.gain(self.belief.padded.reshape(-1), self.belief.padded_width, flat)
 
     # ----------------------------------------------------------------- planning
-    def _cached(self, key: str, compute):
-        stamp = (self.belief.version, tuple(r.position for r in self.robots))
+    def _cached(self, key: str, compute, per_position: bool = True):
+        """``compute()``, reused until the belief (or, if ``per_position``, a robot) changes."""
+        stamp = (self.belief.version, tuple(r.position for r in self.robots) if per_position else None)
         hit = self._cache.get(key)
         if hit is not None and hit[0] == stamp:
             return hit[1]
@@ -249,7 +261,11 @@ class ExplorationWorld:
 
     def clearance(self) -> np.ndarray:
         """(H, W) distance from each cell to the nearest known-occupied cell (or the map edge)."""
-        return self._cached("clearance", lambda: clearance(self.belief.array == OCCUPIED))
+        return self._cached("clearance", lambda: clearance(self.belief.array == OCCUPIED), per_position=False)
+
+    def clearance_at(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`clearance` at (N, 2) cells only (cheaper for a few candidates)."""
+        return clearance_at(self.belief.array == OCCUPIED, points)
 
     def frontiers(self) -> np.ndarray:
         """(K, 2) frontier cells: known-free cells with an unknown 4-neighbour."""
@@ -257,7 +273,8 @@ class ExplorationWorld:
 
     def frontier_clusters(self) -> FrontierClusters:
         """Frontier cells grouped into 8-connected clusters with representative cells."""
-        return self._cached("frontiers", lambda: frontier_clusters(frontier_mask(self.belief.array)))
+        compute = lambda: frontier_clusters(frontier_mask(self.belief.array))  # noqa: E731
+        return self._cached("frontiers", compute, per_position=False)
 
     # ----------------------------------------------------------------- acting
     def move_to(self, target: Cell, robot: int = 0) -> float:

@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from envs.planning import (
     clearance,
+    clearance_at,
     distance_field,
     frontier_clusters,
     frontier_mask,
@@ -130,3 +131,11 @@ def test_no_frontiers_when_nothing_unknown():
     belief = np.zeros((4, 4), dtype=np.int8)
     clusters = frontier_clusters(frontier_mask(belief))
     assert len(clusters) == 0 and clusters.cells.shape == (0, 2)
+
+
+def test_clearance_at_points_equals_the_full_transform():
+    rng = np.random.default_rng(4)
+    occupied = rng.random((31, 17)) < 0.08
+    points = np.argwhere(~occupied)
+    np.testing.assert_allclose(clearance_at(occupied, points), clearance(occupied)[points[:, 0], points[:, 1]])
+    assert clearance_at(np.zeros((4, 4), dtype=bool), np.array([[0, 0], [1, 2]])).tolist() == [1.0, 2.0]
