@@ -1,0 +1,534 @@
+"""Tests for the RL environments: envs.task.ExplorationTask through its two adapters,
+envs.torchrl_env.ExplorationEnv (TorchRL) and envs.gym_env.ExplorationGymEnv (gymnasium).
+
+Specs, batched/transformed use, seeding, the reward and termination rules checked by hand
+against the world, the observation contents and the error paths. Tiny hand-made maps with a
+small sensor (radius 4, 90 beams) make exploration take several decisions and keep this fast.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from tensordict import TensorDict
+from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from envs.gym_env import ENV_ID, ExplorationGymEnv
+from envs.maps import GridMap, MapError
+from envs.sensor import FREE, OCCUPIED, UNKNOWN
+from envs.task import STOP_REASONS, TaskConfig
+from envs.torchrl_env import ExplorationEnv
+
+REPO = Path(__file__).resolve().parents[1]
+TEST_MAPS = REPO / "maps" / "test"  # 60x80, 77x93, 95x95
+TRAIN_MAP = REPO / "maps" / "train" / "gen_60x80_s0_0.png"
+
+K = 6  # max_candidates in most tests: small, but more than the tiny maps ever offer at once
+
+
+def small_config(**kw) -> TaskConfig:
+    opts = dict(max_candidates=K, max_steps=30, sensor_radius=4, sensor_beams=90)
+    opts.update(kw)
+    return TaskConfig(**opts)
+
+
+def corridor() -> GridMap:
+    """12x30: a 10x28 free room inside a one-cell wall; radius 4 needs many scans."""
+    a = np.ones((12, 30), dtype=bool)
+    a[1:-1, 1:-1] = False
+    return GridMap.from_array(a, name="corridor")
+
+
+def two_rooms() -> GridMap:
+    """Two 10x13 rooms joined by a 2x2 door in a two-cell-thick wall."""
+    a = np.ones((12, 30), dtype=bool)
+    a[1:-1, 1:14] = False
+    a[1:-1, 16:-1] = False
+    a[5:7, 14:16] = False
+    return GridMap.from_array(a, name="two_rooms")
+
+
+def closet() -> GridMap:
+    """5x5 with a 3x3 room: one scan of radius 4 from the centre sees every cell."""
+    a = np.ones((5, 5), dtype=bool)
+    a[1:-1, 1:-1] = False
+    return GridMap.from_array(a, name="closet")
+
+
+def first_valid(td: TensorDict) -> TensorDict:
+    """Deterministic policy: the first valid candidate (or stop, the last, always-valid entry)."""
+    td.set("action", td.get("action_mask").to(torch.int64).argmax(-1))
+    return td
+
+
+def make_small_env(seed: int | None = None) -> ExplorationEnv:
+    """Module-level factory (picklable) for the batched-env tests."""
+    return ExplorationEnv(str(TRAIN_MAP), small_config(max_steps=10), seed=seed)
+
+
+def step_action(env: ExplorationEnv, td: TensorDict, action: int) -> TensorDict:
+    """One step with the given action; returns the "next" TensorDict."""
+    td = td.clone()
+    td.set("action", torch.tensor(action, dtype=torch.int64))
+    return env.step(td).get("next")
+
+
+def n_valid(td: TensorDict) -> int:
+    return int(td.get("candidate_mask").sum())
+
+
+# ------------------------------------------------------------------ 1. specs
+def test_check_env_specs_one_map():
+    env = ExplorationEnv(str(TRAIN_MAP), small_config(max_steps=10), seed=0)
+    check_env_specs(env, seed=0)
+    assert env.action_spec.n == K + 1
+    assert env.observation_spec["image"].shape == (3, 60, 80)
+
+
+def test_check_env_specs_folder_of_maps_pads_image():
+    config = TaskConfig(max_candidates=K, max_steps=10, sensor_radius=6, sensor_beams=180)
+    env = ExplorationEnv(str(TEST_MAPS), config, seed=0)
+    assert sorted(m.shape for m in env.task.maps) == [(60, 80), (77, 93), (95, 95)]
+    assert env.task.image_size == (95, 95)
+    assert env.observation_spec["image"].shape == (3, 95, 95)
+    check_env_specs(env, seed=0)
+
+    seen = set()
+    for seed in range(30):
+        env.set_seed(seed)
+        td = env.reset()
+        world = env.task.world
+        h, w = world.map.shape
+        seen.add((h, w))
+        image = td["image"].numpy()
+        assert image.shape == (3, 95, 95)
+        # padding reads as occupied in channel 0 and is empty in the other channels
+        assert (image[0, h:, :] == 1.0).all() and (image[0, :, w:] == 1.0).all()
+        assert not image[1:, h:, :].any() and not image[1:, :, w:].any()
+        # inside the map, channel 0 is the belief's occupancy probability
+        belief = world.belief.array
+        expected = np.select([belief == FREE, belief == OCCUPIED, belief == UNKNOWN], [0.0, 1.0, 0.5], -1.0)
+        np.testing.assert_array_equal(image[0, :h, :w], expected)
+    assert seen == {(60, 80), (77, 93), (95, 95)}  # every map was drawn, so every padding checked
+
+
+def test_image_size_too_small_raises():
+    with pytest.raises(MapError, match="larger than image_size"):
+        ExplorationEnv(str(TEST_MAPS), small_config(image_size=(80, 80)))
+
+
+# ------------------------------------------------------------------ 2. batched and transformed
+def test_serial_env_specs_and_rollout():
+    env = SerialEnv(2, make_small_env)
+    try:
+        check_env_specs(env, seed=0)
+        env.set_seed(7)
+        rollout = env.rollout(5, policy=first_valid, break_when_any_done=False)
+        assert rollout.batch_size == torch.Size([2, 5])
+        # worker 0 got seed 7: same trajectory as a lone env seeded with 7
+        single = make_small_env()
+        single.set_seed(7)
+        alone = single.rollout(5, policy=first_valid, break_when_any_done=False)
+        assert (rollout[0] == alone).all()
+        # the two workers were seeded differently
+        assert not torch.equal(rollout[0]["position"], rollout[1]["position"])
+    finally:
+        env.close()
+
+
+def test_parallel_env_rollout():
+    factory = functools.partial(make_small_env, seed=None)
+    env = ParallelEnv(2, factory)
+    try:
+        env.set_seed(3)
+        rollout = env.rollout(3, policy=first_valid, break_when_any_done=False)
+    finally:
+        env.close()
+    assert rollout.batch_size == torch.Size([2, 3])
+    serial = SerialEnv(2, factory)
+    try:
+        serial.set_seed(3)
+        expected = serial.rollout(3, policy=first_valid, break_when_any_done=False)
+    finally:
+        serial.close()
+    assert (rollout == expected).all()
+
+
+def test_transformed_env_step_counter_and_reward_sum():
+    env = TransformedEnv(ExplorationEnv(corridor(), small_config(max_steps=8, start=(5, 2)), seed=0),
+                         Compose(StepCounter(), RewardSum()))
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(100, policy=first_valid)
+    n = rollout.batch_size[0]
+    assert n == 8  # truncated after max_steps (the corridor is not explored in 8 decisions)
+    assert rollout["next", "truncated"][-1].item() and not rollout["next", "terminated"][-1].item()
+    np.testing.assert_array_equal(rollout["next", "step_count"].squeeze(-1).numpy(), np.arange(1, n + 1))
+    rewards = rollout["next", "reward"].squeeze(-1)
+    np.testing.assert_allclose(rollout["next", "episode_reward"].squeeze(-1).numpy(),
+                               torch.cumsum(rewards, 0).numpy(), rtol=1e-5, atol=1e-6)
+    assert rewards.abs().sum() > 0
+
+
+# ------------------------------------------------------------------ 3. reproducibility
+def test_torchrl_seed_reproducible_and_seeds_differ():
+    env = ExplorationEnv(str(TRAIN_MAP), small_config(max_steps=12))
+    rollouts = []
+    for seed in (5, 5, 6):
+        env.set_seed(seed)
+        rollouts.append(env.rollout(12, policy=first_valid, break_when_any_done=False))
+    a, b, c = rollouts
+    assert a.batch_size == b.batch_size == torch.Size([12])
+    assert (a == b).all()
+    assert not torch.equal(a[0]["position"], c[0]["position"])
+    starts = set()
+    for seed in range(5):
+        env.set_seed(seed)
+        starts.add(tuple(env.reset()["position"].tolist()))
+    assert len(starts) == 5
+
+
+def test_constructor_seed_equals_set_seed():
+    env_a = ExplorationEnv(str(TRAIN_MAP), small_config(), seed=11)
+    env_b = ExplorationEnv(str(TRAIN_MAP), small_config())
+    env_b.set_seed(11)
+    assert (env_a.reset() == env_b.reset()).all()
+
+
+def _gym_rollout(env: gym.Env, seed: int, n: int):
+    obs, info = env.reset(seed=seed)
+    steps = [(obs, 0.0, False, False)]
+    for _ in range(n):
+        action = int(np.argmax(obs["action_mask"]))
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps.append((obs, reward, terminated, truncated))
+        if terminated or truncated:
+            break
+    return steps
+
+
+def _assert_same_steps(a, b):
+    assert len(a) == len(b)
+    for (obs_a, r_a, te_a, tr_a), (obs_b, r_b, te_b, tr_b) in zip(a, b):
+        assert obs_a.keys() == obs_b.keys()
+        for key in obs_a:
+            np.testing.assert_array_equal(obs_a[key], obs_b[key], err_msg=key)
+        assert (r_a, te_a, tr_a) == (r_b, te_b, tr_b)
+
+
+@pytest.mark.filterwarnings("ignore:.*Box observation space maximum value is infinity")  # distances
+def test_gym_env_checker_and_reproducible():
+    env = gym.make(ENV_ID, maps=str(TRAIN_MAP), config=small_config(max_steps=10))
+    assert isinstance(env.unwrapped, ExplorationGymEnv)
+    check_env(env.unwrapped, skip_render_check=True)
+    a, b, c = (_gym_rollout(env, s, 10) for s in (4, 4, 9))
+    _assert_same_steps(a, b)
+    assert not np.array_equal(a[0][0]["position"], c[0][0]["position"])
+    obs, _ = env.reset(seed=4)
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_gym_matches_torchrl_with_same_seed():
+    # Both adapters drive the same ExplorationTask with a numpy Generator, and
+    # np.random.default_rng(s) (torchrl env) and gymnasium's seeding.np_random(s) (gym env) are
+    # both PCG64(SeedSequence(s)): the same seed gives the same episode.
+    config = small_config(max_steps=10)
+    gym_env = ExplorationGymEnv(str(TRAIN_MAP), config)
+    torchrl_env = ExplorationEnv(str(TRAIN_MAP), config)
+    for seed in (0, 21):
+        steps = _gym_rollout(gym_env, seed, 10)
+        torchrl_env.set_seed(seed)
+        rollout = torchrl_env.rollout(10, policy=first_valid)
+        assert len(steps) == rollout.batch_size[0] + 1
+        for key in steps[0][0]:
+            np.testing.assert_array_equal(rollout[0][key].numpy(), steps[0][0][key], err_msg=key)
+        for t, (obs, reward, terminated, truncated) in enumerate(steps[1:]):
+            nxt = rollout[t]["next"]
+            for key in obs:
+                np.testing.assert_array_equal(nxt[key].numpy(), obs[key], err_msg=key)
+            assert nxt["reward"].item() == pytest.approx(reward, rel=1e-6, abs=1e-7)
+            assert (nxt["terminated"].item(), nxt["truncated"].item()) == (terminated, truncated)
+
+
+def test_gym_render_rgb_array():
+    env = ExplorationGymEnv(corridor(), small_config(start=(5, 2)), render_mode="rgb_array")
+    env.reset(seed=0)
+    rgb = env.render()
+    assert rgb.shape == (12, 30, 3) and rgb.dtype == np.uint8
+    assert tuple(rgb[5, 2]) == (230, 30, 30)
+    r, c = env.task.candidates.points[0]
+    assert tuple(rgb[r, c]) == (40, 90, 255)
+    assert ExplorationGymEnv(corridor(), small_config()).render() is None
+
+
+# ------------------------------------------------------------------ 4. reward and termination
+@pytest.mark.parametrize("grid_map,start", [(corridor(), (5, 2)), (two_rooms(), (5, 3))])
+def test_reward_matches_entropy_drop_and_path(grid_map, start):
+    config = small_config(start=start)
+    env = ExplorationEnv(grid_map, config, seed=0)
+    world_sensor = env.task.sensor
+    td = env.reset()
+    assert td["path_length"].item() == 0.0
+    assert td["entropy"].item() == env.task.world.entropy
+    n_moves = 0
+    while True:
+        valid = np.flatnonzero(td["candidate_mask"].numpy())
+        if len(valid) == 0:
+            break
+        i = int(valid[-1] if n_moves % 2 else valid[0])  # mix near and far candidates
+        target = tuple(td["candidate_points"][i].tolist())
+        h_before, len_before = env.task.world.entropy, env.task.world.path_length
+        assert td["entropy"].item() == h_before and td["path_length"].item() == pytest.approx(len_before)
+        expected_move = float(env.task.world.distances()[target])
+        nxt = step_action(env, td, i)
+        world = env.task.world
+        n_moves += 1
+        assert tuple(nxt["position"].tolist()) == target == world.position
+        assert nxt["entropy"].item() == world.entropy < h_before
+        moved = nxt["path_length"].item() - len_before
+        assert moved == pytest.approx(world.path_length - len_before, abs=1e-4)
+        assert moved == pytest.approx(expected_move, abs=1e-4)  # drove the shortest path
+        expected = (h_before - world.entropy) / world_sensor.max_gain - config.path_weight * moved / config.sensor_radius
+        assert nxt["reward"].item() == pytest.approx(expected, abs=1e-5)
+        td = nxt
+        if td["done"].item():
+            break
+    assert n_moves >= 5  # several decisions needed: the test exercised real exploration
+    assert td["terminated"].item() and not td["truncated"].item()
+    assert td["stop_reason"].item() == STOP_REASONS.index("no_candidates")
+    assert td["explored_rate"].item() == 1.0
+
+
+def test_stop_before_explored_fails():
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
+    td = env.reset()
+    assert td["explored_rate"].item() <= 0.95
+    nxt = step_action(env, td, K)
+    assert nxt["reward"].item() == pytest.approx(-0.2)
+    assert nxt["terminated"].item() and nxt["done"].item() and not nxt["truncated"].item()
+    assert nxt["stop_reason"].item() == STOP_REASONS.index("terminal")
+    assert tuple(nxt["position"].tolist()) == (5, 2) and nxt["path_length"].item() == 0.0
+
+
+def test_stop_after_exploring_succeeds():
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
+    td = env.reset()
+    while td["explored_rate"].item() <= 0.95:
+        assert not td["done"].item() and n_valid(td) > 0
+        td = step_action(env, td, 0)
+    assert n_valid(td) > 0  # candidates are left, so stopping is the agent's choice
+    nxt = step_action(env, td, K)
+    assert nxt["reward"].item() == pytest.approx(1.0)
+    assert nxt["terminated"].item() and not nxt["truncated"].item()
+    assert nxt["stop_reason"].item() == STOP_REASONS.index("terminal")
+
+
+def test_stop_on_fully_seen_map_succeeds():
+    env = ExplorationEnv(closet(), small_config(start=(2, 2)), seed=0)
+    td = env.reset()
+    assert td["explored_rate"].item() == 1.0
+    nxt = step_action(env, td, K)
+    assert nxt["reward"].item() == pytest.approx(1.0)
+    assert nxt["stop_reason"].item() == STOP_REASONS.index("terminal")
+
+
+def test_rho_threshold_is_configurable():
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2), rho=0.1, stop_success_reward=2.5), seed=0)
+    td = env.reset()
+    assert td["explored_rate"].item() > 0.1
+    assert step_action(env, td, K)["reward"].item() == pytest.approx(2.5)
+
+
+def test_invalid_slot_wastes_the_step():
+    config = small_config(start=(5, 2), invalid_action_penalty=0.3)
+    env = ExplorationEnv(corridor(), config, seed=0)
+    td = env.reset()
+    n = n_valid(td)
+    assert 0 < n < K
+    for slot in (n, K - 1):
+        nxt = step_action(env, td, slot)
+        assert nxt["reward"].item() == pytest.approx(-0.3)
+        assert tuple(nxt["position"].tolist()) == (5, 2)
+        assert nxt["path_length"].item() == 0.0
+        assert nxt["entropy"].item() == td["entropy"].item()
+        assert not nxt["done"].item() and nxt["stop_reason"].item() == 0
+        for key in ("candidate_points", "candidate_mask", "action_mask", "image", "explored_rate"):
+            assert torch.equal(nxt[key], td[key]), key
+        td = nxt
+
+
+def test_truncation_at_max_steps():
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2), max_steps=3), seed=0)
+    td = env.reset()
+    for t in range(3):
+        nxt = step_action(env, td, 0)
+        if t < 2:
+            assert not nxt["done"].item() and nxt["stop_reason"].item() == STOP_REASONS.index("")
+        td = nxt
+    assert nxt["truncated"].item() and nxt["done"].item()
+    assert not nxt["terminated"].item()
+    assert nxt["stop_reason"].item() == STOP_REASONS.index("max_steps")
+    # invalid actions count towards max_steps too
+    td = env.reset()
+    for _ in range(3):
+        td = step_action(env, td, K - 1)
+    assert td["truncated"].item() and td["stop_reason"].item() == STOP_REASONS.index("max_steps")
+    # a new episode starts clean
+    td = env.reset()
+    assert not td["done"].item() and td["stop_reason"].item() == 0 and td["path_length"].item() == 0.0
+
+
+def test_first_scan_sees_everything_ends_with_no_candidates():
+    env = ExplorationEnv(closet(), small_config(start=(2, 2)), seed=0)
+    td = env.reset()
+    assert td["explored_rate"].item() == 1.0
+    # every free cell is known (only the four corner wall cells, behind walls, stay unknown)
+    assert (env.task.world.belief.array[closet().free] == FREE).all()
+    assert n_valid(td) == 0
+    assert td["action_mask"].tolist() == [False] * K + [True]
+    nxt = step_action(env, td, 0)  # nothing to drive to: an empty slot
+    assert nxt["terminated"].item() and not nxt["truncated"].item()
+    assert nxt["stop_reason"].item() == STOP_REASONS.index("no_candidates")
+    assert nxt["reward"].item() == pytest.approx(-env.config.invalid_action_penalty)
+
+
+def test_one_move_explores_all_then_no_candidates():
+    a = np.ones((5, 9), dtype=bool)
+    a[1:-1, 1:-1] = False  # a 3x7 room; radius 4 from the left end does not see the right end
+    env = ExplorationEnv(GridMap.from_array(a, name="shelf"), small_config(start=(2, 1)), seed=0)
+    td = env.reset()
+    assert td["explored_rate"].item() < 1.0 and n_valid(td) == 1
+    nxt = step_action(env, td, 0)
+    assert nxt["explored_rate"].item() == 1.0
+    assert nxt["terminated"].item() and nxt["stop_reason"].item() == STOP_REASONS.index("no_candidates")
+    assert nxt["reward"].item() > 0
+
+
+# ------------------------------------------------------------------ 5. observation contents
+def _check_observation(td: TensorDict, env: ExplorationEnv) -> None:
+    world, k = env.task.world, env.config.max_candidates
+    h, w = world.map.shape
+    image = td["image"].numpy()
+    pos = tuple(td["position"].tolist())
+    assert pos == world.position
+    mask = td["candidate_mask"].numpy()
+    action_mask = td["action_mask"].numpy()
+    assert action_mask.shape == (k + 1,) and action_mask[-1]
+    np.testing.assert_array_equal(action_mask[:k], mask)
+    n = int(mask.sum())
+    assert mask[:n].all() and not mask[n:].any()  # valid slots come first
+    # channel 1: one-hot at the robot
+    assert image[1].sum() == 1.0 and image[1][pos] == 1.0
+    # channel 2: exactly the valid candidates' cells
+    points = td["candidate_points"].numpy()
+    valid = points[mask]
+    expected = np.zeros(image.shape[1:], dtype=np.float32)
+    expected[valid[:, 0], valid[:, 1]] = 1.0
+    np.testing.assert_array_equal(image[2], expected)
+    assert len({tuple(p) for p in valid}) == n
+    # channel 0: the belief
+    belief = world.belief.array
+    np.testing.assert_array_equal(image[0, :h, :w], np.where(belief == UNKNOWN, 0.5, belief.astype(np.float32)))
+    # candidates: reachable known-free cells with the world's MI gain, distance and clearance
+    if n:
+        assert ((valid >= 0) & (valid < [h, w])).all()
+        assert (belief[valid[:, 0], valid[:, 1]] == FREE).all()
+        dist = world.distances()[valid[:, 0], valid[:, 1]]
+        assert np.isfinite(dist).all()
+        np.testing.assert_allclose(td["candidate_distance"].numpy()[:n], dist, rtol=1e-6)
+        np.testing.assert_array_equal(td["candidate_mi"].numpy()[:n], world.mi_gain(valid).astype(np.float32))
+        np.testing.assert_allclose(td["candidate_clearance"].numpy()[:n],
+                                   world.clearance()[valid[:, 0], valid[:, 1]], rtol=1e-6)
+    # empty slots are zero
+    assert not points[~mask].any()
+    for key in ("candidate_mi", "candidate_distance", "candidate_clearance", "candidate_is_local"):
+        assert not td[key].numpy()[~mask].any(), key
+    assert td["explored_rate"].item() == pytest.approx(world.explored_rate)
+    assert td["entropy"].item() == world.entropy
+    assert td["path_length"].item() == pytest.approx(world.path_length, abs=1e-4)
+
+
+@pytest.mark.parametrize("which", ["two_rooms", "train_map"])
+def test_observation_contents(which):
+    if which == "two_rooms":
+        env = ExplorationEnv(two_rooms(), small_config(start=(5, 3)), seed=0)
+    else:
+        env = ExplorationEnv(str(TRAIN_MAP), small_config(max_candidates=25, max_steps=8, sensor_radius=8,
+                                                          sensor_beams=240), seed=1)
+    td = env.reset()
+    _check_observation(td, env)
+    checked_nonempty = 0
+    for t in range(30):
+        valid = np.flatnonzero(td["candidate_mask"].numpy())
+        action = int(valid[t % len(valid)]) if len(valid) else env.config.max_candidates
+        td = step_action(env, td, action)
+        _check_observation(td, env)
+        checked_nonempty += n_valid(td) > 0
+        if td["done"].item():
+            break
+    assert checked_nonempty >= 3
+
+
+def test_max_candidates_truncates_to_nearest():
+    # K = 1 on a map with several frontier clusters: only the nearest is offered
+    env_1 = ExplorationEnv(two_rooms(), small_config(max_candidates=1, start=(5, 12)), seed=0)
+    env_k = ExplorationEnv(two_rooms(), small_config(start=(5, 12)), seed=0)
+    td_1, td_k = env_1.reset(), env_k.reset()
+    assert n_valid(td_k) >= 2 and n_valid(td_1) == 1
+    assert td_1["action_mask"].tolist() == [True, True]
+    assert torch.equal(td_1["candidate_points"][0], td_k["candidate_points"][0])
+    d = td_k["candidate_distance"][: n_valid(td_k)]
+    assert (d[1:] >= d[:-1]).all() and d[1] > d[0]  # nearest first, and the other one is farther
+
+
+# ------------------------------------------------------------------ 6. errors
+def test_bad_map_path_raises_map_error(tmp_path):
+    missing = tmp_path / "nope.png"
+    with pytest.raises(MapError, match="nope.png"):
+        ExplorationEnv(str(missing))
+    with pytest.raises(MapError, match="nope.png"):
+        ExplorationGymEnv(str(missing))
+    garbage = tmp_path / "garbage.png"
+    garbage.write_bytes(b"not a png at all")
+    with pytest.raises(MapError, match="garbage.png"):
+        ExplorationEnv(str(garbage))
+    empty = tmp_path / "empty_folder"
+    empty.mkdir()
+    with pytest.raises(MapError, match="empty_folder"):
+        ExplorationEnv(str(empty))
+    with pytest.raises(MapError):
+        ExplorationEnv([])
+
+
+@pytest.mark.parametrize("action", [-1, K + 1, 100])
+def test_action_out_of_range_raises(action):
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
+    td = env.reset()
+    with pytest.raises(ValueError, match="outside"):
+        step_action(env, td, action)
+    gym_env = ExplorationGymEnv(corridor(), small_config(start=(5, 2)))
+    gym_env.reset(seed=0)
+    with pytest.raises(ValueError, match="outside"):
+        gym_env.step(action)
+
+
+def test_step_before_reset_raises():
+    env = ExplorationGymEnv(corridor(), small_config())
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
+
+
+def test_bad_config_raises():
+    with pytest.raises(ValueError, match="max_candidates"):
+        TaskConfig(max_candidates=0)
+    with pytest.raises(ValueError, match="max_steps"):
+        TaskConfig(max_steps=0)
+    with pytest.raises(MapError, match="inside a wall"):
+        ExplorationEnv(corridor(), small_config(start=(0, 0))).reset()
