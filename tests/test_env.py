@@ -222,7 +222,6 @@ def _assert_same_steps(a, b):
         assert (r_a, te_a, tr_a) == (r_b, te_b, tr_b)
 
 
-@pytest.mark.filterwarnings("ignore:.*Box observation space maximum value is infinity")  # distances
 def test_gym_env_checker_and_reproducible():
     env = gym.make(ENV_ID, maps=str(TRAIN_MAP), config=small_config(max_steps=10))
     assert isinstance(env.unwrapped, ExplorationGymEnv)
