@@ -64,7 +64,7 @@ def beam_cells(angle: float, radius: float) -> list[tuple[int, int]]:
     return list(zip(rows[crossed][order].tolist(), cols[crossed][order].tolist()))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RayTable:
     """The beams of a sensor as a level-ordered trie over the cells they cross."""
 
@@ -79,6 +79,16 @@ class RayTable:
     @property
     def n_nodes(self) -> int:
         return len(self.node_cell)
+
+    @cached_property
+    def levels(self) -> list[tuple[slice, np.ndarray]]:
+        """(nodes of depth d, their parents) for d = 1, 2, ...: the steps of a ray march."""
+        b = self.level_bounds
+        return [(slice(lo, hi), self.node_parent[lo:hi]) for lo, hi in zip(b[1:-1], b[2:])]
+
+    @cached_property
+    def node_parent_or_root(self) -> np.ndarray:
+        return np.maximum(self.node_parent, 0)
 
 
 @cache
@@ -182,8 +192,26 @@ class BeamSensor:
         cells = self.table.cell_offsets
         return cells[:, 0] * padded_width + cells[:, 1]
 
+    def _revealed(self, walls: np.ndarray) -> np.ndarray:
+        """(N, C) wall flags per crossed cell -> (N, R) bool: in-range cell revealed by scan i."""
+        if len(walls) == 1:
+            return self._revealed_one(walls[0])[None, :]
+        return _unpack_columns(self._revealed_bits(walls), len(walls))
+
+    def _revealed_one(self, walls: np.ndarray) -> np.ndarray:
+        """One scan with plain booleans: for a single scan, packing bits costs more than it saves."""
+        table = self.table
+        passable = ~walls[table.node_cell]
+        through = np.empty_like(passable)
+        through[0] = passable[0]
+        for nodes, parents in table.levels:
+            np.logical_and(through[parents], passable[nodes], out=through[nodes])
+        reached = through[table.node_parent_or_root]
+        reached[0] = True
+        return np.logical_or.reduceat(reached[table.reveal_nodes], table.reveal_starts)
+
     def _revealed_bits(self, walls: np.ndarray) -> np.ndarray:
-        """(N, C) wall flags per crossed cell -> (R, words) bits: in-range cell revealed by scan i."""
+        """(N, C) wall flags -> (R, words) uint64: bit i of a cell's words = revealed by scan i."""
         table = self.table
         words = -(-walls.shape[0] // 64)
         passable = ~_pack_columns(walls, words)[table.node_cell]  # (M, words)
@@ -192,10 +220,9 @@ class BeamSensor:
         # through[n]: scans whose beam reaches node n and goes on past it (n is no wall)
         through = np.empty_like(passable)
         through[0] = passable[0]
-        bounds = table.level_bounds
-        for lo, hi in zip(bounds[1:-1], bounds[2:]):
-            np.bitwise_and(through[table.node_parent[lo:hi]], passable[lo:hi], out=through[lo:hi])
-        reached = through[np.maximum(table.node_parent, 0)]
+        for nodes, parents in table.levels:
+            np.bitwise_and(through[parents], passable[nodes], out=through[nodes])
+        reached = through[table.node_parent_or_root]
         reached[0] = _ALL_ONES  # every scan reaches the robot's own cell
         revealed = np.bitwise_or.reduceat(reached[table.reveal_nodes], table.reveal_starts, axis=0)
         return revealed.reshape(len(table.reveal_cells), words)
@@ -211,7 +238,7 @@ class BeamSensor:
         for lo in range(0, len(origins), self.chunk):
             batch = origins[lo : lo + self.chunk]
             walls = walls_flat[batch[:, None] + offsets[None, :]].astype(bool)
-            out[lo : lo + len(batch)] = _unpack_columns(self._revealed_bits(walls), len(batch))
+            out[lo : lo + len(batch)] = self._revealed(walls)
         return out
 
     def gain(self, belief_flat: np.ndarray, padded_width: int, origins: np.ndarray) -> np.ndarray:
@@ -228,10 +255,8 @@ class BeamSensor:
         for lo in range(0, len(origins), self.chunk):
             batch = origins[lo : lo + self.chunk]
             values = belief_flat[batch[:, None] + offsets[None, :]]
-            revealed = self._revealed_bits(values == OCCUPIED)
-            unknown = _pack_columns(values[:, reveal] == UNKNOWN, revealed.shape[1])
-            hits = _unpack_columns(revealed & unknown, len(batch))
-            out[lo : lo + len(batch)] = hits.sum(axis=1)
+            revealed = self._revealed(values == OCCUPIED)
+            out[lo : lo + len(batch)] = np.count_nonzero(revealed & (values[:, reveal] == UNKNOWN), axis=1)
         return out
 
 

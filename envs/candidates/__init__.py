@@ -8,9 +8,15 @@ from .base import (
     register_source,
     sample_candidates,
 )
+from .bo import BORun, BOSource
+from .dense import DenseSource, mi_surface
 from .frontier import FrontierSource
 
 __all__ = [
+    "BORun",
+    "BOSource",
+    "DenseSource",
+    "mi_surface",
     "CANDIDATE_SOURCES",
     "CandidateSet",
     "CandidateSource",

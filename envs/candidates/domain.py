@@ -1,0 +1,56 @@
+"""Where candidates may lie, and how a few of them are picked from a scored set."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sensor import FREE
+from ..world import ExplorationWorld
+
+
+def safe_cells(world: ExplorationWorld, min_clearance: int = 1, robot: int = 0) -> np.ndarray:
+    """(N, 2) cells a candidate may be: known free, reachable from the robot, and safe.
+
+    Safe means at least ``min_clearance`` free cells between the cell and the nearest known
+    obstacle (or the map edge), i.e. a Euclidean clearance of at least ``min_clearance + 1``.
+    The robot's own cell is excluded (going there moves nothing).
+    """
+    ok = (world.belief.array == FREE) & np.isfinite(world.distances(robot))
+    if min_clearance > 0:
+        ok &= world.clearance() >= min_clearance + 1
+    r, c = world.robots[robot].position
+    ok[r, c] = False
+    return np.argwhere(ok)
+
+
+def select_spaced(
+    cells: np.ndarray,
+    scores: np.ndarray,
+    k: int,
+    min_spacing: float,
+    taken: np.ndarray | None = None,
+    taken_spacing: float | None = None,
+) -> np.ndarray:
+    """Indices of up to ``k`` cells with the highest scores, pairwise at least ``min_spacing``
+    apart (greedy non-maximum suppression), and at least ``taken_spacing`` (default:
+    ``min_spacing``) from every ``taken`` cell.
+
+    Ties are broken by position in ``cells``, so the choice is deterministic.
+    """
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    ranked = np.asarray(cells, dtype=np.float64).reshape(-1, 2)[order]
+    alive = np.ones(len(ranked), dtype=bool)
+    spacing2 = float(min_spacing) ** 2
+    if taken is not None:
+        taken2 = spacing2 if taken_spacing is None else float(taken_spacing) ** 2
+        for t in np.asarray(taken, dtype=np.float64).reshape(-1, 2):  # a few dozen cells at most
+            alive &= ((ranked - t) ** 2).sum(axis=1) >= taken2
+    chosen: list[int] = []
+    for _ in range(k):  # one vectorised suppression per pick
+        if not alive.any():
+            break
+        best = int(np.argmax(alive))  # the highest-scoring cell still alive
+        chosen.append(int(order[best]))
+        alive &= ((ranked - ranked[best]) ** 2).sum(axis=1) >= spacing2
+        alive[best] = False
+    return np.array(chosen, dtype=np.int64)

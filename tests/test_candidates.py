@@ -1,0 +1,229 @@
+"""GPR + BO candidate sampling (paper section 4) against direct solves and the exact surface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import Matern
+
+from envs import BeamSensor, ExplorationWorld, GridMap, TaskConfig
+from envs.candidates import BOSource, DenseSource, FrontierSource, mi_surface, sample_candidates
+from envs.candidates.domain import safe_cells, select_spaced
+from envs.candidates.gp import IncrementalGP, log_marginal_likelihood, matern
+from envs.task import ExplorationTask
+
+
+def direct_posterior(x, y, domain, length_scale, noise, y_mean, y_std):
+    """Eq. 6-7 by a plain linear solve with the full matrices (standardised targets)."""
+    def k(a, b):
+        d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+        return matern(d, length_scale, 2.5)
+
+    z = (y - y_mean) / y_std
+    gram = k(x, x) + noise * np.eye(len(x))
+    cross = k(domain, x)
+    mean = cross @ np.linalg.solve(gram, z)
+    var = 1.0 - np.einsum("ij,ji->i", cross, np.linalg.solve(gram, cross.T))
+    return y_mean + y_std * mean, y_std * np.sqrt(np.maximum(var, 0))
+
+
+def test_matern_equals_scikit_learn():
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(0, 30, (7, 2)), rng.uniform(0, 30, (5, 2))
+    for nu in (0.5, 1.5, 2.5):
+        d = np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1))
+        np.testing.assert_allclose(matern(d, 6.0, nu), Matern(length_scale=6.0, nu=nu)(a, b), rtol=1e-10)
+    with pytest.raises(ValueError, match="nu"):
+        matern(np.ones(3), 1.0, 2.0)
+
+
+def test_gp_matches_direct_solve_and_scikit_learn():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 40, (25, 2))
+    y = np.sin(x[:, 0] / 6) * 50 + x[:, 1]
+    domain = rng.uniform(0, 40, (60, 2))
+    gp = IncrementalGP(domain, length_scale=7.0, noise=1e-3, capacity=40)
+    gp.fit(x[:15], y[:15])
+    for xi, yi in zip(x[15:], y[15:]):  # the rest one by one (rank-one updates)
+        gp.add(xi, yi)
+    mean, std = direct_posterior(x, y, domain, 7.0, 1e-3, y[:15].mean(), y[:15].std())
+    np.testing.assert_allclose(gp.mean, mean, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(gp.std, std, rtol=1e-6, atol=1e-7)
+    # scikit-learn with the same fixed kernel and the same standardisation
+    z = (y - y[:15].mean()) / y[:15].std()
+    sk = GaussianProcessRegressor(Matern(7.0, nu=2.5), alpha=1e-3, optimizer=None).fit(x, z)
+    sk_mean, sk_std = sk.predict(domain, return_std=True)
+    np.testing.assert_allclose(gp.mean, y[:15].mean() + y[:15].std() * sk_mean, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(gp.std, y[:15].std() * sk_std, rtol=1e-5, atol=1e-6)
+
+
+def test_pending_inputs_give_the_same_posterior():
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(0, 20, (12, 2)), rng.uniform(0, 100, 12)
+    domain = rng.uniform(0, 20, (30, 2))
+    one, batch = IncrementalGP(domain, 4.0), IncrementalGP(domain, 4.0)
+    one.fit(x[:5], y[:5])
+    batch.fit(x[:5], y[:5])
+    for xi, yi in zip(x[5:], y[5:]):
+        one.add(xi, yi)
+    for xi in x[5:]:
+        batch.add_input(xi)
+    np.testing.assert_allclose(batch.std, one.std)  # the variance does not wait for targets
+    batch.set_targets(y[5:])
+    np.testing.assert_allclose(batch.mean, one.mean)
+    sub = one.restrict(np.arange(0, 30, 3))
+    np.testing.assert_allclose(sub.mean, one.mean[::3])
+    with pytest.raises(ValueError, match="targets"):
+        one.set_targets([1.0])
+
+
+def test_log_marginal_likelihood_equals_scikit_learn():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(0, 20, (20, 2)), rng.normal(size=20)
+    sk = GaussianProcessRegressor(Matern(5.0, nu=2.5), alpha=1e-4, optimizer=None).fit(x, y)
+    assert log_marginal_likelihood(x, y, 5.0, 2.5, 1e-4) == pytest.approx(sk.log_marginal_likelihood_value_, rel=1e-8)
+
+
+def test_select_spaced_by_hand():
+    cells = np.array([[0, 0], [0, 1], [0, 5], [3, 4], [10, 10]])
+    scores = np.array([5.0, 4.0, 3.0, 2.0, 1.0])
+    assert select_spaced(cells, scores, 5, 2.0).tolist() == [0, 2, 3, 4]  # (0,1) too close to (0,0)
+    assert select_spaced(cells, scores, 2, 2.0).tolist() == [0, 2]
+    assert select_spaced(cells, scores, 5, 0.0).tolist() == [0, 1, 2, 3, 4]
+    assert select_spaced(cells, scores, 5, 2.0, taken=np.array([[0, 4]])).tolist() == [0, 3, 4]
+    assert select_spaced(cells, scores, 5, 2.0, taken=np.array([[0, 5]]), taken_spacing=1).tolist() == [0, 3, 4]
+    assert select_spaced(cells, scores, 5, 2.0, taken=np.array([[0, 4]]), taken_spacing=1).tolist() == [0, 2, 3, 4]
+
+
+# --------------------------------------------------------------------------- on maps
+@pytest.fixture(scope="module")
+def mid_world(test_maps_dir) -> ExplorationWorld:
+    """The 77x93 test map after a few nearest-frontier moves (explored ~0.3-0.6)."""
+    m = GridMap.from_png(test_maps_dir / "gen_77x93_s2_0.png")
+    world = ExplorationWorld(m, seed=3, sensor=BeamSensor())
+    while world.explored_rate < 0.35:
+        cells = world.frontiers()
+        d = world.distances()[cells[:, 0], cells[:, 1]]
+        d[d == 0] = np.inf
+        world.move_to(tuple(cells[int(np.argmin(d))]))
+    return world
+
+
+def test_bo_candidates_are_free_reachable_safe_and_spaced(mid_world):
+    source = BOSource()
+    cands = source(mid_world, np.random.default_rng(0))
+    g, loc = cands.points[~cands.is_local], cands.points[cands.is_local]
+    assert 0 < len(g) <= 20 and len(loc) <= 5
+    assert not cands.is_local[: len(g)].any() and cands.is_local[len(g) :].all()  # global first
+    belief, dist, clear = mid_world.belief.array, mid_world.distances(), mid_world.clearance()
+    pts = cands.points
+    assert (belief[pts[:, 0], pts[:, 1]] == 0).all()
+    assert np.isfinite(dist[pts[:, 0], pts[:, 1]]).all()
+    assert (clear[pts[:, 0], pts[:, 1]] >= source.min_clearance + 1).all()
+    for group in (g, loc):  # spaced within each group; locals only distinct from globals
+        pair = np.sqrt(((group[:, None] - group[None]) ** 2).sum(-1)) + np.eye(len(group)) * 1e9
+        assert len(group) < 2 or pair.min() >= source.min_spacing
+    assert len(np.unique(pts, axis=0)) == len(pts)
+    assert (np.sqrt(((loc - mid_world.position) ** 2).sum(-1)) <= mid_world.sensor.radius).all()
+    np.testing.assert_array_equal(cands.mi, mid_world.mi_gain(pts))
+    assert (cands.mi > 0).all()
+
+
+def test_bo_counts_follow_the_config(mid_world):
+    cands = BOSource(n_initial=10, n_bo=5, n_global=7, n_local_bo=4, n_local=2)(mid_world, np.random.default_rng(0))
+    assert (~cands.is_local).sum() <= 7 and cands.is_local.sum() <= 2
+    run = BOSource(n_initial=10, n_bo=5, n_local_bo=4).run(mid_world, np.random.default_rng(0))
+    assert len(run.initial) == 10 and len(run.bo) == 5 and len(run.local) == 4
+    samples = np.concatenate([run.initial, run.bo, run.local])
+    assert len(np.unique(samples, axis=0)) == len(samples)  # never the same cell twice
+    np.testing.assert_array_equal(run.bo_mi, mid_world.mi_gain(run.bo))
+
+
+def test_bo_picks_the_argmax_of_the_acquisition(mid_world):
+    source = BOSource(n_initial=12, n_bo=8, n_local_bo=0, length_scale=8.0, converge_std=0.0)
+    run = source.run(mid_world, np.random.default_rng(5))
+    x = run.initial.astype(float)
+    y = run.initial_mi
+    domain = run.domain.astype(float)
+    index = {tuple(c): i for i, c in enumerate(run.domain.tolist())}
+    sampled = np.zeros(len(domain), dtype=bool)
+    sampled[[index[tuple(c)] for c in run.initial.tolist()]] = True
+    for cell, value in zip(run.bo.tolist(), run.bo_mi):
+        mean, std = direct_posterior(x, y, domain, 8.0, source.noise, run.initial_mi.mean(), run.initial_mi.std())
+        acquisition = np.where(sampled, -np.inf, mean + source.kappa * std)
+        picked = index[tuple(cell)]
+        assert acquisition[picked] == pytest.approx(acquisition.max(), rel=1e-9, abs=1e-9)
+        sampled[picked] = True
+        x, y = np.vstack([x, cell]), np.append(y, value)
+
+
+def test_batched_bo_evaluates_as_many_points(mid_world):
+    run = BOSource(n_bo=12, batch_size=5, converge_std=0.0).run(mid_world, np.random.default_rng(0))
+    assert len(run.bo) == 12
+    np.testing.assert_array_equal(run.bo_mi, mid_world.mi_gain(run.bo))
+
+
+def test_seeded_runs_are_identical_and_seeds_differ(mid_world):
+    a = sample_candidates(mid_world, "bo", seed=4)
+    b = sample_candidates(mid_world, "bo", seed=4)
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.mi, b.mi)
+    run_a = BOSource().run(mid_world, np.random.default_rng(4))
+    run_c = BOSource().run(mid_world, np.random.default_rng(9))
+    assert not np.array_equal(run_a.initial, run_c.initial)
+
+
+def test_bo_recall_against_the_dense_surface(mid_world):
+    """The BO global candidates carry most of the MI of the best spaced cells of the exact surface."""
+    source = BOSource()
+    run = source.run(mid_world, np.random.default_rng(0))
+    chosen = select_spaced(run.domain, run.mean_global, 20, source.min_spacing)
+    cells, mi = mi_surface(mid_world)
+    best = select_spaced(cells, mi.astype(float), 20, source.min_spacing)
+    recall = mid_world.mi_gain(run.domain[chosen]).mean() / mi[best].mean()
+    assert recall >= 0.9
+
+
+def test_dense_source_takes_the_best_spaced_cells(mid_world):
+    cells, mi = mi_surface(mid_world)
+    np.testing.assert_array_equal(cells, safe_cells(mid_world, 1))
+    np.testing.assert_array_equal(mi, mid_world.mi_gain(cells))
+    cands = DenseSource()(mid_world)
+    g = cands.points[~cands.is_local]
+    expected = cells[select_spaced(cells, mi.astype(float), 20, 5.0)]
+    expected = expected[mid_world.mi_gain(expected) > 0]
+    np.testing.assert_array_equal(g, expected)
+    assert cands.is_local.sum() <= 5
+
+
+def fully_known_world() -> ExplorationWorld:
+    occ = np.ones((12, 12), dtype=bool)
+    occ[1:11, 1:11] = False
+    return ExplorationWorld(GridMap.from_array(occ, name="box"), start=(5, 5), sensor=BeamSensor(20, 720))
+
+
+@pytest.mark.parametrize("source", ["bo", "dense", "frontier"])
+def test_no_unknown_cells_means_no_candidates(source):
+    world = fully_known_world()
+    assert world.explored_rate == 1.0
+    assert len(sample_candidates(world, source, seed=0)) == 0
+
+
+def test_env_with_bo_candidates_ends_when_nothing_is_left(test_maps_dir):
+    task = ExplorationTask(
+        [fully_known_world().map], TaskConfig(candidate_source="bo", start=(5, 5), max_steps=5)
+    )
+    obs = task.reset(np.random.default_rng(0))
+    assert not obs["candidate_mask"].any()
+    _, _, terminated, truncated, info = task.step(0, np.random.default_rng(0))
+    assert terminated and not truncated and info["stop_reason"] == "no_candidates"
+    task = ExplorationTask([test_maps_dir / "gen_60x80_s1_0.png"], TaskConfig(candidate_source="bo", max_steps=3))
+    obs = task.reset(np.random.default_rng(1))
+    assert obs["candidate_mask"].sum() >= 10 and obs["candidate_is_local"].any()
+
+
+def test_frontier_source_is_nearest_first(mid_world):
+    cands = FrontierSource(max_candidates=6)(mid_world, None)
+    d = mid_world.distances()[cands.points[:, 0], cands.points[:, 1]]
+    assert len(cands) == 6 and (np.diff(d) >= 0).all()
