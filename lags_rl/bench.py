@@ -24,6 +24,7 @@ import numpy as np
 from envs import BeamSensor, ExplorationWorld, GridMap, find_maps
 from envs.planning import distance_field
 from envs.task import EMBEDDED_MAPS, TaskConfig
+from lags_rl.methods.nf import explore_until
 
 Record = dict[str, object]
 BENCHMARKS: dict[str, Callable[[list[GridMap], bool], list[Record]]] = {}
@@ -55,18 +56,10 @@ def time_ms(fn: Callable[[], object], runs: int, warmup: int = 1, setup: Callabl
     return statistics.median(samples)
 
 
-def mid_exploration_world(grid_map: GridMap, sensor: BeamSensor, moves: int = 3, seed: int = 0) -> ExplorationWorld:
-    """A world after a few nearest-frontier moves (a typical state: part known, part not)."""
+def mid_exploration_world(grid_map: GridMap, sensor: BeamSensor, seed: int = 0, rate: float = 0.3) -> ExplorationWorld:
+    """A world explored by nearest frontier up to ``rate`` from a seeded random start."""
     world = ExplorationWorld(grid_map, sensor=sensor, seed=seed)
-    for _ in range(moves):
-        cells = world.frontiers()
-        if len(cells) == 0:
-            break
-        d = world.distances()[cells[:, 0], cells[:, 1]]
-        d[d == 0] = np.inf
-        if not np.isfinite(d).any():
-            break
-        world.move_to(tuple(cells[int(np.argmin(d))]))
+    explore_until(world, rate)
     return world
 
 
@@ -142,6 +135,64 @@ def bench_env(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+HOUSEEXPO = Path(__file__).resolve().parents[2] / "shared" / "maps" / "houseexpo"
+
+
+def candidate_round(world: ExplorationWorld, seed: int) -> dict[str, float]:
+    """One BO round and one dense surface on a world state: times and MI recall."""
+    from envs.candidates import BOSource, mi_surface
+    from envs.candidates.domain import select_spaced
+
+    source = BOSource()
+    start = time.perf_counter()
+    run = source.run(world, np.random.default_rng(seed))
+    bo_ms = (time.perf_counter() - start) * 1e3
+    start = time.perf_counter()
+    cells, mi = mi_surface(world, source.min_clearance)
+    dense_ms = (time.perf_counter() - start) * 1e3
+    chosen = select_spaced(run.domain, run.mean_global, source.n_global, source.min_spacing)
+    best = select_spaced(cells, mi.astype(np.float64), source.n_global, source.min_spacing)
+    best_mean = float(mi[best].mean()) if len(best) else 0.0
+    chosen_mean = float(world.mi_gain(run.domain[chosen]).mean()) if len(chosen) else 0.0
+    return {"bo_ms": bo_ms, "dense_ms": dense_ms, "recall": chosen_mean / best_mean if best_mean > 0 else 1.0}
+
+
+@benchmark("candidates")
+def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
+    """GPR/BO candidates vs the dense exact MI surface at mid-exploration states.
+
+    States: nearest frontier from a seeded start up to an explored rate drawn from U(0.3, 0.8).
+    ``mi_recall``: mean exact MI of the 20 BO global candidates over that of the best 20 cells of
+    the dense surface under the same spacing rule. Maps: the given ones, and each size class of
+    ``../shared/maps/houseexpo`` when it is present.
+    """
+    sensor = BeamSensor(20, 720)
+    sets: list[tuple[str, list[GridMap]]] = [(m.name, [m]) for m in maps]
+    if HOUSEEXPO.exists():
+        for folder in sorted(p for p in HOUSEEXPO.iterdir() if p.is_dir() and p.name != "source_json"):
+            pngs = sorted(folder.glob("*.png"))[: 3 if quick else None]
+            sets.append((f"houseexpo/{folder.name}", [GridMap.from_png(p) for p in pngs]))
+    states = 1 if quick else 3
+    out: list[Record] = []
+    for label, group in sets:
+        rows = []
+        for m in group:
+            for k in range(states):
+                rng = np.random.default_rng([k, m.height, m.width])
+                world = mid_exploration_world(m, sensor, seed=k, rate=float(rng.uniform(0.3, 0.8)))
+                candidate_round(world, seed=k)  # warm caches (ray table, visibility)
+                rows.append(candidate_round(world, seed=k))
+        bo = statistics.median(r["bo_ms"] for r in rows)
+        dense = statistics.median(r["dense_ms"] for r in rows)
+        recall = [r["recall"] for r in rows]
+        out.append({
+            "name": "candidates", "map": label, "runs": len(rows), "median_ms": bo,
+            "bo_ms": round(bo, 2), "dense_ms": round(dense, 2), "dense_over_bo": round(dense / bo, 3),
+            "mi_recall": round(float(np.mean(recall)), 4), "mi_recall_min": round(float(np.min(recall)), 4),
+        })
+    return out
+
+
 def machine_info() -> dict[str, object]:
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
 
@@ -182,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         result[group] = records
         for r in records:
             extra = f"  ({r['points_per_s']} points/s)" if "points_per_s" in r else ""
+            if "mi_recall" in r:
+                extra = f"  dense {r['dense_ms']} ms, recall {r['mi_recall']} (min {r['mi_recall_min']})"
             print(f"{group:10s} {r['name']:16s} {r['map']:18s} {r['median_ms']:9.3f} ms  x{r['runs']}{extra}")
     if args.out:
         write_json_atomic(args.out, result)

@@ -1,0 +1,1 @@
+"""Exploration methods (policies over the simulator)."""
