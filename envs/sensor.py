@@ -189,8 +189,7 @@ class BeamSensor:
         return cells[:, 0] * padded_width + cells[:, 1]
 
     def _cell_flat_offsets(self, padded_width: int) -> np.ndarray:
-        cells = self.table.cell_offsets
-        return cells[:, 0] * padded_width + cells[:, 1]
+        return _flat_offsets(self.table, padded_width)
 
     def _revealed(self, walls: np.ndarray) -> np.ndarray:
         """(N, C) wall flags per crossed cell -> (N, R) bool: in-range cell revealed by scan i."""
@@ -258,6 +257,13 @@ class BeamSensor:
             revealed = self._revealed(values == OCCUPIED)
             out[lo : lo + len(batch)] = np.count_nonzero(revealed & (values[:, reveal] == UNKNOWN), axis=1)
         return out
+
+
+@cache
+def _flat_offsets(table: RayTable, padded_width: int) -> np.ndarray:
+    """Flat offsets of every cell of the table in a padded grid of that width (memoised)."""
+    cells = table.cell_offsets
+    return cells[:, 0] * padded_width + cells[:, 1]
 
 
 def pad_grid(grid: np.ndarray, pad: int, value: int) -> np.ndarray:

@@ -227,3 +227,27 @@ def test_frontier_source_is_nearest_first(mid_world):
     cands = FrontierSource(max_candidates=6)(mid_world, None)
     d = mid_world.distances()[cands.points[:, 0], cands.points[:, 1]]
     assert len(cands) == 6 and (np.diff(d) >= 0).all()
+
+
+def test_select_spaced_prefix_shortcut_equals_the_full_ranking():
+    rng = np.random.default_rng(8)
+    cells = rng.integers(0, 60, (3000, 2))
+    for scores in (rng.random(3000), rng.integers(0, 4, 3000).astype(float)):  # distinct and tied
+        for spacing in (0.0, 3.0, 9.0):
+            fast = select_spaced(cells, scores, 20, spacing)
+            order = np.lexsort((np.arange(3000), -scores))
+            alive, slow = np.ones(3000, bool), []
+            for i in order:
+                if alive[i] and len(slow) < 20:
+                    slow.append(i)
+                    alive &= ((cells - cells[i]) ** 2).sum(1) >= spacing**2
+                    alive[i] = False
+            assert fast.tolist() == slow
+
+
+def test_lattice_kernel_equals_the_matern_kernel():
+    from envs.candidates.gp import LatticeMaternKernel, MaternKernel
+
+    rng = np.random.default_rng(9)
+    a, b = rng.integers(0, 30, (10, 2)), rng.integers(0, 30, (7, 2))
+    np.testing.assert_allclose(LatticeMaternKernel(6.0, 2.5, (30, 30))(a, b), MaternKernel(6.0, 2.5)(a, b), rtol=1e-12)

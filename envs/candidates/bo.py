@@ -32,7 +32,7 @@ from scipy.stats import qmc
 from ..world import ExplorationWorld
 from .base import CandidateSet, register_source
 from .domain import safe_cells, select_spaced
-from .gp import IncrementalGP, fit_length_scale
+from .gp import IncrementalGP, LatticeMaternKernel, fit_length_scale
 
 
 @dataclass
@@ -94,7 +94,8 @@ class BOSource:
         initial_mi = world.mi_gain(domain[initial_idx]).astype(np.float64)
         length_scale = self.length_scale or self._fit_length_scale(domain[initial_idx], initial_mi)
         capacity = len(initial_idx) + self.n_bo + self.n_local_bo
-        gp = IncrementalGP(domain, length_scale, self.nu, self.noise, capacity=capacity)
+        kernel = LatticeMaternKernel(length_scale, self.nu, world.map.shape)
+        gp = IncrementalGP(domain, length_scale, self.nu, self.noise, capacity=capacity, kernel=kernel)
         gp.fit(domain[initial_idx], initial_mi)
         mean_initial = gp.mean.copy()
 

@@ -37,20 +37,38 @@ def select_spaced(
 
     Ties are broken by position in ``cells``, so the choice is deterministic.
     """
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-    ranked = np.asarray(cells, dtype=np.float64).reshape(-1, 2)[order]
-    alive = np.ones(len(ranked), dtype=bool)
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
     spacing2 = float(min_spacing) ** 2
-    if taken is not None:
-        taken2 = spacing2 if taken_spacing is None else float(taken_spacing) ** 2
-        for t in np.asarray(taken, dtype=np.float64).reshape(-1, 2):  # a few dozen cells at most
-            alive &= ((ranked - t) ** 2).sum(axis=1) >= taken2
+    taken2 = spacing2 if taken_spacing is None else float(taken_spacing) ** 2
+    taken = np.zeros((0, 2)) if taken is None else np.asarray(taken, dtype=np.float64).reshape(-1, 2)
+    # Greedy NMS only ever looks at a prefix of the ranking: try the best few hundred cells
+    # first and fall back to the whole ranking only if they run out before k picks.
+    prefix = min(len(scores), max(256, 64 * k))
+    while True:
+        if prefix < len(scores):
+            threshold = np.partition(scores, len(scores) - prefix)[len(scores) - prefix]
+            top = np.flatnonzero(scores >= threshold)  # ties at the threshold included: a true prefix
+            order = top[np.lexsort((top, -scores[top]))]  # by score, ties by position
+        else:
+            order = np.lexsort((np.arange(len(scores)), -scores))
+        chosen = _greedy_spaced(cells[order], k, spacing2, taken, taken2)
+        if len(chosen) == k or prefix >= len(scores):
+            return order[chosen]
+        prefix = len(scores)
+
+
+def _greedy_spaced(ranked: np.ndarray, k: int, spacing2: float, taken: np.ndarray, taken2: float) -> np.ndarray:
+    """Positions in ``ranked`` (best first) picked by greedy non-maximum suppression."""
+    alive = np.ones(len(ranked), dtype=bool)
+    for t in taken:  # a few dozen cells at most
+        alive &= ((ranked - t) ** 2).sum(axis=1) >= taken2
     chosen: list[int] = []
     for _ in range(k):  # one vectorised suppression per pick
         if not alive.any():
             break
-        best = int(np.argmax(alive))  # the highest-scoring cell still alive
-        chosen.append(int(order[best]))
+        best = int(np.argmax(alive))  # the highest-ranked cell still alive
+        chosen.append(best)
         alive &= ((ranked - ranked[best]) ** 2).sum(axis=1) >= spacing2
         alive[best] = False
     return np.array(chosen, dtype=np.int64)

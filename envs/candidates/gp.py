@@ -55,6 +55,40 @@ def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(d_row * d_row + d_col * d_col)
 
 
+class MaternKernel:
+    """Unit-variance Matérn kernel k(a, b) between (n, 2) and (m, 2) coordinate arrays."""
+
+    def __init__(self, length_scale: float, nu: float = 2.5) -> None:
+        if nu not in SUPPORTED_NU:
+            raise ValueError(f"Matern nu must be one of {SUPPORTED_NU}, got {nu}")
+        self.length_scale, self.nu = float(length_scale), float(nu)
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return matern(_pairwise(np.asarray(a, np.float64), np.asarray(b, np.float64)), self.length_scale, self.nu)
+
+
+class LatticeMaternKernel(MaternKernel):
+    """The Matérn kernel between integer grid cells, read from a table of every cell offset.
+
+    Between cells of an H x W grid the distance only depends on the offset (dr, dc), so the
+    (2H - 1) x (2W - 1) kernel values are computed once and a kernel row is one gather.
+    """
+
+    def __init__(self, length_scale: float, nu: float, shape: tuple[int, int]) -> None:
+        super().__init__(length_scale, nu)
+        h, w = shape
+        d_row, d_col = np.meshgrid(np.arange(-h + 1, h), np.arange(-w + 1, w), indexing="ij")
+        self._table = matern(np.hypot(d_row, d_col), self.length_scale, self.nu)
+        self._origin = (h - 1, w - 1)
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        a = np.asarray(a).astype(np.int64, copy=False)
+        b = np.asarray(b).astype(np.int64, copy=False)
+        rows = a[:, 0:1] - b[:, 0] + self._origin[0]
+        cols = a[:, 1:2] - b[:, 1] + self._origin[1]
+        return self._table[rows, cols]
+
+
 def log_marginal_likelihood(x: np.ndarray, y: np.ndarray, length_scale: float, nu: float, noise: float) -> float:
     """log p(y | X) of a zero-mean GP with unit signal variance and the given noise variance."""
     k = matern(_pairwise(x, x), length_scale, nu) + noise * np.eye(len(x))
@@ -79,23 +113,32 @@ class IncrementalGP:
     are returned in the original units.
 
     Args:
-        domain: (N, 2) float coordinates where the posterior is kept.
+        domain: (N, 2) coordinates where the posterior is kept.
         length_scale: Matérn length scale (in cells).
         nu: Matérn smoothness (paper: 2.5).
         noise: observation noise variance, relative to the (unit) signal variance.
         capacity: the most training points this GP will hold.
+        kernel: the kernel to use instead of ``MaternKernel(length_scale, nu)`` (e.g. a
+            :class:`LatticeMaternKernel` when the domain is grid cells).
     """
 
-    def __init__(self, domain: np.ndarray, length_scale: float, nu: float = 2.5, noise: float = 1e-4, capacity: int = 256) -> None:
-        if nu not in SUPPORTED_NU:
-            raise ValueError(f"Matern nu must be one of {SUPPORTED_NU}, got {nu}")
-        self.domain = np.asarray(domain, dtype=np.float64).reshape(-1, 2)
-        self.length_scale = float(length_scale)
-        self.nu = float(nu)
+    def __init__(
+        self,
+        domain: np.ndarray,
+        length_scale: float,
+        nu: float = 2.5,
+        noise: float = 1e-4,
+        capacity: int = 256,
+        kernel: MaternKernel | None = None,
+    ) -> None:
+        self.kernel = kernel if kernel is not None else MaternKernel(length_scale, nu)
+        self.domain = np.asarray(domain).reshape(-1, 2)
+        self.length_scale = self.kernel.length_scale
+        self.nu = self.kernel.nu
         self.noise = float(noise)
         self.capacity = capacity
         n = len(self.domain)
-        self._x = np.zeros((capacity, 2))
+        self._x = np.zeros((capacity, 2), dtype=self.domain.dtype)
         self._chol = np.zeros((capacity, capacity))  # lower-triangular factor L
         self._v = np.zeros((capacity, n))  # V = L^{-1} K(X, domain)
         self._beta = np.zeros(capacity)  # L^{-1} y (standardised)
@@ -120,11 +163,11 @@ class IncrementalGP:
         return self.y_std * np.sqrt(np.maximum(self._var, 0.0))
 
     def _k(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return matern(_pairwise(a, b), self.length_scale, self.nu)
+        return self.kernel(a, b)
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> None:
         """Start from a first batch of training points (sets the target standardisation)."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1, 2)
+        x = np.asarray(x).reshape(-1, 2)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if len(x) > self.capacity:
             raise ValueError(f"IncrementalGP: {len(x)} points exceed capacity {self.capacity}")
@@ -157,7 +200,7 @@ class IncrementalGP:
         """
         if self.n >= self.capacity:
             raise ValueError(f"IncrementalGP: capacity {self.capacity} reached")
-        x = np.asarray(x, dtype=np.float64).reshape(1, 2)
+        x = np.asarray(x).reshape(1, 2)
         n = self.n
         if n:
             k_vec = self._k(self._x[:n], x)[:, 0]
@@ -193,6 +236,7 @@ class IncrementalGP:
         indices = np.asarray(indices, dtype=np.int64)
         sub = IncrementalGP.__new__(IncrementalGP)
         sub.domain = self.domain[indices]
+        sub.kernel = self.kernel
         sub.length_scale, sub.nu, sub.noise, sub.capacity = self.length_scale, self.nu, self.noise, self.capacity
         sub._x = self._x.copy()
         sub._chol = self._chol.copy()
