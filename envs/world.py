@@ -102,6 +102,10 @@ class TruthVisibility:
 
     def revealed(self, origins: np.ndarray) -> np.ndarray:
         """Padded flat indices of every cell revealed by scans from the origins (with repeats)."""
+        return self.revealed_by(origins)[0]
+
+    def revealed_by(self, origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`revealed`, plus for each index the position of the origin that saw it."""
         origins = np.asarray(origins, dtype=np.int64).reshape(-1)
         missing = np.unique(origins[~self._known[origins]])
         if len(missing):
@@ -110,7 +114,7 @@ class TruthVisibility:
             self._known[missing] = True
         mask = np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).astype(bool)
         rows, cols = np.nonzero(mask)
-        return origins[rows] + self.offsets[cols]
+        return origins[rows] + self.offsets[cols], rows
 
 
 _VISIBILITY_CACHE: "weakref.WeakKeyDictionary[GridMap, dict]" = weakref.WeakKeyDictionary()
@@ -145,6 +149,8 @@ class ExplorationWorld:
         sensor: the beam sensor (default: 720 beams, radius 20 cells).
         starts: several start cells (one robot each); overrides ``start``.
         seed: seed for a random start.
+        trace_cells: record the trace after the scan at every cell of a path, not only after
+            every move (finer coverage curves and path-to-95 %, for evaluation; a little slower).
     """
 
     def __init__(
@@ -155,6 +161,7 @@ class ExplorationWorld:
         *,
         starts: Sequence[Cell] | None = None,
         seed: int | None = None,
+        trace_cells: bool = False,
     ) -> None:
         self.map = grid_map
         self.sensor = sensor if sensor is not None else BeamSensor()
@@ -173,6 +180,8 @@ class ExplorationWorld:
             component |= grid_map.component_of(c)
         self._component = component
         self._component_size = int(component.sum())
+        self.trace_cells = trace_cells
+        self._counted_flat = pad_grid(component & grid_map.free, self.sensor.pad, 0).reshape(-1)
         self.initial_entropy = float(grid_map.height * grid_map.width)  # H0: all cells unknown
         self._cache: dict[str, tuple[object, object]] = {}
         self.sense(np.array(cells))
@@ -284,10 +293,29 @@ class ExplorationWorld:
         path = self.path_to(target, robot)
         bot = self.robots[robot]
         moved = path_length(path)
+        start_length, start_rate = self.path_length, self.explored_rate
         if len(path) > 1:
-            self.sense(path[1:])
+            if self.trace_cells:
+                self._trace_along(path, start_length, start_rate)
+            else:
+                self.sense(path[1:])
         bot.position = target
         bot.path_length += moved
         bot.targets.append(target)
         self.trace.append((self.path_length, self.explored_rate))
         return moved
+
+    def _trace_along(self, path: np.ndarray, start_length: float, start_rate: float) -> None:
+        """Sense along the path and add a trace point after the scan at every path cell."""
+        revealed, by = self._visibility.revealed_by(self.belief.flat_index(path[1:]))
+        new = (self.belief.padded.reshape(-1)[revealed] == UNKNOWN) & self._counted_flat[revealed]
+        cells, by = revealed[new], by[new]
+        order = np.lexsort((by, cells))  # each newly seen free cell counts at its first scan
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = cells[order][1:] != cells[order][:-1]
+        gained = np.cumsum(np.bincount(by[order][first], minlength=len(path) - 1))
+        steps = np.where(np.abs(np.diff(path, axis=0)).sum(axis=1) == 2, np.sqrt(2.0), 1.0)
+        lengths = start_length + np.cumsum(steps)
+        rates = start_rate + gained / self._component_size
+        self.trace.extend(zip(lengths[:-1].tolist(), rates[:-1].tolist()))  # the last one follows
+        self.belief.reveal(revealed, self._visibility.truth_flat)

@@ -90,6 +90,74 @@ def candidates_figure(world: ExplorationWorld, source: BOSource, seed: int):
     return fig
 
 
+def mean_coverage(traces: list[list[tuple[float, float]]], grid: np.ndarray) -> np.ndarray:
+    """(episodes, len(grid)) explored rate at each path length of ``grid`` (held after the end)."""
+    out = np.zeros((len(traces), len(grid)))
+    for i, trace in enumerate(traces):
+        lengths = np.array([t[0] for t in trace])
+        rates = np.array([t[1] for t in trace])
+        index = np.searchsorted(lengths, grid, side="right") - 1
+        out[i] = rates[np.maximum(index, 0)]
+    return out
+
+
+def coverage_figure(traces: dict[tuple[str, str], list], methods: list[str]):
+    """Paper Fig. 6: explored rate against path length, one panel per map size, one curve per
+    method (mean over episodes, band = 25-75 % of episodes)."""
+    sizes = sorted({size for _, size in traces}, key=lambda s: [int(v) for v in s.split("x")])
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5.2 * len(sizes), 4.2), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, size in zip(axes[0], sizes):
+        longest = max((t[-1][0] for m in methods for t in traces.get((m, size), []) if t), default=1.0)
+        grid = np.linspace(0.0, max(longest, 1.0), 300)
+        for k, method in enumerate(methods):
+            group = traces.get((method, size))
+            if not group:
+                continue
+            rates = mean_coverage(group, grid)
+            colour = colours[k % len(colours)]
+            ax.plot(grid, rates.mean(axis=0), label=f"{method} ({len(group)})", color=colour)
+            low, high = np.percentile(rates, [25, 75], axis=0)
+            ax.fill_between(grid, low, high, color=colour, alpha=0.15, linewidth=0)
+        ax.axhline(0.95, color="grey", linestyle=":", linewidth=1)
+        ax.set_title(f"{size} maps")
+        ax.set_xlabel("path length (cells)")
+        ax.set_ylabel("explored rate")
+        ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]]):
+    """Paper Fig. 7: the true map and each method's sequence of targets (rows = episodes).
+
+    Cyan: start; magenta: end; blue: the lines between consecutive targets (not the driven path).
+    """
+    rows = max((len(v) for v in episodes.values()), default=1)
+    fig, axes = plt.subplots(rows, len(methods), figsize=(3.2 * len(methods), 3.0 * rows), squeeze=False)
+    picture = np.where(grid_map.occupied[..., None], BELIEF_COLOURS[1], BELIEF_COLOURS[0])
+    for col, method in enumerate(methods):
+        for row in range(rows):
+            ax = axes[row, col]
+            ax.imshow(picture, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row >= len(episodes.get(method, [])):
+                ax.axis("off")
+                continue
+            episode = episodes[method][row]
+            points = np.array([episode["start"], *episode["targets"]])
+            ax.plot(points[:, 1], points[:, 0], color="tab:blue", linewidth=1.0)
+            ax.plot(points[0, 1], points[0, 0], "o", color="cyan", markersize=6, markeredgecolor="black")
+            ax.plot(points[-1, 1], points[-1, 0], "o", color="magenta", markersize=6, markeredgecolor="black")
+            stats = episode["row"]
+            ax.set_title(f"{method}: {stats['path_length']:.0f} cells, {stats['explored_rate']:.2f}", fontsize=8)
+    fig.suptitle(grid_map.name, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def _cmd_candidates(args: argparse.Namespace) -> int:
     grid_map = load_map(args.map)
     world = ExplorationWorld(grid_map, sensor=BeamSensor(args.radius, args.beams), seed=args.seed)

@@ -168,3 +168,30 @@ def test_cached_truth_scans_equal_fresh_ones(test_maps_dir):
     assert fresh == expected
     assert world.belief.array[world.belief.array != UNKNOWN].min() >= FREE
     assert OCCUPIED in world.belief.array
+
+
+def test_trace_cells_records_the_rate_after_every_path_cell(test_maps_dir):
+    m = GridMap.from_png(test_maps_dir / "gen_60x80_s1_0.png")
+    fine = ExplorationWorld(m, seed=2, trace_cells=True)
+    coarse = ExplorationWorld(m, seed=2)
+    for _ in range(4):
+        cells = coarse.frontiers()
+        d = coarse.distances()[cells[:, 0], cells[:, 1]]
+        d[d == 0] = np.inf
+        target = tuple(cells[int(np.argmin(d))])
+        path = coarse.path_to(target)
+        probe = ExplorationWorld(m, start=coarse.position, sensor=coarse.sensor)
+        probe.belief.padded[:] = coarse.belief.padded
+        probe.belief.version += 1
+        expected = []
+        for cell in path[1:]:  # scan cell by cell, the slow way
+            probe.sense(np.array([cell]))
+            expected.append(probe.explored_rate)
+        n_before = len(fine.trace)
+        fine.move_to(target)
+        coarse.move_to(target)
+        added = fine.trace[n_before:]
+        assert [rate for _, rate in added] == pytest.approx(expected)
+        assert added[-1] == (pytest.approx(coarse.path_length), pytest.approx(coarse.explored_rate))
+        assert all(b[0] > a[0] for a, b in zip(fine.trace[:-1], fine.trace[1:]))
+    assert np.array_equal(fine.belief.array, coarse.belief.array)

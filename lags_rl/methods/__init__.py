@@ -1,1 +1,19 @@
-"""Exploration methods (policies over the simulator)."""
+"""Exploration methods (policies over the simulator), registered by name in ``METHODS``."""
+
+from .base import METHODS, EpisodeResult, EpisodeSettings, Explorer, make_method, register_method
+from .ls import LocalStrategy
+from .mi import MaxMI
+from .nf import NearestFrontier, nearest_frontier
+
+__all__ = [
+    "METHODS",
+    "EpisodeResult",
+    "EpisodeSettings",
+    "Explorer",
+    "LocalStrategy",
+    "MaxMI",
+    "NearestFrontier",
+    "make_method",
+    "nearest_frontier",
+    "register_method",
+]

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from envs import ExplorationWorld
+
+from .base import Explorer, register_method
 
 
 def nearest_frontier(world: ExplorationWorld, robot: int = 0) -> tuple[int, int] | None:
@@ -30,3 +34,12 @@ def explore_until(world: ExplorationWorld, explored_rate: float, max_moves: int 
         world.move_to(target)
         moves += 1
     return moves
+
+
+@register_method("nf")
+@dataclass
+class NearestFrontier(Explorer):
+    """Go to the nearest reachable frontier cell; stop when none is left."""
+
+    def decide(self, world: ExplorationWorld, rng: np.random.Generator) -> tuple[int, int] | None:
+        return nearest_frontier(world)

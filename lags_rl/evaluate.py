@@ -1,0 +1,376 @@
+"""Evaluate exploration methods on maps: paper Table 4 and Figures 6-7.
+
+    python -m lags_rl.evaluate --methods nf,mi,ls,oracle --maps maps/test --episodes 50 \\
+        --seed 0 --out runs/eval [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
+        [--checkpoint PATH] [--tensorboard DIR]
+
+Every method gets the same start cells: episode ``e`` on a map starts at a cell drawn uniformly
+from the map's largest free component with ``default_rng([seed, crc32(map name), e])`` (or the
+``--starts`` cells, in turn). A method's own random choices in that episode use
+``default_rng([seed, crc32(map name), e, crc32(method)])``, so results do not depend on the
+order or the process episodes run in, and ``--workers`` does not change them.
+
+Outputs in ``--out`` (written to a temporary folder first, then moved in, so a failed run
+leaves nothing partial): ``episodes.jsonl`` (one object per episode), ``summary.csv`` (one row
+per method and map, Table 4's columns plus path length to 95 % and its ratios to NF and to the
+oracle's 0.95 tour), ``summary_by_size.csv`` (the same per map size), ``coverage.png``
+(Figure 6), ``paths_<map>.png`` (Figure 7, the first episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import inspect
+import io
+import json
+import multiprocessing
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import zlib
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from envs import GridMap, MapError, find_maps, load_map
+from envs.task import EMBEDDED_MAPS
+from lags_rl.methods import METHODS, EpisodeSettings, make_method
+
+Cell = tuple[int, int]
+
+
+class EvaluationError(Exception):
+    """A bad argument or input: reported as one line, exit status 2."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode of one method."""
+
+    method: str
+    map_path: str
+    map_name: str
+    episode: int
+    start: Cell
+    seed: int
+
+
+def stable_id(text: str) -> int:
+    """A process-independent integer for a name (Python's hash() is salted per process)."""
+    return zlib.crc32(text.encode())
+
+
+def episode_starts(grid_map: GridMap, episodes: int, seed: int, starts: Sequence[Cell] | None) -> list[Cell]:
+    """The start cell of each episode on a map (shared by all methods)."""
+    if starts:
+        return [grid_map.check_start(starts[e % len(starts)]) for e in range(episodes)]
+    return [grid_map.random_start(np.random.default_rng([seed, stable_id(grid_map.name), e])) for e in range(episodes)]
+
+
+def parse_starts(text: str | None) -> list[Cell] | None:
+    """``"r,c;r,c"`` -> [(r, c), ...]."""
+    if not text:
+        return None
+    try:
+        cells = [tuple(int(v) for v in part.split(",")) for part in text.split(";") if part.strip()]
+    except ValueError:
+        raise EvaluationError(f"--starts: expected 'row,col;row,col', got {text!r}") from None
+    if not cells or any(len(c) != 2 for c in cells):
+        raise EvaluationError(f"--starts: expected 'row,col;row,col', got {text!r}")
+    return cells  # type: ignore[return-value]
+
+
+# ------------------------------------------------------------------------------- running
+_MAP_CACHE: dict[str, GridMap] = {}
+_METHOD_CACHE: dict[str, Any] = {}
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _init_worker(method_options: dict[str, dict[str, Any]], settings: EpisodeSettings) -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one process per core: more threads only fight each other
+    _WORKER_STATE["options"] = method_options
+    _WORKER_STATE["settings"] = settings
+
+
+def _run_job(job: Job) -> dict[str, Any]:
+    """Run one episode (in a worker process or in this one)."""
+    grid_map = _MAP_CACHE.get(job.map_path)
+    if grid_map is None:
+        grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
+    method = _METHOD_CACHE.get(job.method)
+    if method is None:
+        method = _METHOD_CACHE[job.method] = make_method(job.method, **_WORKER_STATE["options"].get(job.method, {}))
+    rng = np.random.default_rng([job.seed, stable_id(job.map_name), job.episode, stable_id(job.method)])
+    result = method.run(grid_map, job.start, _WORKER_STATE["settings"], rng)
+    row = {
+        "method": job.method,
+        "map": job.map_name,
+        "episode": job.episode,
+        "start": list(job.start),
+        "seed": job.seed,
+        **result.metrics(),
+    }
+    return {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace}
+
+
+def run_jobs(
+    jobs: list[Job],
+    method_options: dict[str, dict[str, Any]],
+    settings: EpisodeSettings,
+    workers: int,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run all episodes, in ``workers`` processes if > 1; results in job order."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
+    results: list[dict[str, Any]] = [{} for _ in jobs]
+    if workers <= 1:
+        _init_worker(method_options, settings)
+        for i, job in enumerate(jobs):
+            results[i] = _run_job(job)
+            bar.update()
+    else:
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(workers, initializer=_init_worker, initargs=(method_options, settings)) as pool:
+            for i, result in enumerate(pool.imap(_run_job, jobs, chunksize=1)):
+                results[i] = result
+                bar.update()
+    bar.close()
+    return results
+
+
+# ------------------------------------------------------------------------------- summaries
+SUMMARY_FIELDS = [
+    "method", "map", "episodes", "path_length", "explored_rate", "efficiency",
+    "path_length_to_95", "reached_95", "ratio_to_nf_95", "ratio_to_oracle_95", "decision_ms",
+]
+
+
+def _mean(values: Iterable[float | None]) -> float | None:
+    kept = [v for v in values if v is not None]
+    return float(statistics.fmean(kept)) if kept else None
+
+
+def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+    """One row per (method, ``row[key]``): means over episodes, and path-to-95 ratios.
+
+    The ratios are over the episodes where both the method and the reference (nf, or the
+    oracle's 0.95 tour) reached 95 %: mean path of the method / mean path of the reference.
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        groups[(row["method"], row[key])].append(row)
+    reference = {(r["map"], r["episode"], r["method"]): r["path_length_to_95"] for r in rows}
+
+    def ratio(group: list[dict[str, Any]], ref_method: str) -> float | None:
+        pairs = [(r["path_length_to_95"], reference.get((r["map"], r["episode"], ref_method))) for r in group]
+        pairs = [(a, b) for a, b in pairs if a is not None and b]
+        return sum(a for a, _ in pairs) / sum(b for _, b in pairs) if pairs else None
+
+    out = []
+    for (method, name), group in groups.items():
+        out.append({
+            "method": method,
+            "map": name,
+            "episodes": len(group),
+            "path_length": _mean(r["path_length"] for r in group),
+            "explored_rate": _mean(r["explored_rate"] for r in group),
+            "efficiency": _mean(r["efficiency"] for r in group),
+            "path_length_to_95": _mean(r["path_length_to_95"] for r in group),
+            "reached_95": sum(r["path_length_to_95"] is not None for r in group) / len(group),
+            "ratio_to_nf_95": ratio(group, "nf"),
+            "ratio_to_oracle_95": ratio(group, "oracle"),
+            "decision_ms": _mean(r["decision_ms"] for r in group),
+        })
+    return out
+
+
+def csv_text(rows: list[dict[str, Any]], fields: list[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) else ("" if v is None else v)) for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def markdown_table(rows: list[dict[str, Any]], fields: list[str]) -> str:
+    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
+    for row in rows:
+        cells = [f"{row[f]:.3f}" if isinstance(row[f], float) else ("" if row[f] is None else str(row[f])) for f in fields]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------- command line
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m lags_rl.evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--methods", default="nf,mi,ls,oracle", help=f"comma-separated, of: {', '.join(sorted(METHODS))}")
+    parser.add_argument("--maps", nargs="+", default=[str(EMBEDDED_MAPS / "test")], help="PNG files and/or folders")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per map and method")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/eval"))
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    parser.add_argument("--max-steps", type=int, default=EpisodeSettings.max_steps, help="decisions per episode")
+    parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
+    parser.add_argument("--checkpoint", type=Path, help="trained model for the learned methods")
+    parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
+    parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
+    parser.add_argument("--no-figures", action="store_true", help="skip coverage.png and paths_<map>.png")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], dict[str, dict[str, Any]], list[Cell] | None]:
+    """Validate the arguments before anything runs or is written."""
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if not methods:
+        raise EvaluationError("--methods: no method given")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise EvaluationError(f"--methods: unknown method {unknown[0]!r} (known: {', '.join(sorted(METHODS))})")
+    if len(set(methods)) != len(methods):
+        raise EvaluationError("--methods: a method is listed twice")
+    if args.episodes < 1:
+        raise EvaluationError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_steps < 1:
+        raise EvaluationError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.workers < 1:
+        raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
+    if args.checkpoint is not None and not args.checkpoint.is_file():
+        raise EvaluationError(f"--checkpoint: {args.checkpoint}: no such file")
+    try:
+        map_paths = find_maps(args.maps)
+    except MapError as exc:
+        raise EvaluationError(f"--maps: {exc}") from None
+    options: dict[str, dict[str, Any]] = {}
+    for name in methods:
+        params = inspect.signature(METHODS[name]).parameters
+        if "checkpoint" in params:
+            if args.checkpoint is None and params["checkpoint"].default is inspect.Parameter.empty:
+                raise EvaluationError(f"--methods: {name} needs --checkpoint")
+            if args.checkpoint is not None:
+                options[name] = {"checkpoint": str(args.checkpoint)}
+    return methods, map_paths, options, parse_starts(args.starts)
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the evaluation the arguments describe and write its outputs; returns the summary."""
+    methods, map_paths, options, starts = resolve(args)
+    try:
+        maps = [load_map(p) for p in map_paths]
+    except MapError as exc:
+        raise EvaluationError(str(exc)) from None
+    names = [m.name for m in maps]
+    if len(set(names)) != len(names):
+        raise EvaluationError("--maps: two maps have the same name; rename one (outputs are keyed by name)")
+    jobs = []
+    for path, grid_map in zip(map_paths, maps):
+        try:
+            cells = episode_starts(grid_map, args.episodes, args.seed, starts)
+        except MapError as exc:
+            raise EvaluationError(f"--starts: {exc}") from None
+        for method in methods:
+            for e, start in enumerate(cells):
+                jobs.append(Job(method, str(path), grid_map.name, e, start, args.seed))
+    settings = EpisodeSettings(max_steps=args.max_steps)
+    results = run_jobs(jobs, options, settings, min(args.workers, len(jobs)), progress=not args.quiet)
+    rows = [r["row"] for r in results]
+    size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
+    for row in rows:
+        row["size"] = size_of[row["map"]]
+    by_map = summarise(rows, "map")
+    by_size = summarise(rows, "size")
+    for row in rows:
+        del row["size"]
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=args.out.parent, prefix=f".{args.out.name}."))
+    try:
+        with open(staging / "episodes.jsonl", "w") as fh:
+            for row in rows:
+                fh.write(json.dumps(row) + "\n")
+        (staging / "summary.csv").write_text(csv_text(by_map, SUMMARY_FIELDS))
+        (staging / "summary_by_size.csv").write_text(csv_text(by_size, SUMMARY_FIELDS))
+        figures = {} if args.no_figures else write_figures(staging, maps, methods, jobs, results, args.figure_episodes)
+        args.out.mkdir(parents=True, exist_ok=True)
+        for item in staging.iterdir():
+            os.replace(item, args.out / item.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    if args.tensorboard is not None:
+        log_to_tensorboard(args.tensorboard, by_map, by_size, {k: args.out / v for k, v in figures.items()})
+    return {"by_map": by_map, "by_size": by_size}
+
+
+def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:
+    """coverage.png and paths_<map>.png into ``folder``; returns {tag: file name}."""
+    from lags_rl.plots import coverage_figure, paths_figure, save_figure_atomic
+
+    import matplotlib.pyplot as plt
+
+    written = {}
+    traces: dict[tuple[str, str], list] = defaultdict(list)
+    size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
+    for job, result in zip(jobs, results):
+        traces[(job.method, size_of[job.map_name])].append(result["trace"])
+    fig = coverage_figure(traces, methods)
+    save_figure_atomic(fig, folder / "coverage.png")
+    plt.close(fig)
+    written["coverage"] = "coverage.png"
+    for grid_map in maps:
+        episodes: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        for job, result in zip(jobs, results):
+            if job.map_name == grid_map.name and job.episode < figure_episodes:
+                episodes[job.method].append({"start": job.start, **result})
+        fig = paths_figure(grid_map, methods, episodes)
+        name = f"paths_{grid_map.name}.png"
+        save_figure_atomic(fig, folder / name)
+        plt.close(fig)
+        written[f"paths/{grid_map.name}"] = name
+    return written
+
+
+def log_to_tensorboard(folder: Path, by_map, by_size, figures: dict[str, Path]) -> None:
+    """The summary tables as text, their numbers as scalars, the figures as images."""
+    from PIL import Image
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    logger = TensorboardLogger(exp_name="evaluation", log_dir=str(folder))
+    writer = logger.experiment
+    writer.add_text("summary/by_map", markdown_table(by_map, SUMMARY_FIELDS))
+    writer.add_text("summary/by_size", markdown_table(by_size, SUMMARY_FIELDS))
+    for row in by_size:
+        for field in ("path_length", "explored_rate", "efficiency", "path_length_to_95", "ratio_to_nf_95", "ratio_to_oracle_95"):
+            if row[field] is not None:
+                writer.add_scalar(f"{row['map']}/{row['method']}/{field}", row[field], 0)
+    for tag, path in figures.items():
+        if path.exists():
+            writer.add_image(f"figures/{tag}", np.asarray(Image.open(path).convert("RGB")), 0, dataformats="HWC")
+    writer.flush()
+    writer.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = evaluate(args)
+    except EvaluationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown_table(summary["by_size"], SUMMARY_FIELDS))
+    print(f"wrote {args.out}/episodes.jsonl, summary.csv, summary_by_size.csv" + ("" if args.no_figures else ", figures"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,122 @@
+"""The evaluation command: outputs, reproducibility, workers, bad arguments."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from envs import GridMap
+from lags_rl.evaluate import build_parser, episode_starts, evaluate, main
+
+
+def small_maps(tmp_path):
+    folder = tmp_path / "maps"
+    folder.mkdir(exist_ok=True)
+    occ = np.ones((12, 30), dtype=bool)
+    occ[1:11, 1:14] = False
+    occ[1:11, 15:29] = False
+    occ[5:8, 14] = False
+    GridMap.from_array(occ, name="rooms").to_png(folder / "rooms.png")
+    occ = np.ones((7, 40), dtype=bool)
+    occ[1:6, 1:39] = False
+    GridMap.from_array(occ, name="hall").to_png(folder / "hall.png")
+    return folder
+
+
+def run_eval(tmp_path, *extra, out="out"):
+    args = build_parser().parse_args(
+        ["--methods", "nf,ls", "--maps", str(small_maps(tmp_path)), "--episodes", "3", "--seed", "4",
+         "--out", str(tmp_path / out), "--workers", "1", "--quiet", *extra]
+    )
+    return evaluate(args), tmp_path / out
+
+
+def read_rows(folder):
+    return [json.loads(line) for line in (folder / "episodes.jsonl").read_text().splitlines()]
+
+
+def test_outputs_and_their_contents(tmp_path):
+    summary, out = run_eval(tmp_path)
+    rows = read_rows(out)
+    assert len(rows) == 2 * 2 * 3  # methods x maps x episodes
+    keys = {"method", "map", "episode", "start", "seed", "path_length", "explored_rate", "entropy_reduction",
+            "efficiency", "path_length_to_95", "steps", "stop_reason", "decision_ms"}
+    assert all(set(r) == keys for r in rows)
+    assert all(r["stop_reason"] in ("terminal", "no_candidates", "max_steps") for r in rows)
+    # every method got the same starts
+    starts = {(r["map"], r["episode"]): r["start"] for r in rows if r["method"] == "nf"}
+    assert all(starts[(r["map"], r["episode"])] == r["start"] for r in rows)
+    with open(out / "summary.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 4
+    nf_rooms = [r for r in rows if r["method"] == "nf" and r["map"] == "rooms"]
+    row = next(r for r in table if r["method"] == "nf" and r["map"] == "rooms")
+    assert float(row["path_length"]) == pytest.approx(np.mean([r["path_length"] for r in nf_rooms]), abs=1e-3)
+    assert float(row["ratio_to_nf_95"]) == pytest.approx(1.0)
+    assert row["ratio_to_oracle_95"] == ""  # no oracle in this run
+    for name in ("coverage.png", "paths_rooms.png", "paths_hall.png", "summary_by_size.csv"):
+        assert (out / name).stat().st_size > 0
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".out.")]  # staging removed
+
+
+def test_same_seed_same_rows_and_workers_do_not_matter(tmp_path):
+    _, one = run_eval(tmp_path, out="one")
+    _, two = run_eval(tmp_path, "--workers", "2", out="two")
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "decision_ms"} for r in rows]  # noqa: E731
+    assert strip(read_rows(one)) == strip(read_rows(two))
+    _, other = run_eval(tmp_path, "--seed", "5", out="three")
+    assert [r["start"] for r in read_rows(other)] != [r["start"] for r in read_rows(one)]
+
+
+def test_explicit_starts(tmp_path):
+    _, out = run_eval(tmp_path, "--starts", "5,3;2,2")
+    assert [r["start"] for r in read_rows(out) if r["method"] == "nf" and r["map"] == "hall"] == [[5, 3], [2, 2], [5, 3]]
+
+
+def test_starts_are_uniform_over_the_largest_component():
+    occ = np.ones((6, 6), dtype=bool)
+    occ[1:5, 1:5] = False
+    m = GridMap.from_array(occ, name="box")
+    starts = episode_starts(m, 200, 0, None)
+    assert len(set(starts)) == 16 and all(m.largest_component()[s] for s in starts)
+    assert episode_starts(m, 5, 0, None) == starts[:5]  # episode e's start does not depend on the count
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--methods", "nf,bogus"], "unknown method 'bogus'"),
+        (["--maps", "EMPTY"], "has no .png maps"),
+        (["--checkpoint", "MISSING"], "no such file"),
+        (["--episodes", "0"], "--episodes"),
+        (["--starts", "1;2"], "--starts"),
+        (["--starts", "0,0"], "inside a wall"),
+    ],
+)
+def test_bad_arguments_exit_nonzero_with_one_line_and_write_nothing(tmp_path, capsys, args, message):
+    (tmp_path / "empty").mkdir()
+    maps = small_maps(tmp_path)
+    argv = ["--methods", "nf", "--maps", str(maps), "--episodes", "1", "--out", str(tmp_path / "out"), "--quiet", "--workers", "1"]
+    argv += [str(tmp_path / "empty") if a == "EMPTY" else str(tmp_path / "nope.pt") if a == "MISSING" else a for a in args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_command_line_end_to_end(tmp_path):
+    maps = small_maps(tmp_path)
+    result = subprocess.run(
+        [sys.executable, "-m", "lags_rl.evaluate", "--methods", "nf,mi", "--maps", str(maps / "hall.png"),
+         "--episodes", "2", "--out", str(tmp_path / "cli"), "--workers", "1", "--tensorboard", str(tmp_path / "tb")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "| nf |" in result.stdout
+    assert len(read_rows(tmp_path / "cli")) == 4
+    assert list((tmp_path / "tb").rglob("events.out.tfevents*"))

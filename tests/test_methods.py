@@ -1,0 +1,99 @@
+"""Baselines on tiny hand-made maps where the right behaviour is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs import BeamSensor, ExplorationWorld, GridMap
+from lags_rl.methods import EpisodeSettings, make_method, nearest_frontier
+
+SMALL = EpisodeSettings(sensor_radius=5, sensor_beams=180, max_steps=200)
+
+
+def corridor() -> GridMap:
+    occ = np.ones((5, 60), dtype=bool)
+    occ[1:4, 1:59] = False
+    return GridMap.from_array(occ, name="corridor")
+
+
+def two_rooms() -> GridMap:
+    """Two 9 x 12 rooms side by side, a 3-cell door between them."""
+    occ = np.ones((11, 27), dtype=bool)
+    occ[1:10, 1:13] = False
+    occ[1:10, 14:26] = False
+    occ[4:7, 13] = False
+    return GridMap.from_array(occ, name="two_rooms")
+
+
+@pytest.mark.parametrize("method", ["nf", "mi", "ls"])
+def test_every_baseline_explores_the_corridor_end_to_end(method):
+    result = make_method(method).run(corridor(), (2, 2), SMALL, np.random.default_rng(0))
+    assert result.explored_rate == 1.0
+    assert result.stop_reason == "no_candidates"
+    # from one end the robot must drive to within a sensor radius of the other end
+    assert 58 - 2 - 5 - 1 <= result.path_length <= 2 * 58
+    columns = [c for _, c in result.targets]
+    assert columns == sorted(columns)  # never turns back in a corridor
+
+
+def test_nearest_frontier_picks_the_closest_frontier_cell():
+    world = ExplorationWorld(corridor(), start=(2, 30), sensor=BeamSensor(5, 180))
+    target = nearest_frontier(world)
+    d = world.distances()
+    frontier = world.frontiers()
+    best = min(d[r, c] for r, c in frontier)
+    assert d[target] == best
+    for _ in range(50):
+        t = nearest_frontier(world)
+        if t is None:
+            break
+        world.move_to(t)
+    assert nearest_frontier(world) is None and world.explored_rate == 1.0
+
+
+def test_mi_goes_to_the_cell_with_the_largest_gain():
+    world = ExplorationWorld(two_rooms(), start=(5, 3), sensor=BeamSensor(5, 180))
+    method = make_method("mi")
+    target = method.decide(world, np.random.default_rng(0))
+    from envs.candidates import mi_surface
+
+    cells, gain = mi_surface(world)
+    assert world.mi_gain(np.array([target]))[0] == gain.max()
+
+
+def test_two_rooms_all_methods_cross_the_door():
+    for name in ("nf", "mi", "ls"):
+        result = make_method(name).run(two_rooms(), (5, 3), SMALL, np.random.default_rng(1))
+        assert result.explored_rate == 1.0, name
+        assert any(c > 13 for _, c in result.targets), name  # went into the second room
+        assert result.path_length_to_95 is not None and result.path_length_to_95 <= result.path_length
+
+
+def test_ls_rescues_at_a_dead_end():
+    """Back at the explored end of a corridor nothing near gains anything: frontier rescue."""
+    ls = make_method("ls")
+    world = ExplorationWorld(corridor(), start=(2, 2), sensor=BeamSensor(5, 180))
+    for column in (6, 10, 14, 18, 22):
+        world.move_to((2, column))
+    world.move_to((2, 2))  # everything within the sensor window is known now
+    assert world.mi_gain(ls.sample(world, np.random.default_rng(0))).max() <= ls.min_gain
+    target = ls.decide(world, np.random.default_rng(0))
+    assert target == nearest_frontier(world) and target[1] > 20
+
+
+def test_runs_are_reproducible_and_seeds_matter_for_ls():
+    m = two_rooms()
+    a = make_method("ls").run(m, (5, 3), SMALL, np.random.default_rng(3))
+    b = make_method("ls").run(m, (5, 3), SMALL, np.random.default_rng(3))
+    assert a.targets == b.targets and a.path_length == b.path_length
+
+
+def test_max_steps_cuts_an_episode():
+    result = make_method("nf").run(corridor(), (2, 2), EpisodeSettings(5, 180, max_steps=2), np.random.default_rng(0))
+    assert result.steps == 2 and result.stop_reason == "max_steps" and result.explored_rate < 1.0
+
+
+def test_unknown_method_is_an_error():
+    with pytest.raises(ValueError, match="unknown method 'nope'"):
+        make_method("nope")
