@@ -92,6 +92,7 @@ class TruthVisibility:
 
     def __init__(self, grid_map: GridMap, sensor: BeamSensor) -> None:
         self.sensor = sensor
+        self.pad = sensor.pad
         self.truth = pad_grid(grid_map.occupied.astype(np.int8), sensor.pad, OCCUPIED)
         self.truth_flat = self.truth.reshape(-1)
         self.width = self.truth.shape[1]
@@ -100,6 +101,21 @@ class TruthVisibility:
         self._bits = np.zeros((self.truth.size, n_bytes), dtype=np.uint8)  # calloc: lazy pages
         self._known = np.zeros(self.truth.size, dtype=bool)
 
+    def flat_index(self, cells: np.ndarray) -> np.ndarray:
+        """Padded flat indices of (N, 2) map cells (the sensor's origins)."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        return (cells[:, 0] + self.pad) * self.width + cells[:, 1] + self.pad
+
+    def visible(self, origins: np.ndarray) -> np.ndarray:
+        """(N, R) bool: which of the cells ``origins[i] + offsets`` a scan from origin i reveals."""
+        origins = np.asarray(origins, dtype=np.int64).reshape(-1)
+        missing = np.unique(origins[~self._known[origins]])
+        if len(missing):
+            visible = self.sensor.visibility(self.truth_flat, self.width, missing)
+            self._bits[missing] = np.packbits(visible, axis=1)
+            self._known[missing] = True
+        return np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).astype(bool)
+
     def revealed(self, origins: np.ndarray) -> np.ndarray:
         """Padded flat indices of every cell revealed by scans from the origins (with repeats)."""
         return self.revealed_by(origins)[0]
@@ -107,13 +123,7 @@ class TruthVisibility:
     def revealed_by(self, origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`revealed`, plus for each index the position of the origin that saw it."""
         origins = np.asarray(origins, dtype=np.int64).reshape(-1)
-        missing = np.unique(origins[~self._known[origins]])
-        if len(missing):
-            visible = self.sensor.visibility(self.truth_flat, self.width, missing)
-            self._bits[missing] = np.packbits(visible, axis=1)
-            self._known[missing] = True
-        mask = np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).astype(bool)
-        rows, cols = np.nonzero(mask)
+        rows, cols = np.nonzero(self.visible(origins))
         return origins[rows] + self.offsets[cols], rows
 
 

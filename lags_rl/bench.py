@@ -193,6 +193,23 @@ def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+@benchmark("evaluate")
+def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
+    """Whole episodes of the baselines (NF, MI, LS, oracle) from seeded starts on every map."""
+    from lags_rl.methods import METHODS, EpisodeSettings, make_method
+
+    settings = EpisodeSettings()
+    runs = 2 if quick else 5
+    out: list[Record] = []
+    for name in [m for m in ("nf", "mi", "ls", "oracle") if m in METHODS]:
+        method = make_method(name)
+        for m in maps:
+            starts = iter([m.random_start(np.random.default_rng(k)) for k in range(runs + 1)])
+            ms = time_ms(lambda: method.run(m, next(starts), settings, np.random.default_rng(0)), runs)
+            out.append({"name": f"episode_{name}", "map": m.name, "runs": runs, "median_ms": ms})
+    return out
+
+
 def machine_info() -> dict[str, object]:
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
 

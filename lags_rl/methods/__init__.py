@@ -4,6 +4,7 @@ from .base import METHODS, EpisodeResult, EpisodeSettings, Explorer, make_method
 from .ls import LocalStrategy
 from .mi import MaxMI
 from .nf import NearestFrontier, nearest_frontier
+from .oracle import Oracle, PlainOracle
 
 __all__ = [
     "METHODS",
@@ -13,6 +14,8 @@ __all__ = [
     "LocalStrategy",
     "MaxMI",
     "NearestFrontier",
+    "Oracle",
+    "PlainOracle",
     "make_method",
     "nearest_frontier",
     "register_method",

@@ -1,0 +1,674 @@
+"""Oracle: a known-map reference tour (not an explorer).
+
+It answers, on the TRUE map: how short can an open tour from the start be whose scans (at the
+start and at the tour's viewpoints only, not along the paths between them) see a target share
+of the start's 4-connected free component (the denominator of ``ExplorationWorld.explored_rate``)?
+The evaluation compares every explorer's path length to it.
+
+1. Candidate viewpoints: the component's cells on the ``stride x stride`` subgrid (rows and
+   columns divisible by ``stride``), plus every component cell that neither the start nor a
+   subgrid cell sees (it sees itself, so full coverage is always reachable). One vectorised
+   :meth:`BeamSensor.visibility` call gives what each one sees on the true map, kept as a sparse
+   (candidates x component cells) coverage matrix.
+2. Constructions, all deterministic:
+
+   * the plain pipeline: greedy set cover (most newly covered cells first, ties: lowest index,
+     until ``ceil(coverage * n_free)`` cells are seen or nothing more can be), nearest-neighbour
+     order from the start, best-improvement 2-opt (open path, start fixed);
+   * cost-aware insertion: add the candidate with the most new cells per unit of cheapest
+     insertion cost into the current tour (plus an offset ``lam``), one tour per ``lam``.
+
+   Distances are true-map shortest paths (multi-source Dijkstra on
+   :func:`~envs.planning.free_space_graph`, the graph of :func:`~envs.planning.distance_field`).
+3. Local search on each construction (every move strictly shortens the tour): 2-opt, Or-opt,
+   dropping redundant viewpoints, merging two consecutive viewpoints into one candidate and
+   relocating a viewpoint to a cheaper candidate, all while keeping the target coverage
+   (vectorised over the candidates). The shortest tour is then refined once more with every
+   cell near its viewpoints as an extra candidate.
+4. :meth:`Oracle.tours` computes several coverages on one problem and lets a lower coverage use
+   the prefix of a higher-coverage tour when that is shorter, so the 0.95 tour is never longer
+   than the 1.0 tour.
+"""
+
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from envs import BeamSensor, GridMap
+from envs.planning import free_space_graph
+from envs.world import TruthVisibility, truth_visibility
+
+from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+
+_EPS = 1e-9
+
+
+@dataclass
+class Tour:
+    """One oracle tour from the start (the start itself is not among the viewpoints)."""
+
+    viewpoints: np.ndarray  # (K, 2) int, in visiting order
+    length: float  # true-map shortest-path length start -> v1 -> ... -> vK (open, no return)
+    coverage: float  # share of the start component's free cells seen by the scans at start + viewpoints
+    trace: list[tuple[float, float]]  # (cumulative length, coverage), from (0.0, start scan coverage)
+    nn_length: float = math.nan  # nearest-neighbour order of the same viewpoints, before 2-opt
+    revealed: int = 0  # distinct map cells (free or wall) revealed by all scans (H0 - H after them)
+    candidate_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
+
+
+# ---------------------------------------------------------------------- tour helpers
+def nearest_neighbour_order(dist: np.ndarray) -> np.ndarray:
+    """Visiting order of points 1..K by nearest neighbour from point 0 (ties: lowest index).
+
+    ``dist`` is the (K + 1, K + 1) distance matrix with the start at index 0. Returns the
+    (K,) indices (0 excluded).
+    """
+    n = len(dist)
+    visited = np.zeros(n, dtype=bool)
+    visited[0] = True
+    order = np.empty(n - 1, dtype=np.int64)
+    current = 0
+    for k in range(n - 1):
+        row = np.where(visited, np.inf, dist[current])
+        current = int(np.argmin(row))
+        visited[current] = True
+        order[k] = current
+    return order
+
+
+def open_path_length(order: np.ndarray, dist: np.ndarray) -> float:
+    """Length of the open path 0 -> order[0] -> ... -> order[-1] under ``dist``."""
+    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
+    return float(dist[path[:-1], path[1:]].sum())
+
+
+def two_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50) -> np.ndarray:
+    """Best-improvement 2-opt of an open path from the fixed point 0 (``dist`` symmetric).
+
+    Path ``p = [0, order...]``. Reversing ``p[i..j]`` (1 <= i < j <= K) replaces the edges
+    ``(p[i-1], p[i])`` and ``(p[j], p[j+1])`` by ``(p[i-1], p[j])`` and ``(p[i], p[j+1])``; at
+    ``j = K`` the path's open end has no second edge. Each round evaluates every (i, j) at once
+    with numpy and applies the best move; it stops when no move shortens the path by more than
+    1e-9 or after ``max_rounds`` rounds. Never returns a longer path.
+    """
+    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
+    k = len(path) - 1
+    if k < 2:
+        return path[1:].copy()
+    i, j = np.triu_indices(k + 1, 1)  # 0 <= i < j <= K
+    keep = i >= 1
+    i, j = i[keep], j[keep]
+    has_next = j < k
+    j_next = np.minimum(j + 1, k)
+    for _ in range(max_rounds):
+        a, b, c = path[i - 1], path[i], path[j]
+        e = path[j_next]
+        delta = dist[a, c] - dist[a, b] + np.where(has_next, dist[b, e] - dist[c, e], 0.0)
+        best = int(np.argmin(delta))
+        if not delta[best] < -_EPS:
+            break
+        lo, hi = int(i[best]), int(j[best])
+        path[lo : hi + 1] = path[lo : hi + 1][::-1].copy()
+    return path[1:].copy()
+
+
+def or_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50, max_segment: int = 3) -> np.ndarray:
+    """Best-improvement Or-opt of an open path from the fixed point 0: move a run of up to
+    ``max_segment`` consecutive points, as it is or reversed, between two other consecutive
+    points (or to the open end). Each round evaluates every (run, place) pair at once with
+    numpy and applies the best move; stops when none saves more than 1e-9. Never longer."""
+    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
+    k = len(path) - 1
+    t = np.arange(k + 1)  # insert after path[t] (t = k: at the open end)
+    for _ in range(max_rounds):
+        best_delta, best_move = -_EPS, None
+        for size in range(1, min(max_segment, k - 1) + 1):
+            i = np.arange(1, k - size + 2)  # run path[i : i + size]
+            first, last = path[i], path[i + size - 1]
+            before = path[i - 1]
+            has_after = i + size <= k
+            after = path[np.minimum(i + size, k)]
+            removed = dist[before, first] + np.where(has_after, dist[last, after] - dist[before, after], 0.0)
+            here = path[t]
+            there = path[np.minimum(t + 1, k)]
+            open_end = t == k
+            inside = (t[None, :] >= i[:, None] - 1) & (t[None, :] <= i[:, None] + size - 1)
+            for flipped in (False, True) if size > 1 else (False,):
+                a, b = (last, first) if flipped else (first, last)
+                added = dist[here[None, :], a[:, None]] + np.where(
+                    open_end[None, :], 0.0, dist[b[:, None], there[None, :]] - dist[here, there][None, :]
+                )
+                delta = np.where(inside, np.inf, added - removed[:, None])
+                flat = int(np.argmin(delta))
+                if delta.flat[flat] < best_delta:
+                    r, c = divmod(flat, k + 1)
+                    best_delta, best_move = float(delta.flat[flat]), (int(i[r]), size, int(t[c]), flipped)
+        if best_move is None:
+            break
+        start, size, after, flipped = best_move
+        run = path[start : start + size][::-1] if flipped else path[start : start + size]
+        if after < start:
+            path = np.concatenate((path[: after + 1], run, path[after + 1 : start], path[start + size :]))
+        else:
+            path = np.concatenate((path[:start], path[start + size : after + 1], run, path[after + 1 :]))
+    return path[1:].copy()
+
+
+# ---------------------------------------------------------------------- the set-cover problem
+@dataclass
+class _Problem:
+    """Everything a tour needs on one map, start and sensor (built once, shared by coverages)."""
+
+    start: Cell
+    n_free: int  # free cells of the start's component
+    candidates: np.ndarray  # (N, 2) candidate viewpoints: subgrid cells, then the extra cells
+    cover: csr_matrix  # (N, n_free) 1.0 where candidate n sees component cell f
+    cover_t: csr_matrix  # its transpose (n_free, N)
+    start_cover: np.ndarray  # (n_free,) bool: seen by the start scan
+    revealed_cells: list[np.ndarray]  # per origin (start first, then candidates): revealed map cells
+    graph: csr_matrix  # true free-space graph (as in distance_field)
+    width: int  # map width, for flat cell indices
+
+    def cells_of(self, candidate: int) -> np.ndarray:
+        """Component cells a candidate sees."""
+        lo, hi = self.cover.indptr[candidate], self.cover.indptr[candidate + 1]
+        return self.cover.indices[lo:hi]
+
+    def seen_by(self, cells: np.ndarray) -> np.ndarray:
+        """(N,) how many of the given (distinct) component cells each candidate sees."""
+        indptr = self.cover_t.indptr
+        starts, stops = indptr[cells], indptr[np.asarray(cells) + 1]
+        sizes = stops - starts
+        total = int(sizes.sum())
+        if total == 0:
+            return np.zeros(len(self.candidates), dtype=np.int64)
+        # gather the concatenated index ranges starts[i]:stops[i] without a Python loop
+        offsets = np.repeat(starts - np.cumsum(sizes) + sizes, sizes) + np.arange(total)
+        return np.bincount(self.cover_t.indices[offsets], minlength=len(self.candidates))
+
+
+def _scan_rows(vis: TruthVisibility, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, R) padded flat indices of the reveal offsets around each cell, and which of them a
+    scan from that cell reveals on the true map (cached per cell, shared with the worlds)."""
+    origins = vis.flat_index(cells)
+    return origins[:, None] + vis.offsets[None, :], vis.visible(origins)
+
+
+def build_problem(
+    grid_map: GridMap,
+    start: Cell,
+    sensor: BeamSensor,
+    stride: int = 3,
+    extra_cells: np.ndarray | None = None,
+    visibility: TruthVisibility | None = None,
+) -> _Problem:
+    """Candidates, their coverage of the start's component, and the true free-space graph.
+
+    Candidates, in index order: the component's cells on the stride subgrid (row-major), then
+    ``extra_cells`` (component cells only, row-major, not already candidates), then every
+    component cell that neither the start nor an earlier candidate sees.
+    """
+    if stride < 1:
+        raise ValueError(f"oracle: stride must be >= 1, got {stride}")
+    start = grid_map.check_start(start)
+    h, w = grid_map.shape
+    vis = visibility if visibility is not None else truth_visibility(grid_map, sensor)
+    pad = vis.pad
+
+    component = grid_map.component_of(start)
+    comp_cells = np.argwhere(component)  # row-major
+    n_free = len(comp_cells)
+    # padded flat index -> component cell index (-1 elsewhere); interior mask for entropy
+    lookup = np.full(len(vis.truth_flat), -1, dtype=np.int64)
+    lookup[vis.flat_index(comp_cells)] = np.arange(n_free)
+    interior = np.zeros(vis.truth.shape, dtype=bool)
+    interior[pad : pad + h, pad : pad + w] = True
+    interior_flat = interior.reshape(-1)
+
+    chosen = (comp_cells[:, 0] % stride == 0) & (comp_cells[:, 1] % stride == 0)
+    first = comp_cells[chosen]
+    if extra_cells is not None and len(extra_cells):
+        wanted = np.zeros((h, w), dtype=bool)
+        extra_cells = np.asarray(extra_cells, dtype=np.int64).reshape(-1, 2)
+        wanted[extra_cells[:, 0], extra_cells[:, 1]] = True
+        more = wanted[comp_cells[:, 0], comp_cells[:, 1]] & ~chosen
+        first = np.concatenate([first, comp_cells[more]])
+    origins = np.concatenate([np.array([start], dtype=np.int64), first])
+    flat, visible = _scan_rows(vis, origins)
+
+    seen = np.zeros(n_free, dtype=bool)
+    index = lookup[flat]
+    seen[index[visible & (index >= 0)]] = True
+    unseen = comp_cells[~seen]  # cells nobody sees yet: each sees itself
+    if len(unseen):
+        flat_x, visible_x = _scan_rows(vis, unseen)
+        flat = np.concatenate([flat, flat_x])
+        visible = np.concatenate([visible, visible_x])
+        index = lookup[flat]
+
+    hits = visible & (index >= 0)
+    rows, cols = np.nonzero(hits[1:])
+    candidates = np.concatenate([first, unseen]).astype(np.int64)
+    cover = csr_matrix(
+        (np.ones(len(rows), dtype=np.float32), (rows, index[1:][rows, cols])), shape=(len(candidates), n_free)
+    )
+    start_cover = np.zeros(n_free, dtype=bool)
+    start_cover[index[0][hits[0]]] = True
+    revealed_cells = [f[v & interior_flat[f]] for f, v in zip(flat, visible)]
+    return _Problem(
+        start=start,
+        n_free=n_free,
+        candidates=candidates,
+        cover=cover,
+        cover_t=cover.T.tocsr(),
+        start_cover=start_cover,
+        revealed_cells=revealed_cells,
+        graph=free_space_graph(np.asarray(grid_map.free)),
+        width=w,
+    )
+
+
+def _needed(coverage: float, n_free: int) -> int:
+    """Component cells a tour of that coverage must see."""
+    return n_free if coverage >= 1.0 - _EPS else math.ceil(coverage * n_free - _EPS)
+
+
+def greedy_cover(problem: _Problem, coverage: float) -> list[int]:
+    """Plain greedy set cover: candidate indices in pick order, most new cells first (ties:
+    lowest index), until ``coverage`` is reached or no candidate adds anything."""
+    need = _needed(coverage, problem.n_free)
+    covered = problem.start_cover.copy()
+    n_covered = int(covered.sum())
+    gains = problem.seen_by(np.flatnonzero(~covered))
+    chosen: list[int] = []
+    while n_covered < need:
+        best = int(np.argmax(gains))
+        if gains[best] < 0.5:
+            break  # nothing more can be covered
+        new = problem.cells_of(best)
+        new = new[~covered[new]]
+        covered[new] = True
+        n_covered += len(new)
+        gains -= problem.seen_by(new)
+        chosen.append(best)
+    return chosen
+
+
+class _Solver:
+    """Tours over one problem: true-map distance rows (cached per point) and local search.
+
+    A tour is a list of candidate indices in visiting order; the start is implicit in front.
+    ``count[f]`` is how many of the tour's scans (start included) see component cell ``f``.
+    """
+
+    def __init__(self, problem: _Problem, two_opt_rounds: int, fields: dict | None = None) -> None:
+        self.p = problem
+        self.two_opt_rounds = two_opt_rounds
+        w = problem.width
+        self.cand_flat = problem.candidates[:, 0] * w + problem.candidates[:, 1]
+        self.start_flat = problem.start[0] * w + problem.start[1]
+        self._fields = fields if fields is not None else {}  # cell flat -> (H * W,) distances
+        self._rows: dict[int, np.ndarray] = {}  # candidate index (-1 = start) -> (N + 1,) distances
+        self.ensure_rows([-1])
+
+    # ------------------------------------------------------------------ distances
+    def ensure_rows(self, keys) -> None:
+        """Distances from each point to every candidate and (last entry) to the start; the
+        distance fields (one multi-source Dijkstra for the missing ones) may be shared."""
+        missing = sorted({int(k) for k in keys} - self._rows.keys())
+        if not missing:
+            return
+        flats = [self.start_flat if k < 0 else int(self.cand_flat[k]) for k in missing]
+        new = sorted(set(flats) - self._fields.keys())
+        if new:
+            for f, row in zip(new, dijkstra(self.p.graph, directed=True, indices=np.array(new))):
+                self._fields[f] = row
+        for k, f in zip(missing, flats):
+            row = self._fields[f]
+            self._rows[k] = np.concatenate([row[self.cand_flat], row[[self.start_flat]]])  # [-1] = start
+
+    def row(self, key: int) -> np.ndarray:
+        self.ensure_rows([key])
+        return self._rows[key]
+
+    def matrix(self, tour: list[int]) -> np.ndarray:
+        """(K + 1, K + 1) distances between the start (index 0) and the tour's points."""
+        keys = [-1] + list(tour)
+        self.ensure_rows(keys)
+        m = np.array([self._rows[k][keys] for k in keys])  # row[-1] is the start's column
+        return np.minimum(m, m.T)  # the graph is symmetric; make it exactly so
+
+    def length(self, tour: list[int]) -> float:
+        return open_path_length(np.arange(1, len(tour) + 1), self.matrix(tour))
+
+    # ------------------------------------------------------------------ coverage
+    def counts(self, tour: list[int]) -> np.ndarray:
+        count = self.p.start_cover.astype(np.int64)
+        for k in tour:
+            count[self.p.cells_of(k)] += 1
+        return count
+
+    # ------------------------------------------------------------------ constructions
+    def nn_two_opt(self, chosen: list[int]) -> tuple[list[int], float]:
+        """Nearest-neighbour order from the start, then 2-opt; returns (tour, NN length)."""
+        dist = self.matrix(chosen)
+        nn = nearest_neighbour_order(dist)
+        order = two_opt(nn, dist, self.two_opt_rounds)
+        return [chosen[i - 1] for i in order], open_path_length(nn, dist)
+
+    def insertion_greedy(self, need: int, lam: float) -> list[int]:
+        """Cost-aware greedy: add the candidate with the most new cells per unit of cheapest
+        insertion cost (+ ``lam``) into the current open tour, at that cheapest position."""
+        p = self.p
+        covered = p.start_cover.copy()
+        n_covered = int(covered.sum())
+        gains = p.seen_by(np.flatnonzero(~covered))
+        tour: list[int] = []
+        reach = self._rows[-1][None, :-1]  # (K + 1, N): tour point -> candidate
+        legs = np.zeros(0)  # (K,) lengths of the tour's legs
+        while n_covered < need:
+            useful = gains > 0.5
+            if not useful.any():
+                break
+            insert = reach[:-1] + reach[1:] - legs[:, None]  # between point i and i + 1
+            insert = np.vstack([insert, reach[-1:]])  # or after the last point
+            position = np.argmin(insert, axis=0)
+            cost = insert[position, np.arange(len(position))]
+            score = np.where(useful, gains / (np.maximum(cost, 0.0) + lam), -np.inf)
+            best = int(np.argmax(score))
+            at = int(position[best])  # insert after tour point `at` (0 = start)
+            tour.insert(at, best)
+            new_row = self.row(best)[None, :-1]
+            reach = np.concatenate([reach[: at + 1], new_row, reach[at + 1 :]])
+            points = [-1] + tour
+            legs = np.array([self._rows[a][b] for a, b in itertools.pairwise(points)])
+            new = p.cells_of(best)
+            new = new[~covered[new]]
+            covered[new] = True
+            n_covered += len(new)
+            gains -= p.seen_by(new)
+        return tour
+
+    # ------------------------------------------------------------------ local search
+    def improve(self, tour: list[int], need: int, rounds: int = 20) -> list[int]:
+        """Rounds of 2-opt, Or-opt, dropping, merging and relocating viewpoints, all keeping the
+        target coverage, until a round changes nothing. No move lengthens the tour; each one
+        shortens it or drops a viewpoint."""
+        tour = list(tour)
+        count = self.counts(tour)
+        for _ in range(rounds):
+            changed = False
+            dist = self.matrix(tour)
+            order = two_opt(np.arange(1, len(tour) + 1), dist, self.two_opt_rounds)
+            order = or_opt(order, dist, self.two_opt_rounds)
+            if not np.array_equal(order, np.arange(1, len(tour) + 1)):
+                tour = [tour[i - 1] for i in order]
+                changed = True
+            changed |= self._prune(tour, count, need)
+            changed |= self._merge(tour, count, need)
+            changed |= self._relocate(tour, count, need)
+            if not changed:
+                break
+        return tour
+
+    def _neighbours(self, tour: list[int], i: int) -> tuple[int, int | None]:
+        return (tour[i - 1] if i > 0 else -1), (tour[i + 1] if i + 1 < len(tour) else None)
+
+    def _prune(self, tour: list[int], count: np.ndarray, need: int) -> bool:
+        """Remove, one at a time, the viewpoint whose removal saves most and keeps the target
+        (also when it saves nothing: fewer viewpoints, same length)."""
+        changed = False
+        while tour:
+            total = int((count > 0).sum())
+            target = min(need, total)
+            best, best_saving = -1, -_EPS  # a removal never lengthens the tour (triangle inequality)
+            for i, v in enumerate(tour):
+                lost = int((count[self.p.cells_of(v)] == 1).sum())
+                if total - lost < target:
+                    continue
+                a, b = self._neighbours(tour, i)
+                ra = self._rows[a]
+                saving = ra[v] if b is None else ra[v] + self._rows[b][v] - ra[b]
+                if saving > best_saving:
+                    best, best_saving = i, saving
+            if best < 0:
+                break
+            count[self.p.cells_of(tour.pop(best))] -= 1
+            changed = True
+        return changed
+
+    def _merge(self, tour: list[int], count: np.ndarray, need: int) -> bool:
+        """Replace two consecutive viewpoints by one cheaper candidate that keeps the target."""
+        return self._replace(tour, count, need, span=2)
+
+    def _relocate(self, tour: list[int], count: np.ndarray, need: int) -> bool:
+        """Replace each viewpoint by a cheaper candidate that keeps the target."""
+        return self._replace(tour, count, need, span=1)
+
+    def _replace(self, tour: list[int], count: np.ndarray, need: int, span: int) -> bool:
+        """Replace each run of ``span`` consecutive viewpoints by the one candidate cheapest to
+        visit between the run's outer neighbours whose scan keeps the target coverage.
+
+        Feasibility is vectorised over all candidates: with ``base[x]`` = cells nobody sees that
+        ``x`` sees, a replacement ``x`` sees ``base[x] + seen_by(lost)[x]`` new cells, where
+        ``lost`` are the cells only the run saw."""
+        p = self.p
+        changed = False
+        uncovered = np.flatnonzero(count == 0)
+        base = p.seen_by(uncovered)
+        n_covered = p.n_free - len(uncovered)
+        i = 0
+        while i + span <= len(tour):
+            group = tour[i : i + span]
+            for v in group:
+                count[p.cells_of(v)] -= 1
+            cells = np.concatenate([p.cells_of(v) for v in group])
+            lost = np.unique(cells[count[cells] == 0])
+            n_others = n_covered - len(lost)
+            target = min(need, n_covered)
+            a = tour[i - 1] if i > 0 else -1
+            b = tour[i + span] if i + span < len(tour) else None
+            cost = self._rows[a][:-1] + (0.0 if b is None else self._rows[b][:-1])
+            if n_others < target:
+                cost = np.where(n_others + base + p.seen_by(lost) >= target, cost, np.inf)
+            cost[tour] = np.inf  # a viewpoint already on the tour: that is a removal (_prune)
+            x = int(np.argmin(cost))
+            current = self._rows[a][group[0]] + (0.0 if b is None else self._rows[b][group[-1]])
+            current += sum(self._rows[g][h] for g, h in itertools.pairwise(group))
+            if cost[x] < current - _EPS:
+                tour[i : i + span] = [x]
+                self.ensure_rows([x])
+                count[p.cells_of(x)] += 1
+                changed = True
+                uncovered = np.flatnonzero(count == 0)
+                base = p.seen_by(uncovered)
+                n_covered = p.n_free - len(uncovered)
+            else:
+                for v in group:
+                    count[p.cells_of(v)] += 1
+            i += 1
+        return changed
+
+    # ------------------------------------------------------------------ output
+    def make_tour(self, tour: list[int], nn_length: float) -> Tour:
+        p = self.p
+        dist = self.matrix(tour)
+        covered = p.start_cover.copy()
+        trace = [(0.0, float(covered.sum()) / p.n_free)]
+        travelled = 0.0
+        for step, k in enumerate(tour, start=1):
+            travelled += float(dist[step - 1, step])
+            covered[p.cells_of(k)] = True
+            trace.append((travelled, float(covered.sum()) / p.n_free))
+        index = np.array(tour, dtype=np.int64)
+        return Tour(
+            viewpoints=p.candidates[index].reshape(-1, 2),
+            length=open_path_length(np.arange(1, len(tour) + 1), dist),
+            coverage=trace[-1][1],
+            trace=trace,
+            nn_length=nn_length,
+            revealed=_revealed(p, index),
+            candidate_index=index,
+        )
+
+
+def _revealed(problem: _Problem, index: np.ndarray) -> int:
+    """Distinct map cells revealed by the scans at the start and at the given candidates."""
+    scans = [problem.revealed_cells[0]] + [problem.revealed_cells[1 + int(k)] for k in index]
+    return len(np.unique(np.concatenate(scans)))
+
+
+def _prefix(solver: _Solver, tour: Tour, coverage: float) -> Tour | None:
+    """The shortest prefix of ``tour`` (made by ``solver``) whose scans reach ``coverage``."""
+    n_free = solver.p.n_free
+    need = _needed(coverage, n_free)
+    for k, (_, rate) in enumerate(tour.trace):
+        if round(rate * n_free) >= need:
+            return solver.make_tour(list(tour.candidate_index[:k]), nn_length=math.nan)
+    return None
+
+
+def _finish(solver: _Solver, tour: list[int]) -> Tour:
+    """The tour, or nearest neighbour + 2-opt over its viewpoints if that is shorter; the
+    nearest-neighbour length is kept, so ``length <= nn_length`` always."""
+    again, nn_length = solver.nn_two_opt(tour)
+    if solver.length(again) < solver.length(tour) - _EPS:
+        tour = again
+    return solver.make_tour(tour, nn_length)
+
+
+def _solve(solver: _Solver, coverage: float, lambdas, local_search: bool) -> Tour:
+    """The shortest of several constructions for one coverage, each improved by local search:
+
+    * the plain pipeline: greedy set cover -> nearest neighbour -> 2-opt;
+    * cost-aware insertion greedy, one per ``lam`` in ``lambdas`` (cells).
+    """
+    need = _needed(coverage, solver.p.n_free)
+    tours = [solver.nn_two_opt(greedy_cover(solver.p, coverage))[0]]
+    tours += [solver.insertion_greedy(need, float(lam)) for lam in lambdas]
+    if local_search:
+        tours = [solver.improve(t, need) for t in tours]
+    lengths = [solver.length(t) for t in tours]
+    return _finish(solver, tours[int(np.argmin(lengths))])
+
+
+def _window(cells: np.ndarray, half: int, shape: tuple[int, int]) -> np.ndarray:
+    """Every cell within Chebyshev distance ``half`` of the given cells, clipped to the map."""
+    steps = np.arange(-half, half + 1)
+    d_row, d_col = np.meshgrid(steps, steps, indexing="ij")
+    near = (cells[:, None, :] + np.stack([d_row.ravel(), d_col.ravel()], axis=1)[None]).reshape(-1, 2)
+    inside = (near[:, 0] >= 0) & (near[:, 0] < shape[0]) & (near[:, 1] >= 0) & (near[:, 1] < shape[1])
+    return np.unique(near[inside], axis=0)
+
+
+# ---------------------------------------------------------------------- the method
+@register_method("oracle")
+@dataclass
+class Oracle:
+    """Known-map reference: short tours whose scans see a share of the free space.
+
+    Beyond the plain pipeline (greedy cover, nearest neighbour, 2-opt; registered on its own as
+    ``oracle-plain``, :class:`PlainOracle`) it also tries cost-aware insertion constructions
+    (``lambdas``, in sensor radii), improves every tour by local search (2-opt, Or-opt, dropping,
+    merging and relocating viewpoints), and refines the best tours ``refine_rounds`` times on
+    every cell near their viewpoints. Tours only get shorter through all of this; the plain
+    pipeline's tour is among those compared. (The plain tour's scans alone must see the target
+    share, so its 1.0 tour can be longer than a nearest-frontier run, which senses along its
+    whole path; the improved one is not, on the repo's test maps.)
+    """
+
+    coverages: tuple[float, ...] = (0.95, 1.0)  # tours to compute; 1.0 and 0.95 are reported
+    stride: int = 3  # candidate viewpoints: component cells on a stride x stride subgrid
+    two_opt_rounds: int = 50  # cap on 2-opt improvement passes
+    lambdas: tuple[float, ...] = (0.03, 0.125, 1.0)  # cost-aware greedy offsets, x sensor radius
+    local_search: bool = True  # 2-opt / Or-opt / drop / merge / relocate after each construction
+    refine_rounds: int = 1  # local search again with every cell near the viewpoints as a candidate
+    last_tours: dict[float, Tour] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def tour(self, grid_map: GridMap, start: Cell, sensor: BeamSensor, coverage: float) -> Tour:
+        """One tour for one coverage."""
+        return self.tours(grid_map, start, sensor, [coverage])[float(coverage)]
+
+    def tours(self, grid_map: GridMap, start: Cell, sensor: BeamSensor, coverages) -> dict[float, Tour]:
+        """Tours for several coverages on one problem. A coverage also tries the prefix of every
+        higher-coverage tour that reaches it and keeps the shorter, so tours never get longer
+        as the coverage drops."""
+        levels = sorted({float(c) for c in coverages}, reverse=True)
+        lams = [float(lam) * float(sensor.radius) for lam in self.lambdas]
+        vis, fields = truth_visibility(grid_map, sensor), {}
+        coarse = _Solver(build_problem(grid_map, start, sensor, self.stride, visibility=vis), self.two_opt_rounds, fields)
+        found = {c: (_solve(coarse, c, lams, self.local_search), coarse) for c in levels}
+        for _ in range(self.refine_rounds if self.local_search and self.stride > 1 else 0):
+            cells = np.concatenate([t.viewpoints for t, _ in found.values()]).reshape(-1, 2)
+            if not len(cells):
+                break
+            near = _window(cells, self.stride - 1, grid_map.shape)
+            problem = build_problem(grid_map, start, sensor, self.stride, extra_cells=near, visibility=vis)
+            fine = _Solver(problem, self.two_opt_rounds, fields)
+            index = {cell: k for k, cell in enumerate(map(tuple, problem.candidates.tolist()))}
+            better = False
+            for c, (old, _) in found.items():
+                tour = [index[cell] for cell in map(tuple, old.viewpoints.tolist())]
+                new = _finish(fine, fine.improve(tour, _needed(c, problem.n_free)))
+                if new.length < old.length - _EPS:
+                    found[c], better = (new, fine), True
+            if not better:
+                break
+        out: dict[float, Tour] = {}
+        for c in levels:  # highest coverage first
+            best = found[c][0]
+            for higher in levels:
+                if higher <= c:
+                    break
+                tour, solver = found[higher]
+                prefix = _prefix(solver, tour, c)
+                if prefix is not None and prefix.length < best.length - _EPS:
+                    prefix.nn_length = best.nn_length
+                    best = prefix
+            out[c] = best
+        return out
+
+    def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng=None) -> EpisodeResult:
+        """Tours for ``coverages`` (plus 1.0 and ``settings.rho``); reports the 1.0 tour.
+        Deterministic: ``rng`` is accepted for the method interface and ignored."""
+        tic = time.perf_counter()
+        sensor = settings.sensor()
+        levels = {float(c) for c in self.coverages} | {1.0}
+        rho = next((c for c in sorted(levels) if abs(c - settings.rho) < 1e-9), float(settings.rho))
+        levels.add(rho)
+        tours = self.tours(grid_map, start, sensor, levels)
+        self.last_tours = tours
+        full, at_rho = tours[1.0], tours[rho]
+        steps = len(full.viewpoints)
+        entropy_reduction = float(full.revealed)
+        elapsed_ms = 1e3 * (time.perf_counter() - tic)
+        return EpisodeResult(
+            path_length=full.length,
+            explored_rate=full.coverage,
+            entropy_reduction=entropy_reduction,
+            efficiency=entropy_reduction / full.length if full.length > 0 else 0.0,
+            path_length_to_95=at_rho.length if at_rho.coverage >= settings.rho - _EPS else None,
+            steps=steps,
+            stop_reason="terminal",
+            decision_ms=elapsed_ms / max(steps, 1),
+            targets=[(int(r), int(c)) for r, c in full.viewpoints],
+            trace=list(full.trace),
+        )
+
+
+@register_method("oracle-plain")
+@dataclass
+class PlainOracle(Oracle):
+    """Only the plain pipeline: greedy set cover, nearest-neighbour order, 2-opt."""
+
+    lambdas: tuple[float, ...] = ()
+    local_search: bool = False
+    refine_rounds: int = 0
