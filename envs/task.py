@@ -40,6 +40,7 @@ class TaskConfig:
     invalid_action_penalty: float = 0.1
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
+    trace_cells: bool = False  # record the world's trace at every path cell (for evaluation)
 
     def __post_init__(self) -> None:
         if self.max_candidates < 1:
@@ -129,7 +130,7 @@ class ExplorationTask:
         """Start an episode on a random map from a random (or the configured) start cell."""
         grid_map = self.maps[int(rng.integers(len(self.maps)))]
         start = self.config.start if self.config.start is not None else grid_map.random_start(rng)
-        self.world = ExplorationWorld(grid_map, start=start, sensor=self.sensor)
+        self.world = ExplorationWorld(grid_map, start=start, sensor=self.sensor, trace_cells=self.config.trace_cells)
         self.steps = 0
         self.stop_reason = ""
         self._refresh_candidates(rng)

@@ -21,7 +21,7 @@ class ExplorationEnv(EnvBase):
     it); the action (key ``"action"``, an integer in ``[0, K]``) picks one of the ``K``
     candidates or, with ``K``, stops. The observation keys, the reward and the termination rules
     are those of :class:`envs.task.ExplorationTask` (see its docstring); the step output also
-    carries ``path_length``, ``entropy`` and ``stop_reason`` (index into
+    carries ``path_length``, ``entropy``, ``efficiency`` and ``stop_reason`` (index into
     ``envs.task.STOP_REASONS``: none, terminal, no_candidates, max_steps).
 
     Example::
@@ -66,6 +66,7 @@ class ExplorationEnv(EnvBase):
             explored_rate=Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32),
             path_length=Unbounded(shape=(1,), dtype=torch.float32),
             entropy=Unbounded(shape=(1,), dtype=torch.float32),
+            efficiency=Unbounded(shape=(1,), dtype=torch.float32),
             stop_reason=Categorical(n=len(STOP_REASONS), shape=(1,), dtype=torch.int64),
             shape=(),
         )
@@ -76,9 +77,11 @@ class ExplorationEnv(EnvBase):
 
     def _to_tensordict(self, obs: dict[str, np.ndarray]) -> TensorDict:
         world = self.task.world
+        self.last_observation = obs  # what the next action is chosen from
         data = {key: torch.from_numpy(value) for key, value in obs.items()}
         data["path_length"] = torch.tensor([world.path_length], dtype=torch.float32)
         data["entropy"] = torch.tensor([world.entropy], dtype=torch.float32)
+        data["efficiency"] = torch.tensor([world.efficiency], dtype=torch.float32)
         data["stop_reason"] = torch.tensor([STOP_REASONS.index(self.task.stop_reason)], dtype=torch.int64)
         return TensorDict(data, batch_size=(), device=self.device)
 
@@ -90,8 +93,15 @@ class ExplorationEnv(EnvBase):
         out.set("truncated", false.clone())
         return out
 
+    def discrete_action(self, tensordict: TensorDictBase) -> int:
+        """The task's action (candidate index, or K to stop) for the action in ``tensordict``.
+
+        Subclasses with another action space (e.g. the LAGS weights) translate here.
+        """
+        return int(tensordict.get("action").item())
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = int(tensordict.get("action").item())
+        action = self.discrete_action(tensordict)
         obs, reward, terminated, truncated, _ = self.task.step(action, self._rng)
         out = self._to_tensordict(obs)
         out.set("reward", torch.tensor([reward], dtype=torch.float32, device=self.device))

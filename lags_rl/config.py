@@ -95,6 +95,7 @@ class TrainConfig:
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     seed: int = 0
+    time_limit_minutes: float | None = None  # stop (and save) after this much wall time
 
 
 # ------------------------------------------------------------------------------- loading

@@ -93,9 +93,9 @@ _WORKER_STATE: dict[str, Any] = {}
 
 
 def _init_worker(method_options: dict[str, dict[str, Any]], settings: EpisodeSettings) -> None:
-    import torch
+    from lags_rl.threads import single_threaded
 
-    torch.set_num_threads(1)  # one process per core: more threads only fight each other
+    single_threaded()  # one process per core: more threads only fight each other
     _WORKER_STATE["options"] = method_options
     _WORKER_STATE["settings"] = settings
 

@@ -1,6 +1,7 @@
 """Exploration methods (policies over the simulator), registered by name in ``METHODS``."""
 
 from .base import METHODS, EpisodeResult, EpisodeSettings, Explorer, make_method, register_method
+from .lags import FixedOmegaLags, GSMethod, LagsMethod
 from .ls import LocalStrategy
 from .mi import MaxMI
 from .nf import NearestFrontier, nearest_frontier
@@ -11,6 +12,9 @@ __all__ = [
     "EpisodeResult",
     "EpisodeSettings",
     "Explorer",
+    "FixedOmegaLags",
+    "GSMethod",
+    "LagsMethod",
     "LocalStrategy",
     "MaxMI",
     "NearestFrontier",

@@ -1,0 +1,142 @@
+"""LAGS, GS and the fixed-weight ablation as evaluation methods (paper sections 5 and 6.4).
+
+``lags`` and ``gs`` load a checkpoint written by ``python -m lags_rl.train`` (its config says
+which candidates and which scoring it was trained with) and act deterministically: omega is
+the mode of the policy's Beta, stop the mode of its Bernoulli. ``lags-fixed`` needs no network:
+a constant omega (``--omega``, default 0.5), no learned stop, BO candidates and the LAGS
+scoring — the ablation that shows what the learned weighting buys.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from envs import GridMap
+
+from ..config import TrainConfig, load_config
+from .base import Cell, EpisodeResult, EpisodeSettings, path_length_to, register_method
+
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"
+
+
+def config_from_checkpoint(state: dict[str, Any]) -> TrainConfig:
+    import tempfile
+
+    import yaml
+
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump(state["config"], fh)
+    try:
+        return load_config(fh.name)
+    finally:
+        Path(fh.name).unlink()
+
+
+def run_policy_episode(
+    policy,
+    config: TrainConfig,
+    grid_map: GridMap,
+    start: Cell,
+    settings: EpisodeSettings,
+    rng: np.random.Generator,
+    fixed_omega: float | None = None,
+) -> EpisodeResult:
+    """One deterministic episode of a (omega, stop) policy on a map from a start cell."""
+    from ..lags_env import make_env
+
+    config.env.max_steps = settings.max_steps
+    config.env.sensor_radius, config.env.sensor_beams = settings.sensor_radius, settings.sensor_beams
+    config.env.rho = settings.rho
+    h, w = config.env.image_size
+    if grid_map.height > h or grid_map.width > w:
+        config.env.image_size = [max(h, grid_map.height), max(w, grid_map.width)]
+    env = make_env([grid_map], config, seed=int(rng.integers(2**31)), fixed_omega=fixed_omega, start=start)
+    env.base_env.task.config.trace_cells = True
+    decide_s, steps = 0.0, 0
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        while True:
+            tic = time.perf_counter()
+            if policy is not None:
+                td = policy(td)
+            else:
+                td.set(("action", "omega"), torch.tensor([fixed_omega], dtype=torch.float32))
+                td.set(("action", "stop"), torch.zeros(1))
+            decide_s += time.perf_counter() - tic
+            td = env.step(td)
+            steps += 1
+            if td.get(("next", "done")).any():
+                break
+            td = step_mdp(td)
+    world = env.base_env.task.world
+    reason = env.base_env.task.stop_reason or "max_steps"
+    return EpisodeResult(
+        path_length=world.path_length,
+        explored_rate=world.explored_rate,
+        entropy_reduction=world.initial_entropy - world.entropy,
+        efficiency=world.efficiency,
+        path_length_to_95=path_length_to(world.trace, settings.rho),
+        steps=steps,
+        stop_reason=reason,
+        decision_ms=1e3 * decide_s / max(steps, 1) + 0.0,
+        targets=list(world.robots[0].targets),
+        trace=list(world.trace),
+    )
+
+
+@register_method("lags")
+@dataclass
+class LagsMethod:
+    """A trained LAGS policy (default: the shipped ``checkpoints/lags.pt``)."""
+
+    checkpoint: str = str(SHIPPED / "lags.pt")
+    _policy: Any = field(default=None, init=False, repr=False)
+    _config: TrainConfig | None = field(default=None, init=False, repr=False)
+
+    def load(self) -> None:
+        from ..models import make_agent
+        from ..train import load_checkpoint
+
+        state = load_checkpoint(self.checkpoint)
+        self._config = config_from_checkpoint(state)
+        agent, _ = make_agent(tuple(self._config.env.image_size), self._config.model.hidden)
+        agent.load_state_dict(state["model"])
+        agent.eval()
+        self._policy = agent.get_policy_operator()
+
+    def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
+        if self._policy is None:
+            self.load()
+        import copy
+
+        return run_policy_episode(self._policy, copy.deepcopy(self._config), grid_map, start, settings, rng)
+
+
+@register_method("gs")
+@dataclass
+class GSMethod(LagsMethod):
+    """The GS baseline (frontier candidates, global score only), trained by the same code."""
+
+    checkpoint: str = str(SHIPPED / "gs.pt")
+
+
+@register_method("lags-fixed")
+@dataclass
+class FixedOmegaLags:
+    """LAGS scoring with a constant omega and no learned stop (no network)."""
+
+    omega: float = 0.5
+    source: str = "bo"
+
+    def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
+        if not 0.0 <= self.omega <= 1.0:
+            raise ValueError(f"lags-fixed: omega must be in [0, 1], got {self.omega}")
+        config = load_config(None, [f"sampler.source={self.source}"])
+        return run_policy_episode(None, config, grid_map, start, settings, rng, fixed_omega=self.omega)

@@ -1,0 +1,321 @@
+"""Train LAGS (or GS) with A3C-style asynchronous TorchRL workers: ``python -m lags_rl.train``.
+
+    python -m lags_rl.train [--config configs/lags.yaml] [key=value ...] [--resume PATH]
+
+One collector worker per training map (paper section 6.3: three agents on training maps 1-3,
+random starts every episode) collects T = 30 steps at a time with the current policy
+(``MultiAsyncCollector``: whichever worker is ready delivers); one shared-parameter A2C loss
+(policy gradient + alpha * value loss - beta * entropy, eq. 16-19) is computed on each batch
+with recurrent GAE advantages, Adam takes a step with polynomially decaying learning rate, and
+the new weights go back to the workers through shared memory (atomic) before they continue.
+This is the GA3C form of A3C: asynchronous actors, one learner.
+
+TensorBoard logs go to ``<logger.log_dir>/<logger.run_name>/``; checkpoints (atomic, with the
+model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C saves and exits.
+A non-finite loss stops the run with a message and leaves the last good checkpoint in place.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import CompositeDistribution
+from torchrl.collectors import MultiAsyncCollector
+from torchrl.modules import set_recurrent_mode
+from torchrl.modules.distributions.utils import composite_entropy
+from torchrl.objectives import A2CLoss
+from torchrl.objectives.value import GAE
+
+from envs import find_maps
+from envs.task import EMBEDDED_MAPS
+
+from .config import ConfigError, TrainConfig, dump_config, load_config, to_dict
+from .lags_env import make_env
+from .models import make_agent
+from .threads import single_threaded
+
+REPO = EMBEDDED_MAPS.parent
+DEFAULT_CONFIG = REPO / "configs" / "lags.yaml"
+
+
+class TrainingError(RuntimeError):
+    """A run that cannot go on (non-finite loss, bad resume file): a one-line message."""
+
+
+class CompositeA2CLoss(A2CLoss):
+    """A2CLoss for the composite (omega, stop) action: the entropy is analytic per head.
+
+    The stock Monte-Carlo entropy needs ``rsample``, which a Bernoulli does not have (torchrl
+    0.15); PPOLoss uses ``composite_entropy`` for this, and so do we: H = H(Beta) + H(Bernoulli).
+    """
+
+    def get_entropy_bonus(self, dist: torch.distributions.Distribution) -> torch.Tensor:
+        if not isinstance(dist, CompositeDistribution):
+            return super().get_entropy_bonus(dist)
+        entropy = composite_entropy(dist)
+        if isinstance(entropy, TensorDictBase):
+            leaves = [v.reshape(*dist.batch_shape, -1).sum(-1) for v in entropy.values(True, True)]
+            entropy = torch.stack(leaves, -1).sum(-1)
+        return entropy.unsqueeze(-1)
+
+
+@dataclass
+class Learner:
+    """The model and everything that updates it."""
+
+    agent: Any
+    loss: CompositeA2CLoss
+    advantage: GAE
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    total_updates: int
+
+
+def build_learner(config: TrainConfig) -> Learner:
+    """Network (Table 3), A2C loss (eq. 16-19), recurrent GAE, Adam with polynomial decay."""
+    torch.manual_seed(config.seed)
+    agent, _ = make_agent(tuple(config.env.image_size), config.model.hidden)
+    loss = CompositeA2CLoss(
+        agent.get_policy_operator(),
+        agent.get_value_operator(),
+        entropy_coeff=config.loss.entropy_coeff,
+        critic_coeff=config.loss.critic_coeff,
+        loss_critic_type="l2",
+    )
+    loss.set_keys(action="action")  # the composite action lives at the root key
+    advantage = GAE.for_recurrent(
+        gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(), average_gae=True
+    )
+    optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
+    total_updates = max(1, math.ceil(config.optim.total_frames / config.collector.frames_per_batch))
+    floor = config.optim.lr_end / config.optim.lr
+
+    def polynomial(update: int) -> float:
+        progress = min(update / total_updates, 1.0)
+        return floor + (1.0 - floor) * (1.0 - progress) ** config.optim.decay_power
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial)
+    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
+
+
+def training_maps(config: TrainConfig) -> list[str]:
+    """The training map files (relative paths are taken from the repository root too)."""
+    paths = []
+    for item in config.env.maps:
+        path = Path(item)
+        if not path.exists() and not path.is_absolute() and (REPO / path).exists():
+            path = REPO / path
+        paths.append(path)
+    return [str(p) for p in find_maps(paths)]
+
+
+def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) -> MultiAsyncCollector:
+    """One asynchronous worker per training map (or ``collector.workers`` over all maps)."""
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    maps = training_maps(config)
+    workers = config.collector.workers or len(maps)
+    factories = []
+    for i in range(workers):  # each map to one worker (fewer workers: they share the maps)
+        own = [maps[i % len(maps)]] if workers >= len(maps) else maps[i::workers]
+        factories.append(functools.partial(make_env, own, config, seed=config.seed * 1000 + i + frames_done))
+    return MultiAsyncCollector(
+        create_env_fn=factories,
+        policy=learner.agent.get_policy_operator(),
+        frames_per_batch=config.collector.frames_per_batch,
+        total_frames=max(config.optim.total_frames - frames_done, config.collector.frames_per_batch),
+        device=config.collector.device,
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+        auto_register_policy_transforms=False,
+        num_sub_threads=1,
+    )
+
+
+# ------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
+    """Everything a run needs to continue, written through a temporary file (atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {
+        "version": 1,
+        "model": learner.agent.state_dict(),
+        "optimizer": learner.optimizer.state_dict(),
+        "scheduler": learner.scheduler.state_dict(),
+        "counters": dict(counters),
+        "config": to_dict(config),
+        "torch_rng": torch.get_rng_state(),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint written by :func:`save_checkpoint`, or TrainingError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
+        raise TrainingError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    missing = {"model", "optimizer", "scheduler", "counters", "config"} - set(state)
+    if missing:
+        raise TrainingError(f"{path}: not a lags-rl checkpoint (missing {', '.join(sorted(missing))})")
+    return state
+
+
+# ------------------------------------------------------------------------------- the loop
+def _episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    done = batch.get(("next", "done")).reshape(-1)
+    if not done.any():
+        return {}
+    nxt = batch.get("next")
+    pick = lambda key: nxt.get(key).reshape(len(done), -1)[done, 0].float()  # noqa: E731
+    stop_terminal = pick("stop_reason") == 1
+    return {
+        "return": pick("episode_reward"),
+        "path_length": pick("path_length"),
+        "explored_rate": pick("explored_rate"),
+        "efficiency": pick("efficiency"),
+        "stopped": stop_terminal.float(),
+        "steps": pick("step_count"),
+    }
+
+
+def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dict[str, float]:
+    """One A2C step on one worker's batch; raises TrainingError on a non-finite loss."""
+    with torch.no_grad(), set_recurrent_mode(True):
+        learner.advantage(batch)
+    losses = learner.loss(batch)
+    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    for name, value in terms.items():
+        if not torch.isfinite(value):
+            raise TrainingError(f"{name} is {value.item()} (non-finite)")
+    total = sum(terms.values())
+    learner.optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(learner.agent.parameters(), max_grad_norm)
+    if not torch.isfinite(grad_norm):
+        raise TrainingError(f"the gradient norm is {grad_norm.item()} (non-finite)")
+    learner.optimizer.step()
+    learner.scheduler.step()
+    out = {k: float(v.detach()) for k, v in terms.items()}
+    out.update(loss_total=float(total), entropy=float(losses.get("entropy", torch.nan)), grad_norm=float(grad_norm))
+    out["lr"] = learner.optimizer.param_groups[0]["lr"]
+    return out
+
+
+def train(config: TrainConfig, resume: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run (or continue) a training run; returns the final counters and the checkpoint path."""
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+    from tqdm import tqdm
+
+    from .monitor import RunLogger
+
+    single_threaded()
+    learner = build_learner(config)
+    counters = {"updates": 0, "frames": 0, "episodes": 0}
+    if resume is not None:
+        state = load_checkpoint(resume)
+        learner.agent.load_state_dict(state["model"])
+        learner.optimizer.load_state_dict(state["optimizer"])
+        learner.scheduler.load_state_dict(state["scheduler"])
+        counters.update(state["counters"])
+        if "torch_rng" in state:
+            torch.set_rng_state(state["torch_rng"])
+    run_dir = Path(config.logger.log_dir) / config.logger.run_name
+    checkpoint = run_dir / "checkpoint.pt"
+    logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
+    if counters["updates"] == 0:
+        logger.log_config()
+    collector = make_collector(config, learner, counters["frames"])
+    bar = tqdm(total=config.optim.total_frames, initial=counters["frames"], unit="frame", disable=not progress,
+               file=sys.stderr, desc=config.logger.run_name)
+    started, frames_at_start = time.perf_counter(), counters["frames"]
+    status = "finished"
+    try:
+        for batch in collector:
+            try:
+                stats = update(learner, batch, config.loss.max_grad_norm)
+            except TrainingError as exc:
+                raise TrainingError(
+                    f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"
+                ) from None
+            collector.update_policy_weights_()
+            frames = batch.numel()
+            counters["updates"] += 1
+            counters["frames"] += frames
+            episodes = _episode_stats(batch)
+            counters["episodes"] += len(episodes.get("return", ()))
+            elapsed = time.perf_counter() - started
+            stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
+            logger.log_update(counters, stats, batch, episodes)
+            if config.logger.image_every and counters["updates"] % config.logger.image_every == 0:
+                logger.log_rollout_image(counters, batch)
+            if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
+                logger.log_evaluation(counters, learner.agent)
+            if config.logger.checkpoint_every and counters["updates"] % config.logger.checkpoint_every == 0:
+                save_checkpoint(checkpoint, learner, config, counters)
+            bar.update(frames)
+            bar.set_postfix(updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
+            if counters["frames"] >= config.optim.total_frames:
+                break
+            if config.time_limit_minutes is not None and elapsed > 60.0 * config.time_limit_minutes:
+                status = "time limit reached"
+                break
+    except KeyboardInterrupt:
+        status = "interrupted"
+    finally:
+        bar.close()
+        collector.shutdown()
+    save_checkpoint(checkpoint, learner, config, counters)
+    logger.close()
+    return {"status": status, "checkpoint": str(checkpoint), **counters}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m lags_rl.train", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML config (default: configs/lags.yaml)")
+    parser.add_argument("--resume", help="continue from this checkpoint (its config, then the overrides)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("overrides", nargs="*", help="config overrides key=value, e.g. optim.lr=3e-4")
+    args = parser.parse_args(argv)
+    try:
+        if args.resume:
+            state = load_checkpoint(args.resume)
+            with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+                import yaml
+
+                yaml.safe_dump(state["config"], fh)
+            config = load_config(fh.name, args.overrides)
+            os.unlink(fh.name)
+        else:
+            config = load_config(args.config, args.overrides)
+        print(dump_config(config), file=sys.stderr) if not args.quiet else None
+        result = train(config, resume=args.resume, progress=not args.quiet)
+    except (ConfigError, TrainingError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"{result['status']}: {result['updates']} updates, {result['frames']} frames, "
+          f"{result['episodes']} episodes; checkpoint {result['checkpoint']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
