@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import time
+
 import numpy as np
 
 from .candidates import CandidateSet, make_candidate_source
@@ -120,6 +122,7 @@ class ExplorationTask:
         self.candidates = CandidateSet.empty()
         self.steps = 0
         self.stop_reason = ""
+        self.sampling_s = 0.0
 
     @property
     def n_actions(self) -> int:
@@ -133,6 +136,7 @@ class ExplorationTask:
         self.world = ExplorationWorld(grid_map, start=start, sensor=self.sensor, trace_cells=self.config.trace_cells)
         self.steps = 0
         self.stop_reason = ""
+        self.sampling_s = 0.0  # wall time spent proposing candidates this episode
         self._refresh_candidates(rng)
         return self.observation()
 
@@ -176,7 +180,9 @@ class ExplorationTask:
         return self.world
 
     def _refresh_candidates(self, rng: np.random.Generator) -> None:
+        tic = time.perf_counter()
         candidates = self.candidate_source(self._require_world(), rng)
+        self.sampling_s += time.perf_counter() - tic
         k = self.config.max_candidates
         if len(candidates) > k:
             candidates = CandidateSet(candidates.points[:k], candidates.is_local[:k], candidates.mi[:k])

@@ -2,7 +2,7 @@
 
     python -m lags_rl.evaluate --methods nf,mi,ls,oracle --maps maps/test --episodes 50 \\
         --seed 0 --out runs/eval [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
-        [--checkpoint PATH] [--tensorboard DIR]
+        [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR]
 
 Every method gets the same start cells: episode ``e`` on a map starts at a cell drawn uniformly
 from the map's largest free component with ``default_rng([seed, crc32(map name), e])`` (or the
@@ -222,7 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     parser.add_argument("--max-steps", type=int, default=EpisodeSettings.max_steps, help="decisions per episode")
     parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
-    parser.add_argument("--checkpoint", type=Path, help="trained model for the learned methods")
+    parser.add_argument("--checkpoint", action="append", default=[], metavar="[METHOD=]PATH",
+                        help="trained model for the learned methods (lags, gs; default: checkpoints/<method>.pt); "
+                             "METHOD=PATH for one method, repeatable")
+    parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5)")
     parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
     parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
     parser.add_argument("--no-figures", action="store_true", help="skip coverage.png and paths_<map>.png")
@@ -246,8 +249,17 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], dict[str, 
         raise EvaluationError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.workers < 1:
         raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
-    if args.checkpoint is not None and not args.checkpoint.is_file():
-        raise EvaluationError(f"--checkpoint: {args.checkpoint}: no such file")
+    checkpoints: dict[str | None, Path] = {}
+    for item in args.checkpoint:
+        name, _, path = item.rpartition("=") if "=" in item else (None, "", item)
+        if name is not None and name not in methods:
+            raise EvaluationError(f"--checkpoint: {name!r} is not among --methods")
+        checkpoints[name or None] = Path(path)
+    for path in checkpoints.values():
+        if not path.is_file():
+            raise EvaluationError(f"--checkpoint: {path}: no such file")
+    if args.omega is not None and not 0.0 <= args.omega <= 1.0:
+        raise EvaluationError(f"--omega must be in [0, 1], got {args.omega}")
     try:
         map_paths = find_maps(args.maps)
     except MapError as exc:
@@ -256,10 +268,15 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], dict[str, 
     for name in methods:
         params = inspect.signature(METHODS[name]).parameters
         if "checkpoint" in params:
-            if args.checkpoint is None and params["checkpoint"].default is inspect.Parameter.empty:
-                raise EvaluationError(f"--methods: {name} needs --checkpoint")
-            if args.checkpoint is not None:
-                options[name] = {"checkpoint": str(args.checkpoint)}
+            path = checkpoints.get(name, checkpoints.get(None))
+            if path is None:
+                default = params["checkpoint"].default
+                if default is inspect.Parameter.empty or not Path(default).is_file():
+                    raise EvaluationError(f"--methods: {name} needs a checkpoint (--checkpoint {name}=PATH)")
+                path = Path(default)
+            options[name] = {"checkpoint": str(path)}
+        if "omega" in params and args.omega is not None:
+            options.setdefault(name, {})["omega"] = args.omega
     return methods, map_paths, options, parse_starts(args.starts)
 
 

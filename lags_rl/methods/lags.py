@@ -75,8 +75,10 @@ def run_policy_episode(
             if td.get(("next", "done")).any():
                 break
             td = step_mdp(td)
-    world = env.base_env.task.world
-    reason = env.base_env.task.stop_reason or "max_steps"
+    task = env.base_env.task
+    world = task.world
+    reason = task.stop_reason or "max_steps"
+    decide_s += task.sampling_s  # a decision includes proposing its candidates
     return EpisodeResult(
         path_length=world.path_length,
         explored_rate=world.explored_rate,
@@ -85,7 +87,7 @@ def run_policy_episode(
         path_length_to_95=path_length_to(world.trace, settings.rho),
         steps=steps,
         stop_reason=reason,
-        decision_ms=1e3 * decide_s / max(steps, 1) + 0.0,
+        decision_ms=1e3 * decide_s / max(steps, 1),
         targets=list(world.robots[0].targets),
         trace=list(world.trace),
     )
