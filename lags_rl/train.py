@@ -216,7 +216,8 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dic
     learner.optimizer.step()
     learner.scheduler.step()
     out = {k: float(v.detach()) for k, v in terms.items()}
-    out.update(loss_total=float(total), entropy=float(losses.get("entropy", torch.nan)), grad_norm=float(grad_norm))
+    entropy = losses.get("entropy", torch.tensor(float("nan")))
+    out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
     out["lr"] = learner.optimizer.param_groups[0]["lr"]
     return out
 

@@ -1,0 +1,106 @@
+"""Smoke training: a tiny map, a few rollouts, two asynchronous workers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs import GridMap
+from lags_rl.config import load_config
+from lags_rl.lags_env import make_env
+from lags_rl.models import ActorHead
+from lags_rl.train import build_learner, load_checkpoint, make_collector, train, update
+
+
+@pytest.fixture()
+def tiny_config(tmp_path):
+    occ = np.ones((20, 30), dtype=bool)
+    occ[1:19, 1:14] = False
+    occ[1:19, 15:29] = False
+    occ[8:12, 14] = False
+    for name in ("a", "b"):
+        GridMap.from_array(occ, name=name).to_png(tmp_path / "maps" / f"{name}.png")
+    return load_config(None, [
+        f"env.maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
+        "env.sensor_beams=120", "sampler.source=frontier", "sampler.max_candidates=6", "model.hidden=32",
+        "collector.frames_per_batch=8", "collector.workers=2", "optim.total_frames=32",
+        f"logger.log_dir={tmp_path / 'runs'}", "logger.run_name=smoke", "logger.eval_every=0",
+        "logger.image_every=2", "logger.checkpoint_every=2",
+    ])
+
+
+def collect_batch(config, learner, steps=16):
+    env = make_env(config.env.maps[0], config, seed=0)
+    with torch.no_grad():
+        return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
+
+
+def test_loss_decreases_on_a_fixed_batch(tiny_config):
+    tiny_config.optim.lr = 3e-3  # a few steps on one batch must show it
+    tiny_config.optim.total_frames = 100_000  # no decay within the test
+    learner = build_learner(tiny_config)
+    batch = collect_batch(tiny_config, learner)
+    first = update(learner, batch.clone(), max_grad_norm=40.0)
+    for _ in range(60):
+        last = update(learner, batch.clone(), max_grad_norm=40.0)
+    assert last["loss_critic"] < 0.7 * first["loss_critic"]
+    assert np.isfinite(last["loss_objective"]) and last["grad_norm"] > 0
+
+
+def test_new_weights_reach_the_workers(tiny_config):
+    tiny_config.optim.total_frames = 1000
+    learner = build_learner(tiny_config)
+    collector = make_collector(tiny_config, learner)
+    try:
+        batches = iter(collector)
+        next(batches)
+        head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
+        with torch.no_grad():
+            head.linear.weight.zero_()
+            head.linear.bias[2] = 20.0  # stop with probability ~1
+        collector.update_policy_weights_()
+        stops = []
+        for _ in range(4):
+            batch = next(batches)
+            stops.append(batch.get(("action", "stop")).float().mean().item())
+        assert max(stops[-2:]) == 1.0  # both workers now run the new weights
+    finally:
+        collector.shutdown()
+
+
+def test_training_writes_events_and_checkpoints_and_resumes(tiny_config, tmp_path):
+    result = train(tiny_config, progress=False)
+    assert result["status"] == "finished" and result["frames"] >= 32 and result["updates"] >= 4
+    run_dir = tmp_path / "runs" / "smoke"
+    assert list(run_dir.rglob("events.out.tfevents*"))
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    assert state["counters"] == {k: result[k] for k in ("updates", "frames", "episodes")}
+    assert state["config"]["collector"]["workers"] == 2
+    tiny_config.optim.total_frames = 64
+    resumed = train(tiny_config, resume=str(run_dir / "checkpoint.pt"), progress=False)
+    assert resumed["updates"] == result["updates"] + (resumed["frames"] - result["frames"]) // 8
+    assert resumed["frames"] >= 64 and resumed["updates"] > result["updates"]
+    again = load_checkpoint(run_dir / "checkpoint.pt")
+    assert again["scheduler"]["last_epoch"] == resumed["updates"]
+
+
+def test_bad_resume_file_is_a_clear_error(tmp_path):
+    from lags_rl.train import TrainingError
+
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    with pytest.raises(TrainingError, match="bad.pt: not a readable checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(TrainingError, match="missing.pt: no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_non_finite_loss_stops_with_a_message(tiny_config):
+    from lags_rl.train import TrainingError
+
+    learner = build_learner(tiny_config)
+    batch = collect_batch(tiny_config, learner, steps=8)
+    batch.set(("next", "reward"), torch.full_like(batch.get(("next", "reward")), float("nan")))
+    with pytest.raises(TrainingError, match="non-finite"):
+        update(learner, batch, max_grad_norm=40.0)
