@@ -210,6 +210,33 @@ def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+@benchmark("train")
+def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
+    """Training throughput with 1, 2 and 3 asynchronous workers (BO candidates, embedded
+    training maps): frames/s after the workers are up, and the learner's busy share."""
+    from lags_rl.config import load_config
+    from lags_rl.train import DEFAULT_CONFIG, train
+
+    frames = 150 if quick else 900
+    out: list[Record] = []
+    with tempfile.TemporaryDirectory() as folder:
+        for workers in (1, 2, 3):
+            config = load_config(DEFAULT_CONFIG, [
+                f"collector.workers={workers}", f"optim.total_frames={frames}", f"logger.log_dir={folder}",
+                f"logger.run_name=bench{workers}", "logger.eval_every=0", "logger.image_every=0",
+                "logger.checkpoint_every=0",
+            ])
+            start = time.perf_counter()
+            result = train(config, progress=False)
+            out.append({
+                "name": f"train_{workers}_workers", "map": "maps/train", "runs": 1,
+                "median_ms": 1e3 / result["frames_per_s"], "frames_per_s": round(result["frames_per_s"], 2),
+                "learner_busy": round(result["learner_busy"], 3), "frames": result["frames"],
+                "wall_s": round(time.perf_counter() - start, 1),
+            })
+    return out
+
+
 def machine_info() -> dict[str, object]:
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
 
@@ -250,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
         result[group] = records
         for r in records:
             extra = f"  ({r['points_per_s']} points/s)" if "points_per_s" in r else ""
+            if "frames_per_s" in r:
+                extra = f"  {r['frames_per_s']} frames/s, learner busy {r['learner_busy']:.0%}"
             if "mi_recall" in r:
                 extra = f"  dense {r['dense_ms']} ms, recall {r['mi_recall']} (min {r['mi_recall_min']})"
             print(f"{group:10s} {r['name']:16s} {r['map']:18s} {r['median_ms']:9.3f} ms  x{r['runs']}{extra}")

@@ -17,7 +17,11 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from envs import find_maps, load_map
+
 from .config import TrainConfig, dump_config, to_dict
+from .methods import EpisodeSettings, make_method
+from .methods.lags import run_policy_episode
 
 
 class RunLogger:
@@ -78,10 +82,6 @@ class RunLogger:
 
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
         """Deterministic episodes on the evaluation maps: path to 95 % relative to NF."""
-        from envs import find_maps, load_map
-
-        from .methods import EpisodeSettings, make_method
-        from .methods.lags import run_policy_episode
         from .train import REPO
 
         settings = EpisodeSettings(max_steps=self.config.env.max_steps)

@@ -180,6 +180,24 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return state
 
 
+def export_checkpoint(source: str | Path, target: str | Path) -> None:
+    """A small copy of a training checkpoint for shipping: model, counters and config only
+    (no optimiser or scheduler state, so it evaluates but does not resume)."""
+    state = load_checkpoint(source)
+    small = {k: state[k] for k in ("version", "model", "counters", "config")}
+    small.update(optimizer=None, scheduler=None, exported_from=str(source))
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(small, tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
 # ------------------------------------------------------------------------------- the loop
 def _episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     done = batch.get(("next", "done")).reshape(-1)
@@ -234,6 +252,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     counters = {"updates": 0, "frames": 0, "episodes": 0}
     if resume is not None:
         state = load_checkpoint(resume)
+        if state["optimizer"] is None:
+            raise TrainingError(f"{resume}: an exported checkpoint (model only) cannot be resumed")
         learner.agent.load_state_dict(state["model"])
         learner.optimizer.load_state_dict(state["optimizer"])
         learner.scheduler.load_state_dict(state["scheduler"])
@@ -249,9 +269,10 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     bar = tqdm(total=config.optim.total_frames, initial=counters["frames"], unit="frame", disable=not progress,
                file=sys.stderr, desc=config.logger.run_name)
     started, frames_at_start = time.perf_counter(), counters["frames"]
-    status = "finished"
+    status, learner_s, stats = "finished", 0.0, {}
     try:
         for batch in collector:
+            tic = time.perf_counter()
             try:
                 stats = update(learner, batch, config.loss.max_grad_norm)
             except TrainingError as exc:
@@ -259,6 +280,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
                     f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"
                 ) from None
             collector.update_policy_weights_()
+            learner_s += time.perf_counter() - tic
             frames = batch.numel()
             counters["updates"] += 1
             counters["frames"] += frames
@@ -266,6 +288,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
             counters["episodes"] += len(episodes.get("return", ()))
             elapsed = time.perf_counter() - started
             stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
+            stats["learner_busy"] = learner_s / max(elapsed, 1e-9)  # << 1: the workers set the pace
             logger.log_update(counters, stats, batch, episodes)
             if config.logger.image_every and counters["updates"] % config.logger.image_every == 0:
                 logger.log_rollout_image(counters, batch)
@@ -287,7 +310,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
         collector.shutdown()
     save_checkpoint(checkpoint, learner, config, counters)
     logger.close()
-    return {"status": status, "checkpoint": str(checkpoint), **counters}
+    return {"status": status, "checkpoint": str(checkpoint), "frames_per_s": stats.get("frames_per_s"),
+            "learner_busy": stats.get("learner_busy"), **counters}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -295,8 +319,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML config (default: configs/lags.yaml)")
     parser.add_argument("--resume", help="continue from this checkpoint (its config, then the overrides)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--export", nargs=2, metavar=("CHECKPOINT", "OUT"),
+                        help="write a small evaluation-only copy of a checkpoint (model + config) and exit")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value, e.g. optim.lr=3e-4")
     args = parser.parse_args(argv)
+    if args.export:
+        try:
+            export_checkpoint(*args.export)
+        except TrainingError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(f"wrote {args.export[1]}")
+        return 0
     try:
         if args.resume:
             state = load_checkpoint(args.resume)

@@ -104,3 +104,22 @@ def test_non_finite_loss_stops_with_a_message(tiny_config):
     batch.set(("next", "reward"), torch.full_like(batch.get(("next", "reward")), float("nan")))
     with pytest.raises(TrainingError, match="non-finite"):
         update(learner, batch, max_grad_norm=40.0)
+
+
+def test_exported_checkpoint_evaluates_but_does_not_resume(tiny_config, tmp_path):
+    from lags_rl.methods import EpisodeSettings, make_method
+    from lags_rl.train import TrainingError, export_checkpoint, save_checkpoint
+
+    learner = build_learner(tiny_config)
+    full = tmp_path / "full.pt"
+    save_checkpoint(full, learner, tiny_config, {"updates": 3, "frames": 24, "episodes": 1})
+    small = tmp_path / "small.pt"
+    export_checkpoint(full, small)
+    assert small.stat().st_size < full.stat().st_size
+    grid_map = GridMap.from_png(next((tmp_path / "maps").glob("*.png")))
+    result = make_method("lags", checkpoint=str(small)).run(
+        grid_map, (5, 5), EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=12), np.random.default_rng(0)
+    )
+    assert 0 < result.explored_rate <= 1 and result.steps >= 1
+    with pytest.raises(TrainingError, match="cannot be resumed"):
+        train(tiny_config, resume=str(small), progress=False)
