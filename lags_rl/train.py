@@ -145,7 +145,6 @@ def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) 
 # ------------------------------------------------------------------------------- checkpoints
 def save_checkpoint(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
     """Everything a run needs to continue, written through a temporary file (atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {
         "version": 1,
         "model": learner.agent.state_dict(),
@@ -155,6 +154,12 @@ def save_checkpoint(path: Path, learner: Learner, config: TrainConfig, counters:
         "config": to_dict(config),
         "torch_rng": torch.get_rng_state(),
     }
+    _save_atomic(state, path)
+
+
+def _save_atomic(state: dict[str, Any], path: Path) -> None:
+    """torch.save through a temporary file in the same folder, then rename over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
@@ -186,16 +191,7 @@ def export_checkpoint(source: str | Path, target: str | Path) -> None:
     state = load_checkpoint(source)
     small = {k: state[k] for k in ("version", "model", "counters", "config")}
     small.update(optimizer=None, scheduler=None, exported_from=str(source))
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(small, tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    _save_atomic(small, Path(target))
 
 
 # ------------------------------------------------------------------------------- the loop

@@ -49,6 +49,22 @@ class EpisodeResult:
     targets: list[Cell] = field(default_factory=list)
     trace: list[tuple[float, float]] = field(default_factory=list)  # (path length, explored rate)
 
+    @classmethod
+    def from_world(cls, world: ExplorationWorld, steps: int, stop_reason: str, decide_s: float, rho: float) -> "EpisodeResult":
+        """The result of an episode that ran on ``world`` (robot 0's targets, the world's trace)."""
+        return cls(
+            path_length=world.path_length,
+            explored_rate=world.explored_rate,
+            entropy_reduction=world.initial_entropy - world.entropy,
+            efficiency=world.efficiency,
+            path_length_to_95=path_length_to(world.trace, rho),
+            steps=steps,
+            stop_reason=stop_reason,
+            decision_ms=1e3 * decide_s / max(steps, 1),
+            targets=list(world.robots[0].targets),
+            trace=list(world.trace),
+        )
+
     def metrics(self) -> dict[str, Any]:
         """The JSON-ready scalar part (targets and trace are kept for figures)."""
         return {
@@ -86,7 +102,6 @@ class Explorer:
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
         world = ExplorationWorld(grid_map, start=start, sensor=settings.sensor(), trace_cells=True)
         self.reset(world, rng)
-        entropy_0 = world.initial_entropy
         decide_s, steps, stop_reason = 0.0, 0, "max_steps"
         while steps < settings.max_steps:
             tic = time.perf_counter()
@@ -97,18 +112,7 @@ class Explorer:
                 stop_reason = self.stop_reason(world)
                 break
             world.move_to(target)
-        return EpisodeResult(
-            path_length=world.path_length,
-            explored_rate=world.explored_rate,
-            entropy_reduction=entropy_0 - world.entropy,
-            efficiency=world.efficiency,
-            path_length_to_95=path_length_to(world.trace, settings.rho),
-            steps=steps,
-            stop_reason=stop_reason,
-            decision_ms=1e3 * decide_s / max(steps, 1),
-            targets=list(world.robots[0].targets),
-            trace=list(world.trace),
-        )
+        return EpisodeResult.from_world(world, steps, stop_reason, decide_s, settings.rho)
 
     def stop_reason(self, world: ExplorationWorld) -> str:
         """Why a ``None`` decision ended the episode: heuristics run out of candidates."""

@@ -21,7 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from envs import GridMap
 
 from ..config import TrainConfig, load_config
-from .base import Cell, EpisodeResult, EpisodeSettings, path_length_to, register_method
+from .base import Cell, EpisodeResult, EpisodeSettings, register_method
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"
 
@@ -76,21 +76,8 @@ def run_policy_episode(
                 break
             td = step_mdp(td)
     task = env.base_env.task
-    world = task.world
-    reason = task.stop_reason or "max_steps"
     decide_s += task.sampling_s  # a decision includes proposing its candidates
-    return EpisodeResult(
-        path_length=world.path_length,
-        explored_rate=world.explored_rate,
-        entropy_reduction=world.initial_entropy - world.entropy,
-        efficiency=world.efficiency,
-        path_length_to_95=path_length_to(world.trace, settings.rho),
-        steps=steps,
-        stop_reason=reason,
-        decision_ms=1e3 * decide_s / max(steps, 1),
-        targets=list(world.robots[0].targets),
-        trace=list(world.trace),
-    )
+    return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
 
 
 @register_method("lags")
