@@ -4,6 +4,10 @@
         --seed 0 --out runs/eval [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
         [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR]
 
+A method may carry options, ``NAME:key=value[:key=value]``, e.g. ``--methods
+nf,lags-fixed:omega=0,lags-fixed:omega=0.5`` sweeps the fixed weight in one run; the whole spec
+is the method's label in the outputs.
+
 Every method gets the same start cells: episode ``e`` on a map starts at a cell drawn uniformly
 from the map's largest free component with ``default_rng([seed, crc32(map name), e])`` (or the
 ``--starts`` cells, in turn). A method's own random choices in that episode use
@@ -92,7 +96,42 @@ _METHOD_CACHE: dict[str, Any] = {}
 _WORKER_STATE: dict[str, Any] = {}
 
 
-def _init_worker(method_options: dict[str, dict[str, Any]], settings: EpisodeSettings) -> None:
+MethodSpecs = dict[str, tuple[str, dict[str, Any]]]  # label -> (registered name, constructor options)
+
+
+def _parse_value(text: str) -> Any:
+    """``"0.5"`` -> 0.5, ``"3"`` -> 3, ``"true"`` -> True, anything else stays a string."""
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"lags-fixed:omega=0.25"`` -> ``("lags-fixed", {"omega": 0.25})``, options checked
+    against the method's constructor."""
+    name, *parts = spec.split(":")
+    if name not in METHODS:
+        raise EvaluationError(f"--methods: unknown method {name!r} (known: {', '.join(sorted(METHODS))})")
+    params = inspect.signature(METHODS[name]).parameters
+    options: dict[str, Any] = {}
+    for part in parts:
+        key, sep, value = part.partition("=")
+        if not sep or not key:
+            raise EvaluationError(f"--methods: {spec!r}: expected NAME:key=value, got {part!r}")
+        if key not in params or key == "checkpoint":
+            known = ", ".join(k for k in params if k != "checkpoint") or "none"
+            raise EvaluationError(f"--methods: {spec!r}: {name} has no option {key!r} (options: {known})")
+        options[key] = _parse_value(value)
+    return name, options
+
+
+def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None:
     from lags_rl.threads import single_threaded
 
     single_threaded()  # one process per core: more threads only fight each other
@@ -107,7 +146,8 @@ def _run_job(job: Job) -> dict[str, Any]:
         grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
     method = _METHOD_CACHE.get(job.method)
     if method is None:
-        method = _METHOD_CACHE[job.method] = make_method(job.method, **_WORKER_STATE["options"].get(job.method, {}))
+        name, options = _WORKER_STATE["options"][job.method]
+        method = _METHOD_CACHE[job.method] = make_method(name, **options)
     rng = np.random.default_rng([job.seed, stable_id(job.map_name), job.episode, stable_id(job.method)])
     result = method.run(grid_map, job.start, _WORKER_STATE["settings"], rng)
     row = {
@@ -123,7 +163,7 @@ def _run_job(job: Job) -> dict[str, Any]:
 
 def run_jobs(
     jobs: list[Job],
-    method_options: dict[str, dict[str, Any]],
+    method_options: MethodSpecs,
     settings: EpisodeSettings,
     workers: int,
     progress: bool = True,
@@ -214,7 +254,9 @@ def markdown_table(rows: list[dict[str, Any]], fields: list[str]) -> str:
 # ------------------------------------------------------------------------------- command line
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m lags_rl.evaluate", description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", default="nf,mi,ls,oracle", help=f"comma-separated, of: {', '.join(sorted(METHODS))}")
+    parser.add_argument("--methods", default="nf,mi,ls,oracle",
+                        help=f"comma-separated, of: {', '.join(sorted(METHODS))}; options as NAME:key=value "
+                             "(e.g. lags-fixed:omega=0.25)")
     parser.add_argument("--maps", nargs="+", default=[str(EMBEDDED_MAPS / "test")], help="PNG files and/or folders")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per map and method")
     parser.add_argument("--seed", type=int, default=0)
@@ -233,14 +275,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], dict[str, dict[str, Any]], list[Cell] | None]:
+def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpecs, list[Cell] | None]:
     """Validate the arguments before anything runs or is written."""
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if not methods:
         raise EvaluationError("--methods: no method given")
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise EvaluationError(f"--methods: unknown method {unknown[0]!r} (known: {', '.join(sorted(METHODS))})")
+    specs: MethodSpecs = {label: parse_method_spec(label) for label in methods}
     if len(set(methods)) != len(methods):
         raise EvaluationError("--methods: a method is listed twice")
     if args.episodes < 1:
@@ -264,20 +304,23 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], dict[str, 
         map_paths = find_maps(args.maps)
     except MapError as exc:
         raise EvaluationError(f"--maps: {exc}") from None
-    options: dict[str, dict[str, Any]] = {}
-    for name in methods:
+    for label, (name, options) in specs.items():
         params = inspect.signature(METHODS[name]).parameters
         if "checkpoint" in params:
-            path = checkpoints.get(name, checkpoints.get(None))
+            path = checkpoints.get(label, checkpoints.get(None))
             if path is None:
                 default = params["checkpoint"].default
                 if default is inspect.Parameter.empty or not Path(default).is_file():
-                    raise EvaluationError(f"--methods: {name} needs a checkpoint (--checkpoint {name}=PATH)")
+                    raise EvaluationError(f"--methods: {label} needs a checkpoint (--checkpoint {label}=PATH)")
                 path = Path(default)
-            options[name] = {"checkpoint": str(path)}
+            options["checkpoint"] = str(path)
         if "omega" in params and args.omega is not None:
-            options.setdefault(name, {})["omega"] = args.omega
-    return methods, map_paths, options, parse_starts(args.starts)
+            options.setdefault("omega", args.omega)
+        try:  # a bad option value fails here, before any episode runs
+            make_method(name, **options)
+        except (TypeError, ValueError) as exc:
+            raise EvaluationError(f"--methods: {label}: {exc}") from None
+    return methods, map_paths, specs, parse_starts(args.starts)
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from envs import GridMap
-from lags_rl.evaluate import build_parser, episode_starts, evaluate, main
+from lags_rl.evaluate import build_parser, episode_starts, evaluate, main, resolve
 
 
 def small_maps(tmp_path):
@@ -96,6 +96,10 @@ def test_starts_are_uniform_over_the_largest_component():
         (["--methods", "lags", "--checkpoint", "MISSING"], "no such file"),
         (["--checkpoint", "gs=x.pt"], "'gs' is not among --methods"),
         (["--methods", "lags-fixed", "--omega", "2"], "--omega must be in [0, 1]"),
+        (["--methods", "lags-fixed:omega=2"], "omega must be in [0, 1]"),
+        (["--methods", "lags-fixed:weight=0.5"], "lags-fixed has no option 'weight'"),
+        (["--methods", "lags-fixed:omega"], "expected NAME:key=value"),
+        (["--methods", "nf:x=1"], "nf has no option 'x'"),
         (["--episodes", "0"], "--episodes"),
         (["--starts", "1;2"], "--starts"),
         (["--starts", "0,0"], "inside a wall"),
@@ -123,3 +127,17 @@ def test_command_line_end_to_end(tmp_path):
     assert "| nf |" in result.stdout
     assert len(read_rows(tmp_path / "cli")) == 4
     assert list((tmp_path / "tb").rglob("events.out.tfevents*"))
+
+
+def test_method_options_label_rows_and_reach_the_method(tmp_path):
+    """``lags-fixed:omega=0`` and ``lags-fixed:omega=1`` are two methods of one run."""
+    maps = small_maps(tmp_path)
+    labels = ["lags-fixed:omega=0", "lags-fixed:omega=1"]
+    argv = ["--methods", ",".join(labels), "--maps", str(maps / "hall.png"), "--episodes", "1",
+            "--out", str(tmp_path / "out"), "--quiet", "--workers", "1", "--no-figures"]
+    assert main(argv) == 0
+    rows = read_rows(tmp_path / "out")
+    assert sorted(r["method"] for r in rows) == labels
+    args = build_parser().parse_args(argv)
+    _, _, specs, _ = resolve(args)
+    assert specs == {"lags-fixed:omega=0": ("lags-fixed", {"omega": 0}), "lags-fixed:omega=1": ("lags-fixed", {"omega": 1})}

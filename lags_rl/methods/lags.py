@@ -124,8 +124,10 @@ class FixedOmegaLags:
     omega: float = 0.5
     source: str = "bo"
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.omega, (int, float)) or not 0.0 <= self.omega <= 1.0:
+            raise ValueError(f"lags-fixed: omega must be in [0, 1], got {self.omega!r}")
+
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
-        if not 0.0 <= self.omega <= 1.0:
-            raise ValueError(f"lags-fixed: omega must be in [0, 1], got {self.omega}")
         config = load_config(None, [f"sampler.source={self.source}"])
         return run_policy_episode(None, config, grid_map, start, settings, rng, fixed_omega=self.omega)
