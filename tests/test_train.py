@@ -123,3 +123,27 @@ def test_exported_checkpoint_evaluates_but_does_not_resume(tiny_config, tmp_path
     assert 0 < result.explored_rate <= 1 and result.steps >= 1
     with pytest.raises(TrainingError, match="cannot be resumed"):
         train(tiny_config, resume=str(small), progress=False)
+
+
+@pytest.mark.parametrize("learned_stop", [True, False])
+def test_lags_method_can_ignore_the_learned_stop(tiny_config, tmp_path, learned_stop):
+    """A policy that always stops ends at once; with learned_stop=False it explores on."""
+    from lags_rl.methods import EpisodeSettings, make_method
+    from lags_rl.models import ActorHead
+    from lags_rl.train import save_checkpoint
+
+    learner = build_learner(tiny_config)
+    head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
+    with torch.no_grad():
+        head.linear.weight[2].zero_()
+        head.linear.bias[2].fill_(20.0)  # p(stop) = 1
+    path = tmp_path / "always_stop.pt"
+    save_checkpoint(path, learner, tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    grid_map = GridMap.from_png(next((tmp_path / "maps").glob("*.png")))
+    result = make_method("lags", checkpoint=str(path), learned_stop=learned_stop).run(
+        grid_map, (5, 5), EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=12), np.random.default_rng(0)
+    )
+    if learned_stop:
+        assert result.stop_reason == "terminal" and result.steps == 1
+    else:
+        assert result.stop_reason != "terminal" and result.steps > 1

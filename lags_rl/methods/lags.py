@@ -47,8 +47,13 @@ def run_policy_episode(
     settings: EpisodeSettings,
     rng: np.random.Generator,
     fixed_omega: float | None = None,
+    learned_stop: bool = True,
 ) -> EpisodeResult:
-    """One deterministic episode of a (omega, stop) policy on a map from a start cell."""
+    """One deterministic episode of a (omega, stop) policy on a map from a start cell.
+
+    ``learned_stop=False`` ignores the policy's stop action: the episode then ends when no
+    candidate is left (or at the step limit), as for the baselines.
+    """
     from ..lags_env import make_env
 
     config.env.max_steps = settings.max_steps
@@ -66,6 +71,8 @@ def run_policy_episode(
             tic = time.perf_counter()
             if policy is not None:
                 td = policy(td)
+                if not learned_stop:
+                    td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
             else:
                 td.set(("action", "omega"), torch.tensor([fixed_omega], dtype=torch.float32))
                 td.set(("action", "stop"), torch.zeros(1))
@@ -83,9 +90,14 @@ def run_policy_episode(
 @register_method("lags")
 @dataclass
 class LagsMethod:
-    """A trained LAGS policy (default: the shipped ``checkpoints/lags.pt``)."""
+    """A trained LAGS policy (default: the shipped ``checkpoints/lags.pt``).
+
+    ``learned_stop=False`` (``--methods lags:learned_stop=false``) keeps the learned omega but
+    ignores the learned stop, to separate what the two heads contribute.
+    """
 
     checkpoint: str = str(SHIPPED / "lags.pt")
+    learned_stop: bool = True
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
 
@@ -105,7 +117,8 @@ class LagsMethod:
             self.load()
         import copy
 
-        return run_policy_episode(self._policy, copy.deepcopy(self._config), grid_map, start, settings, rng)
+        return run_policy_episode(self._policy, copy.deepcopy(self._config), grid_map, start, settings, rng,
+                                  learned_stop=self.learned_stop)
 
 
 @register_method("gs")
