@@ -251,3 +251,16 @@ def test_lattice_kernel_equals_the_matern_kernel():
     rng = np.random.default_rng(9)
     a, b = rng.integers(0, 30, (10, 2)), rng.integers(0, 30, (7, 2))
     np.testing.assert_allclose(LatticeMaternKernel(6.0, 2.5, (30, 30))(a, b), MaternKernel(6.0, 2.5)(a, b), rtol=1e-12)
+
+
+def test_sobol_seeding_on_a_domain_the_first_draw_cannot_cover():
+    """A tight cluster plus one far cell: most Sobol points land on few cells, so the seeding
+    needs several power-of-two draws (this once raised scipy's balance error)."""
+    cluster = np.array([(r, c) for r in range(7) for c in range(7)])  # 49 cells in a corner
+    domain = np.vstack([cluster, [[90, 90]]])
+    source = BOSource()
+    picked = source._sobol_cells(None, domain, np.random.default_rng(0))
+    assert len(picked) == source.n_initial == len(set(picked.tolist()))
+    assert np.array_equal(picked, source._sobol_cells(None, domain, np.random.default_rng(0)))
+    small = source._sobol_cells(None, domain[:10], np.random.default_rng(1))  # fewer cells than n
+    assert sorted(small.tolist()) == list(range(10))

@@ -150,23 +150,24 @@ class BOSource:
         index_of = np.full(tuple(span), -1, dtype=np.int64)
         index_of[tuple((domain - lo).T)] = np.arange(len(domain))
         sobol = qmc.Sobol(d=2, scramble=True, seed=rng)
-        chosen: list[int] = []
-        seen: set[int] = set()
+        chosen = np.empty(0, dtype=np.int64)
         m = max(int(np.ceil(np.log2(max(n, 2)))), 1)
+        drawn = 0
         while len(chosen) < n:
-            with warnings.catch_warnings():  # a power-of-two draw keeps Sobol balance
+            # Sobol balance needs every draw to bring the total to a power of two: 2^m points
+            # first, then as many again each round (2^m, 2^(m+1), ...) while cells repeat
+            m_draw = m if drawn == 0 else int(np.log2(drawn))
+            if m_draw > 16:  # 65k points have hit every cell of any box of a few thousand cells
+                break
+            with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)
-                unit = sobol.random_base2(m)
+                unit = sobol.random_base2(m_draw)
+            drawn += len(unit)
             cells = np.minimum((unit * span).astype(np.int64), span - 1)
             hits = index_of[near_r[cells[:, 0], cells[:, 1]], near_c[cells[:, 0], cells[:, 1]]]
-            for h in hits.tolist():  # at most a few dozen Sobol points, not cells
-                if h not in seen:
-                    seen.add(h)
-                    chosen.append(h)
-                    if len(chosen) == n:
-                        break
-            if len(seen) == len(domain):
-                break
+            hits = hits[~np.isin(hits, chosen)]
+            _, first = np.unique(hits, return_index=True)  # new cells, in Sobol order
+            chosen = np.concatenate([chosen, hits[np.sort(first)][: n - len(chosen)]])
         return np.array(chosen, dtype=np.int64)
 
     def _fit_length_scale(self, x: np.ndarray, y: np.ndarray) -> float:
