@@ -97,3 +97,17 @@ def test_max_steps_cuts_an_episode():
 def test_unknown_method_is_an_error():
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         make_method("nope")
+
+
+@pytest.mark.parametrize("name", ["lags", "gs"])
+def test_shipped_checkpoints_load_and_explore(name):
+    """checkpoints/lags.pt and checkpoints/gs.pt are the evaluation defaults and must run."""
+    from envs import load_map
+    from envs.task import EMBEDDED_MAPS
+
+    grid_map = load_map(EMBEDDED_MAPS / "test" / "gen_60x80_s1_0.png")
+    method = make_method(name)
+    assert method.checkpoint.endswith(f"{name}.pt")
+    result = method.run(grid_map, grid_map.random_start(np.random.default_rng(0)), EpisodeSettings(max_steps=3),
+                        np.random.default_rng(0))
+    assert 1 <= result.steps <= 3 and result.explored_rate > 0.1 and result.path_length_to_95 is None
