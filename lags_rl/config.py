@@ -99,7 +99,7 @@ class TrainConfig:
 
 
 # ------------------------------------------------------------------------------- loading
-def _check_type(value: Any, annotation: Any, key: str) -> Any:
+def check_type(value: Any, annotation: Any, key: str) -> Any:
     """``value`` converted to ``annotation`` where that is lossless, or ConfigError."""
     origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
@@ -110,7 +110,7 @@ def _check_type(value: Any, annotation: Any, key: str) -> Any:
             if option is type(None):
                 continue
             try:
-                return _check_type(value, option, key)
+                return check_type(value, option, key)
             except ConfigError:
                 pass
         raise ConfigError(f"{key}: expected {annotation}, got {value!r}")
@@ -118,7 +118,7 @@ def _check_type(value: Any, annotation: Any, key: str) -> Any:
         if not isinstance(value, list):
             raise ConfigError(f"{key}: expected a list, got {value!r}")
         (item,) = typing.get_args(annotation) or (Any,)
-        return [_check_type(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+        return [check_type(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a mapping, got {value!r}")
@@ -154,7 +154,7 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
                 raise ConfigError(f"{prefix}{name}: expected a mapping, got {data[name]!r}")
             values[name] = _build(annotation, data[name], f"{prefix}{name}.")
         else:
-            values[name] = _check_type(data[name], annotation, f"{prefix}{name}")
+            values[name] = check_type(data[name], annotation, f"{prefix}{name}")
     return cls(**values)
 
 

@@ -34,6 +34,7 @@ import shutil
 import statistics
 import sys
 import tempfile
+import typing
 import zlib
 from collections import defaultdict
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ import numpy as np
 
 from envs import GridMap, MapError, find_maps, load_map
 from envs.task import EMBEDDED_MAPS
+from lags_rl.config import ConfigError, check_type, parse_override
 from lags_rl.methods import METHODS, EpisodeSettings, make_method
 
 Cell = tuple[int, int]
@@ -99,35 +101,24 @@ _WORKER_STATE: dict[str, Any] = {}
 MethodSpecs = dict[str, tuple[str, dict[str, Any]]]  # label -> (registered name, constructor options)
 
 
-def _parse_value(text: str) -> Any:
-    """``"0.5"`` -> 0.5, ``"3"`` -> 3, ``"true"`` -> True, anything else stays a string."""
-    lowered = text.lower()
-    if lowered in ("true", "false"):
-        return lowered == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
-    """``"lags-fixed:omega=0.25"`` -> ``("lags-fixed", {"omega": 0.25})``, options checked
-    against the method's constructor."""
+    """``"lags-fixed:omega=0.25"`` -> ``("lags-fixed", {"omega": 0.25})``: values parsed and
+    type-checked as config overrides are, against the method's constructor."""
     name, *parts = spec.split(":")
     if name not in METHODS:
         raise EvaluationError(f"--methods: unknown method {name!r} (known: {', '.join(sorted(METHODS))})")
-    params = inspect.signature(METHODS[name]).parameters
+    params = [k for k in inspect.signature(METHODS[name]).parameters if k != "checkpoint"]
+    hints = typing.get_type_hints(METHODS[name])
     options: dict[str, Any] = {}
     for part in parts:
-        key, sep, value = part.partition("=")
-        if not sep or not key:
-            raise EvaluationError(f"--methods: {spec!r}: expected NAME:key=value, got {part!r}")
-        if key not in params or key == "checkpoint":
-            known = ", ".join(k for k in params if k != "checkpoint") or "none"
-            raise EvaluationError(f"--methods: {spec!r}: {name} has no option {key!r} (options: {known})")
-        options[key] = _parse_value(value)
+        try:
+            key, value = parse_override(part)
+            if len(key) != 1 or key[0] not in params:
+                raise EvaluationError(f"--methods: {spec!r}: {name} has no option {'.'.join(key)!r} "
+                                      f"(options: {', '.join(params) or 'none'})")
+            options[key[0]] = check_type(value, hints.get(key[0], Any), key[0])
+        except ConfigError as exc:
+            raise EvaluationError(f"--methods: {spec!r}: {exc}") from None
     return name, options
 
 

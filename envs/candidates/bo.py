@@ -168,7 +168,7 @@ class BOSource:
             hits = hits[~np.isin(hits, chosen)]
             _, first = np.unique(hits, return_index=True)  # new cells, in Sobol order
             chosen = np.concatenate([chosen, hits[np.sort(first)][: n - len(chosen)]])
-        return np.array(chosen, dtype=np.int64)
+        return chosen
 
     def _fit_length_scale(self, x: np.ndarray, y: np.ndarray) -> float:
         std = y.std()
