@@ -21,6 +21,10 @@ from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
 from .world import ExplorationWorld
 
 STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
+CANDIDATE_PLANES = ("binary", "gain")
+# "gain" plane: a candidate shows as GAIN_PLANE_FLOOR + (1 - floor) * min(MI / G_max, 1), so a
+# candidate is always visible and its brightness says how much one scan there would reveal
+GAIN_PLANE_FLOOR = 0.25
 # the maps this project generated itself (maps/train, maps/test), the default for training
 EMBEDDED_MAPS = Path(__file__).resolve().parents[1] / "maps"
 
@@ -43,8 +47,11 @@ class TaskConfig:
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
     trace_cells: bool = False  # record the world's trace at every path cell (for evaluation)
+    candidate_plane: str = "binary"  # "binary": 1 at each candidate; "gain": its MI gain too
 
     def __post_init__(self) -> None:
+        if self.candidate_plane not in CANDIDATE_PLANES:
+            raise ValueError(f"candidate_plane must be one of {CANDIDATE_PLANES}, got {self.candidate_plane!r}")
         if self.max_candidates < 1:
             raise ValueError(f"max_candidates must be >= 1, got {self.max_candidates}")
         if self.max_steps < 1:
@@ -81,7 +88,9 @@ class ExplorationTask:
 
     * ``image`` (3, H, W) float32: occupancy probability of the belief (free 0, unknown 0.5,
       occupied 1; padding counts as occupied), the robot's cell, the valid candidates' cells —
-      the paper's combined image (section 5.2), padded to ``image_size``.
+      the paper's combined image (section 5.2), padded to ``image_size``. With
+      ``candidate_plane="gain"`` a candidate's pixel is ``0.25 + 0.75 * min(MI / G_max, 1)``
+      instead of 1, so the network also sees what each candidate would reveal.
     * ``position`` (2,) int64: the robot's cell.
     * ``candidate_points`` (K, 2) int64, ``candidate_mi`` (K,) exact MI gain in cells,
       ``candidate_distance`` (K,) path length in cells, ``candidate_clearance`` (K,) distance to
@@ -199,7 +208,11 @@ class ExplorationTask:
         image[0, :h, :w] = _BELIEF_TO_PROBABILITY[world.belief.array]
         r, c = world.position
         image[1, r, c] = 1.0
-        image[2, cand.points[:, 0], cand.points[:, 1]] = 1.0
+        if self.config.candidate_plane == "gain":
+            share = np.minimum(cand.mi / self.sensor.max_gain, 1.0)
+            image[2, cand.points[:, 0], cand.points[:, 1]] = GAIN_PLANE_FLOOR + (1.0 - GAIN_PLANE_FLOOR) * share
+        else:
+            image[2, cand.points[:, 0], cand.points[:, 1]] = 1.0
         points = np.zeros((k, 2), dtype=np.int64)
         points[:n] = cand.points
         mi = np.zeros(k, dtype=np.float32)

@@ -31,6 +31,14 @@ class EnvConfig:
     sensor_beams: int = 720
     rho: float = 0.95  # explored rate above which stopping is rewarded (eq. 12)
     path_weight: float = 0.1
+    candidate_plane: str = "binary"  # image plane 3: "binary" (paper) or "gain" (MI-weighted)
+
+    def __post_init__(self) -> None:
+        from envs.task import CANDIDATE_PLANES
+
+        if self.candidate_plane not in CANDIDATE_PLANES:
+            raise ConfigError(f"env.candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, "
+                              f"got {self.candidate_plane!r}")
 
 
 @dataclass

@@ -82,6 +82,7 @@ def task_config(config: TrainConfig) -> TaskConfig:
         rho=env.rho,
         path_weight=env.path_weight,
         image_size=tuple(env.image_size),
+        candidate_plane=env.candidate_plane,
     )
 
 

@@ -37,6 +37,7 @@ def test_yaml_file_round_trip(tmp_path):
         ("optim=3", "optim: expected a mapping"),
         ("collector.workers=two", "collector.workers"),
         ("novalue", "expected key=value"),
+        ("env.candidate_plane=colour", "env.candidate_plane: expected one of binary, gain"),
     ],
 )
 def test_bad_keys_and_values_name_the_key(override, message):

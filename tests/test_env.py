@@ -475,6 +475,32 @@ def test_observation_contents(which):
     assert checked_nonempty >= 3
 
 
+def test_gain_candidate_plane_encodes_each_candidates_mi():
+    # same seed, same episode: only channel 2 differs, and there by the documented formula
+    binary = ExplorationEnv(two_rooms(), small_config(start=(5, 3)), seed=0)
+    gain = ExplorationEnv(two_rooms(), small_config(start=(5, 3), candidate_plane="gain"), seed=0)
+    td_b, td_g = binary.reset(), gain.reset()
+    for _ in range(4):
+        np.testing.assert_array_equal(td_b["image"][:2].numpy(), td_g["image"][:2].numpy())
+        mask = td_g["candidate_mask"].numpy()
+        points = td_g["candidate_points"].numpy()[mask]
+        share = np.minimum(td_g["candidate_mi"].numpy()[mask] / gain.task.sensor.max_gain, 1.0)
+        expected = np.zeros(td_g["image"].shape[1:], dtype=np.float32)
+        expected[points[:, 0], points[:, 1]] = 0.25 + 0.75 * share
+        np.testing.assert_allclose(td_g["image"][2].numpy(), expected, rtol=1e-6)
+        assert (expected[points[:, 0], points[:, 1]] < 1.0).any()  # some pixel really differs from binary
+        if not mask.any():
+            break
+        td_b, td_g = step_action(binary, td_b, 0), step_action(gain, td_g, 0)
+        if td_g["done"].item():
+            break
+
+
+def test_unknown_candidate_plane_is_an_error():
+    with pytest.raises(ValueError, match="candidate_plane"):
+        small_config(candidate_plane="colour")
+
+
 def test_max_candidates_truncates_to_nearest():
     # K = 1 on a map with several frontier clusters: only the nearest is offered
     env_1 = ExplorationEnv(two_rooms(), small_config(max_candidates=1, start=(5, 12)), seed=0)
