@@ -120,16 +120,34 @@ def training_maps(config: TrainConfig) -> list[str]:
     return [str(p) for p in find_maps(paths)]
 
 
+def worker_maps(config: TrainConfig) -> list[list[str]]:
+    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them."""
+    maps = training_maps(config)
+    workers = config.collector.workers or len(maps)
+    if workers >= len(maps):
+        return [[maps[i % len(maps)]] for i in range(workers)]
+    return [maps[i::workers] for i in range(workers)]
+
+
+def _dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | None]]:
+    """(index, exit code) of the collector's worker processes that are no longer running."""
+    return [(i, p.exitcode) for i, p in enumerate(getattr(collector, "procs", ()))
+            if not getattr(p, "_closed", False) and not p.is_alive()]
+
+
+def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | None]], detail: str) -> str:
+    maps = worker_maps(config)
+    names = "; ".join(f"worker {i} on {', '.join(Path(m).name for m in maps[i]) if i < len(maps) else '?'} "
+                      f"(exit code {code})" for i, code in dead)
+    return f"a collector worker died: {names or detail}; its traceback is printed above"
+
+
 def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) -> MultiAsyncCollector:
     """One asynchronous worker per training map (or ``collector.workers`` over all maps)."""
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
-    maps = training_maps(config)
-    workers = config.collector.workers or len(maps)
-    factories = []
-    for i in range(workers):  # each map to one worker (fewer workers: they share the maps)
-        own = [maps[i % len(maps)]] if workers >= len(maps) else maps[i::workers]
-        factories.append(functools.partial(make_env, own, config, seed=config.seed * 1000 + i + frames_done))
+    factories = [functools.partial(make_env, own, config, seed=config.seed * 1000 + i + frames_done)
+                 for i, own in enumerate(worker_maps(config))]
     return MultiAsyncCollector(
         create_env_fn=factories,
         policy=learner.agent.get_policy_operator(),
@@ -265,9 +283,17 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     bar = tqdm(total=config.optim.total_frames, initial=counters["frames"], unit="frame", disable=not progress,
                file=sys.stderr, desc=config.logger.run_name)
     started, frames_at_start = time.perf_counter(), counters["frames"]
-    status, learner_s, stats = "finished", 0.0, {}
+    status, learner_s, stats, failure = "finished", 0.0, {}, None
+    batches = iter(collector)
     try:
-        for batch in collector:
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                break
+            except RuntimeError as exc:  # torchrl: "At least one process failed: worker i ..."
+                failure = _worker_failure(config, _dead_workers(collector), str(exc).splitlines()[0])
+                break
             tic = time.perf_counter()
             try:
                 stats = update(learner, batch, config.loss.max_grad_norm)
@@ -275,7 +301,11 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
                 raise TrainingError(
                     f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"
                 ) from None
-            collector.update_policy_weights_()
+            dead = _dead_workers(collector)
+            if dead:  # checked first: sending weights to a dead worker waits for its acknowledgement
+                failure = _worker_failure(config, dead, "")
+            else:
+                collector.update_policy_weights_()
             learner_s += time.perf_counter() - tic
             frames = batch.numel()
             counters["updates"] += 1
@@ -286,6 +316,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
             stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
             stats["learner_busy"] = learner_s / max(elapsed, 1e-9)  # << 1: the workers set the pace
             logger.log_update(counters, stats, batch, episodes)
+            if failure is not None:
+                break
             if config.logger.image_every and counters["updates"] % config.logger.image_every == 0:
                 logger.log_rollout_image(counters, batch)
             if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
@@ -306,6 +338,9 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
         collector.shutdown()
     save_checkpoint(checkpoint, learner, config, counters)
     logger.close()
+    if failure is not None:
+        raise TrainingError(f"{failure}. Stopped after {counters['updates']} updates; saved {checkpoint}, "
+                            f"continue with --resume {checkpoint}")
     return {"status": status, "checkpoint": str(checkpoint), "frames_per_s": stats.get("frames_per_s"),
             "learner_busy": stats.get("learner_busy"), **counters}
 

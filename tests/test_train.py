@@ -85,6 +85,39 @@ def test_training_writes_events_and_checkpoints_and_resumes(tiny_config, tmp_pat
     assert again["scheduler"]["last_epoch"] == resumed["updates"]
 
 
+def test_a_dead_worker_stops_training_with_its_map_and_a_checkpoint(tiny_config, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    import lags_rl.train as train_module
+    from lags_rl.train import TrainingError
+
+    tiny_config.optim.total_frames = 10_000
+    made, real_make, real_update = [], train_module.make_collector, train_module.update
+
+    def capture(*args, **kwargs):
+        made.append(real_make(*args, **kwargs))
+        return made[-1]
+
+    def update_then_kill(learner, batch, max_grad_norm):
+        out = real_update(learner, batch, max_grad_norm)
+        if learner.scheduler.last_epoch == 2:  # after the second update, worker 1 crashes
+            os.kill(made[0].procs[1].pid, signal.SIGKILL)
+            made[0].procs[1].join(10)
+        return out
+
+    monkeypatch.setattr(train_module, "make_collector", capture)
+    monkeypatch.setattr(train_module, "update", update_then_kill)
+    with pytest.raises(TrainingError) as info:
+        train(tiny_config, progress=False)
+    message = str(info.value)
+    assert "worker 1 on b.png" in message and f"exit code {-signal.SIGKILL}" in message
+    checkpoint = tmp_path / "runs" / "smoke" / "checkpoint.pt"
+    assert f"--resume {checkpoint}" in message
+    state = load_checkpoint(checkpoint)  # the progress up to the failure is kept
+    assert state["counters"]["updates"] >= 2 and state["scheduler"]["last_epoch"] == state["counters"]["updates"]
+
+
 def test_bad_resume_file_is_a_clear_error(tmp_path):
     from lags_rl.train import TrainingError
 
