@@ -56,3 +56,19 @@ def test_bad_files_name_the_file(tmp_path):
     wrong.write_text("optim:\n  betas: 1\n")
     with pytest.raises(ConfigError, match="wrong.yaml: unknown config key 'optim.betas'"):
         load_config(wrong)
+
+
+REPO_CONFIGS = sorted((__import__("pathlib").Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", REPO_CONFIGS, ids=lambda p: p.name)
+def test_repo_configs_load_and_their_maps_exist(path, monkeypatch):
+    from lags_rl.train import worker_maps
+
+    monkeypatch.chdir(path.parents[1])  # configs name maps relative to the repo
+    config = load_config(path)
+    assignment = worker_maps(config)
+    assert assignment and all(assignment)
+    if path.name == "lags_sizes_gain.yaml":  # 3 workers share the 3 + 4 maps, each gets a larger one
+        assert len(assignment) == 3 and sum(map(len, assignment)) == 7
+        assert all(any("train_sizes" in m for m in maps) for maps in assignment)
