@@ -107,7 +107,7 @@ def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
     name, *parts = spec.split(":")
     if name not in METHODS:
         raise EvaluationError(f"--methods: unknown method {name!r} (known: {', '.join(sorted(METHODS))})")
-    params = [k for k in inspect.signature(METHODS[name]).parameters if k != "checkpoint"]
+    params = list(inspect.signature(METHODS[name]).parameters)
     hints = typing.get_type_hints(METHODS[name])
     options: dict[str, Any] = {}
     for part in parts:
@@ -297,7 +297,10 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
         raise EvaluationError(f"--maps: {exc}") from None
     for label, (name, options) in specs.items():
         params = inspect.signature(METHODS[name]).parameters
-        if "checkpoint" in params:
+        if "checkpoint" in options:  # from the spec (lags:checkpoint=PATH): compare checkpoints in one run
+            if not Path(options["checkpoint"]).is_file():
+                raise EvaluationError(f"--methods: {label}: checkpoint {options['checkpoint']}: no such file")
+        elif "checkpoint" in params:
             path = checkpoints.get(label, checkpoints.get(None))
             if path is None:
                 default = params["checkpoint"].default

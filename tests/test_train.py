@@ -180,3 +180,32 @@ def test_lags_method_can_ignore_the_learned_stop(tiny_config, tmp_path, learned_
         assert result.stop_reason == "terminal" and result.steps == 1
     else:
         assert result.stop_reason != "terminal" and result.steps > 1
+
+
+def test_checkpoints_compared_in_one_evaluation(tiny_config, tmp_path):
+    """``lags:checkpoint=A,lags:checkpoint=B``: two policies, two labelled sets of rows."""
+    import json
+
+    from lags_rl.evaluate import main
+    from lags_rl.models import ActorHead
+    from lags_rl.train import save_checkpoint
+
+    paths = {}
+    for name, bias in (("stops", 20.0), ("explores", -20.0)):
+        learner = build_learner(tiny_config)
+        head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
+        with torch.no_grad():
+            head.linear.weight[2].zero_()
+            head.linear.bias[2].fill_(bias)
+        paths[name] = tmp_path / f"{name}.pt"
+        save_checkpoint(paths[name], learner, tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    labels = [f"lags:checkpoint={paths['stops']}", f"lags:checkpoint={paths['explores']}"]
+    argv = ["--methods", ",".join(labels), "--maps", str(tmp_path / "maps" / "a.png"), "--episodes", "2",
+            "--out", str(tmp_path / "out"), "--quiet", "--workers", "1", "--no-figures", "--max-steps", "12"]
+    assert main(argv) == 0
+    rows = [json.loads(line) for line in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
+    by_label = {label: [r for r in rows if r["method"] == label] for label in labels}
+    assert all(r["stop_reason"] == "terminal" and r["steps"] == 1 for r in by_label[labels[0]])
+    assert len(by_label[labels[1]]) == 2 and all(r["stop_reason"] != "terminal" for r in by_label[labels[1]])
+    assert main(["--methods", f"lags:checkpoint={tmp_path / 'nope.pt'}", "--maps", str(tmp_path / "maps"),
+                 "--out", str(tmp_path / "bad"), "--quiet"]) == 2
