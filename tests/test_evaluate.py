@@ -100,6 +100,8 @@ def test_starts_are_uniform_over_the_largest_component():
         (["--methods", "lags-fixed:weight=0.5"], "lags-fixed has no option 'weight'"),
         (["--methods", "lags-fixed:omega"], "override 'omega': expected key=value"),
         (["--methods", "lags-fixed:omega=abc"], "omega: expected float, got 'abc'"),
+        (["--methods", "lags-fixed:late_omega=1.5"], "late_omega must be in [0, 1]"),
+        (["--methods", "lags-fixed:late_omega=0:switch_at=-1"], "switch_at must be in [0, 1]"),
         (["--methods", "nf:x=1"], "nf has no option 'x'"),
         (["--episodes", "0"], "--episodes"),
         (["--starts", "1;2"], "--starts"),
@@ -142,3 +144,26 @@ def test_method_options_label_rows_and_reach_the_method(tmp_path):
     args = build_parser().parse_args(argv)
     _, _, specs, _ = resolve(args)
     assert specs == {"lags-fixed:omega=0": ("lags-fixed", {"omega": 0}), "lags-fixed:omega=1": ("lags-fixed", {"omega": 1})}
+
+
+def test_omega_schedule_switches_at_the_explored_rate(tmp_path):
+    """switch_at=0: the late omega from the first decision; switch_at=1: the early one throughout."""
+    from lags_rl.methods import EpisodeSettings, make_method
+
+    maps = small_maps(tmp_path)
+    settings = EpisodeSettings(sensor_radius=5, sensor_beams=120, max_steps=40)
+
+    def paths(**options):
+        out = []
+        for name in ("rooms", "hall"):
+            grid_map = GridMap.from_png(maps / f"{name}.png")
+            for start in ((2, 2), (5, 20) if name == "rooms" else (3, 30)):
+                result = make_method("lags-fixed", **options).run(grid_map, start, settings, np.random.default_rng(3))
+                out.append(result.path_length)
+        return out
+
+    zero, one = paths(omega=0.0), paths(omega=1.0)
+    assert zero != one  # the two weights really choose differently here
+    assert paths(omega=1.0, late_omega=0.0, switch_at=0.0) == zero
+    assert paths(omega=0.0, late_omega=1.0, switch_at=1.0) == zero
+    assert paths(omega=0.0, late_omega=1.0, switch_at=0.0) == one

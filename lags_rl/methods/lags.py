@@ -129,18 +129,47 @@ class GSMethod(LagsMethod):
     checkpoint: str = str(SHIPPED / "gs.pt")
 
 
+class OmegaSchedule:
+    """A policy stand-in: omega = ``early`` until the explored rate reaches ``switch_at``, then
+    ``late``; never stops. It reads the privileged explored rate, so it is an ablation only."""
+
+    def __init__(self, early: float, late: float, switch_at: float) -> None:
+        self.early, self.late, self.switch_at = early, late, switch_at
+
+    def __call__(self, td):
+        explored = float(td.get("explored_rate").reshape(-1)[0])
+        omega = self.early if explored < self.switch_at else self.late
+        td.set(("action", "omega"), torch.tensor([omega], dtype=torch.float32))
+        td.set(("action", "stop"), torch.zeros(1))
+        return td
+
+
 @register_method("lags-fixed")
 @dataclass
 class FixedOmegaLags:
-    """LAGS scoring with a constant omega and no learned stop (no network)."""
+    """LAGS scoring with a constant omega and no learned stop (no network).
+
+    ``late_omega`` makes it a two-phase schedule (``lags-fixed:omega=0:late_omega=0.5:switch_at=0.8``:
+    omega 0 until 80 % explored, then 0.5), to probe whether a state-dependent weight could beat
+    the best constant one.
+    """
 
     omega: float = 0.5
     source: str = "bo"
+    late_omega: float | None = None
+    switch_at: float = 0.5
 
     def __post_init__(self) -> None:
-        if not isinstance(self.omega, (int, float)) or not 0.0 <= self.omega <= 1.0:
-            raise ValueError(f"lags-fixed: omega must be in [0, 1], got {self.omega!r}")
+        for name in ("omega", "late_omega", "switch_at"):
+            value = getattr(self, name)
+            if name == "late_omega" and value is None:
+                continue
+            if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"lags-fixed: {name} must be in [0, 1], got {value!r}")
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
         config = load_config(None, [f"sampler.source={self.source}"])
-        return run_policy_episode(None, config, grid_map, start, settings, rng, fixed_omega=self.omega)
+        if self.late_omega is None:
+            return run_policy_episode(None, config, grid_map, start, settings, rng, fixed_omega=self.omega)
+        schedule = OmegaSchedule(self.omega, self.late_omega, self.switch_at)
+        return run_policy_episode(schedule, config, grid_map, start, settings, rng, learned_stop=False)
