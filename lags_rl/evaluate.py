@@ -257,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="[METHOD=]PATH",
                         help="trained model for the learned methods (lags, gs; default: checkpoints/<method>.pt); "
-                             "METHOD=PATH for one method, repeatable")
+                             "METHOD=PATH for one method and all its NAME:key=value variants, repeatable")
     parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5)")
     parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
     parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
@@ -283,7 +283,7 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
     checkpoints: dict[str | None, Path] = {}
     for item in args.checkpoint:
         name, _, path = item.rpartition("=") if "=" in item else (None, "", item)
-        if name is not None and name not in methods:
+        if name is not None and name not in methods and name not in {n for n, _ in specs.values()}:
             raise EvaluationError(f"--checkpoint: {name!r} is not among --methods")
         checkpoints[name or None] = Path(path)
     for path in checkpoints.values():
@@ -301,7 +301,8 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
             if not Path(options["checkpoint"]).is_file():
                 raise EvaluationError(f"--methods: {label}: checkpoint {options['checkpoint']}: no such file")
         elif "checkpoint" in params:
-            path = checkpoints.get(label, checkpoints.get(None))
+            # METHOD=PATH names a label or a method: lags=PATH also serves lags:learned_stop=false
+            path = checkpoints.get(label, checkpoints.get(name, checkpoints.get(None)))
             if path is None:
                 default = params["checkpoint"].default
                 if default is inspect.Parameter.empty or not Path(default).is_file():

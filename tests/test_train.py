@@ -209,3 +209,17 @@ def test_checkpoints_compared_in_one_evaluation(tiny_config, tmp_path):
     assert len(by_label[labels[1]]) == 2 and all(r["stop_reason"] != "terminal" for r in by_label[labels[1]])
     assert main(["--methods", f"lags:checkpoint={tmp_path / 'nope.pt'}", "--maps", str(tmp_path / "maps"),
                  "--out", str(tmp_path / "bad"), "--quiet"]) == 2
+
+
+def test_checkpoint_flag_serves_every_variant_of_its_method(tiny_config, tmp_path):
+    """--checkpoint lags=PATH is used by lags and by lags:learned_stop=false alike."""
+    from lags_rl.evaluate import build_parser, resolve
+    from lags_rl.train import save_checkpoint
+
+    path = tmp_path / "mine.pt"
+    save_checkpoint(path, build_learner(tiny_config), tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    args = build_parser().parse_args(["--methods", "lags,lags:learned_stop=false", "--maps", str(tmp_path / "maps"),
+                                      "--checkpoint", f"lags={path}", "--out", str(tmp_path / "out")])
+    _, _, specs, _ = resolve(args)
+    assert {label: options["checkpoint"] for label, (_, options) in specs.items()} == {
+        "lags": str(path), "lags:learned_stop=false": str(path)}
