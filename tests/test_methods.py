@@ -99,15 +99,17 @@ def test_unknown_method_is_an_error():
         make_method("nope")
 
 
-@pytest.mark.parametrize("name", ["lags", "gs"])
-def test_shipped_checkpoints_load_and_explore(name):
-    """checkpoints/lags.pt and checkpoints/gs.pt are the evaluation defaults and must run."""
+@pytest.mark.parametrize("name, checkpoint", [("lags", None), ("gs", None), ("lags", "lags_sizes_gain.pt")])
+def test_shipped_checkpoints_load_and_explore(name, checkpoint):
+    """checkpoints/lags.pt and checkpoints/gs.pt are the evaluation defaults and must run, and so
+    must every other checkpoint the README describes."""
     from envs import load_map
     from envs.task import EMBEDDED_MAPS
+    from lags_rl.methods.lags import SHIPPED
 
     grid_map = load_map(EMBEDDED_MAPS / "test" / "gen_60x80_s1_0.png")
-    method = make_method(name)
-    assert method.checkpoint.endswith(f"{name}.pt")
+    method = make_method(name, **({"checkpoint": str(SHIPPED / checkpoint)} if checkpoint else {}))
+    assert method.checkpoint.endswith(checkpoint or f"{name}.pt")
     result = method.run(grid_map, grid_map.random_start(np.random.default_rng(0)), EpisodeSettings(max_steps=3),
                         np.random.default_rng(0))
     assert 1 <= result.steps <= 3 and result.explored_rate > 0.1 and result.path_length_to_95 is None
