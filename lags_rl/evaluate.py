@@ -12,7 +12,10 @@ Every method gets the same start cells: episode ``e`` on a map starts at a cell 
 from the map's largest free component with ``default_rng([seed, crc32(map name), e])`` (or the
 ``--starts`` cells, in turn). A method's own random choices in that episode use
 ``default_rng([seed, crc32(map name), e, crc32(method)])``, so results do not depend on the
-order or the process episodes run in, and ``--workers`` does not change them.
+order or the process episodes run in, and ``--workers`` does not change them. With
+``--common-random-numbers`` the method's label is left out of that seed: every method then sees the
+same random draws in an episode (e.g. the same BO Sobol points while their choices agree), which
+removes the sampling noise from comparisons between close variants.
 
 Outputs in ``--out`` (written to a temporary folder first, then moved in, so a failed run
 leaves nothing partial): ``episodes.jsonl`` (one object per episode), ``summary.csv`` (one row
@@ -65,6 +68,7 @@ class Job:
     episode: int
     start: Cell
     seed: int
+    common_random_numbers: bool = False  # True: the method's draws do not depend on its label
 
 
 def stable_id(text: str) -> int:
@@ -139,7 +143,8 @@ def _run_job(job: Job) -> dict[str, Any]:
     if method is None:
         name, options = _WORKER_STATE["options"][job.method]
         method = _METHOD_CACHE[job.method] = make_method(name, **options)
-    rng = np.random.default_rng([job.seed, stable_id(job.map_name), job.episode, stable_id(job.method)])
+    key = [job.seed, stable_id(job.map_name), job.episode]
+    rng = np.random.default_rng(key if job.common_random_numbers else key + [stable_id(job.method)])
     result = method.run(grid_map, job.start, _WORKER_STATE["settings"], rng)
     row = {
         "method": job.method,
@@ -251,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--maps", nargs="+", default=[str(EMBEDDED_MAPS / "test")], help="PNG files and/or folders")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per map and method")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--common-random-numbers", action="store_true",
+                        help="seed each method's draws by map and episode only, not by its label, so close "
+                             "variants are compared on the same random numbers")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     parser.add_argument("--max-steps", type=int, default=EpisodeSettings.max_steps, help="decisions per episode")
@@ -336,7 +344,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             raise EvaluationError(f"--starts: {exc}") from None
         for method in methods:
             for e, start in enumerate(cells):
-                jobs.append(Job(method, str(path), grid_map.name, e, start, args.seed))
+                jobs.append(Job(method, str(path), grid_map.name, e, start, args.seed, args.common_random_numbers))
     settings = EpisodeSettings(max_steps=args.max_steps)
     results = run_jobs(jobs, options, settings, min(args.workers, len(jobs)), progress=not args.quiet)
     rows = [r["row"] for r in results]

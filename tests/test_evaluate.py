@@ -167,3 +167,22 @@ def test_omega_schedule_switches_at_the_explored_rate(tmp_path):
     assert paths(omega=1.0, late_omega=0.0, switch_at=0.0) == zero
     assert paths(omega=0.0, late_omega=1.0, switch_at=1.0) == zero
     assert paths(omega=0.0, late_omega=1.0, switch_at=0.0) == one
+
+
+def test_common_random_numbers_remove_the_label_from_the_seed(tmp_path):
+    """Two labels of one policy differ only by their draws; with the flag they give the same rows."""
+    maps = small_maps(tmp_path)
+
+    def rows(*extra, out):
+        argv = ["--methods", "lags-fixed:omega=0,lags-fixed:omega=0.0", "--maps", str(maps), "--episodes", "4",
+                "--seed", "1", "--out", str(tmp_path / out), "--quiet", "--workers", "1", "--no-figures", *extra]
+        assert main(argv) == 0
+        got = {}
+        for r in read_rows(tmp_path / out):
+            got.setdefault(r["method"], []).append((r["map"], r["episode"], r["path_length"], r["steps"]))
+        return [sorted(v) for v in got.values()]
+
+    a, b = rows(out="own")
+    assert a != b  # by default each label draws its own BO points
+    a, b = rows("--common-random-numbers", out="common")
+    assert a == b
