@@ -25,8 +25,7 @@ from .models import RECURRENT_KEYS
 class LagsEnv(ExplorationEnv):
     """ExplorationEnv driven by (omega, stop); see :func:`lags_rl.agent.select_action`.
 
-    ``fixed_omega`` replaces the policy's omega by a constant and ignores its stop flag (the
-    ``lags-fixed`` ablation). The step output carries ``selected`` (the chosen index, K = stop).
+    The step output carries ``selected`` (the chosen index, K = stop).
     """
 
     def __init__(
@@ -36,12 +35,10 @@ class LagsEnv(ExplorationEnv):
         scoring: LagsScoring | None = None,
         *,
         seed: int | None = None,
-        fixed_omega: float | None = None,
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__(maps, config, seed=seed, device=device)
         self.scoring = scoring if scoring is not None else LagsScoring()
-        self.fixed_omega = fixed_omega
         self.selected = -1
         self.full_action_spec = Composite(
             action=Composite(
@@ -54,8 +51,6 @@ class LagsEnv(ExplorationEnv):
     def discrete_action(self, tensordict: TensorDictBase) -> int:
         omega = float(tensordict.get(("action", "omega")).detach().reshape(-1)[0])
         stop = bool(tensordict.get(("action", "stop")).detach().reshape(-1)[0] > 0.5)
-        if self.fixed_omega is not None:
-            omega, stop = self.fixed_omega, False
         self.selected = select_action(self.last_observation, omega, stop, float(self.task.sensor.max_gain), self.scoring)
         return self.selected
 
@@ -102,7 +97,6 @@ def make_env(
     maps: GridMap | str | Sequence[GridMap | str],
     config: TrainConfig,
     seed: int | None = None,
-    fixed_omega: float | None = None,
     start: tuple[int, int] | None = None,
 ) -> TransformedEnv:
     """LagsEnv on ``maps`` plus InitTracker, StepCounter, RewardSum and the LSTM primer.
@@ -112,5 +106,5 @@ def make_env(
     task = task_config(config)
     if start is not None:
         task.start = start
-    base = LagsEnv(maps, task, scoring_config(config), seed=seed, fixed_omega=fixed_omega)
+    base = LagsEnv(maps, task, scoring_config(config), seed=seed)
     return TransformedEnv(base, Compose(InitTracker(), StepCounter(), RewardSum(), recurrent_primer(config.model.hidden)))

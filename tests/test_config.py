@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from lags_rl.config import ConfigError, TrainConfig, dump_config, load_config
@@ -58,15 +60,14 @@ def test_bad_files_name_the_file(tmp_path):
         load_config(wrong)
 
 
-REPO_CONFIGS = sorted((__import__("pathlib").Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+REPO_CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
 
 
 @pytest.mark.parametrize("path", REPO_CONFIGS, ids=lambda p: p.name)
-def test_repo_configs_load_and_their_maps_exist(path, monkeypatch):
+def test_repo_configs_load_and_their_maps_exist(path):
     from lags_rl.train import worker_maps
 
-    monkeypatch.chdir(path.parents[1])  # configs name maps relative to the repo
-    config = load_config(path)
+    config = load_config(path)  # map paths relative to the repo resolve from any working directory
     assignment = worker_maps(config)
     assert assignment and all(assignment)
     if path.name == "lags_sizes_gain.yaml":  # 3 workers share the 3 + 4 maps, each gets a larger one

@@ -46,7 +46,6 @@ def run_policy_episode(
     start: Cell,
     settings: EpisodeSettings,
     rng: np.random.Generator,
-    fixed_omega: float | None = None,
     learned_stop: bool = True,
 ) -> EpisodeResult:
     """One deterministic episode of a (omega, stop) policy on a map from a start cell.
@@ -62,20 +61,16 @@ def run_policy_episode(
     h, w = config.env.image_size
     if grid_map.height > h or grid_map.width > w:
         config.env.image_size = [max(h, grid_map.height), max(w, grid_map.width)]
-    env = make_env([grid_map], config, seed=int(rng.integers(2**31)), fixed_omega=fixed_omega, start=start)
+    env = make_env([grid_map], config, seed=int(rng.integers(2**31)), start=start)
     env.base_env.task.config.trace_cells = True
     decide_s, steps = 0.0, 0
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         while True:
             tic = time.perf_counter()
-            if policy is not None:
-                td = policy(td)
-                if not learned_stop:
-                    td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
-            else:
-                td.set(("action", "omega"), torch.tensor([fixed_omega], dtype=torch.float32))
-                td.set(("action", "stop"), torch.zeros(1))
+            td = policy(td)
+            if not learned_stop:
+                td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
             decide_s += time.perf_counter() - tic
             td = env.step(td)
             steps += 1
@@ -131,7 +126,8 @@ class GSMethod(LagsMethod):
 
 class OmegaSchedule:
     """A policy stand-in: omega = ``early`` until the explored rate reaches ``switch_at``, then
-    ``late``; never stops. It reads the privileged explored rate, so it is an ablation only."""
+    ``late``; never stops (``early == late``: a constant weight). It reads the privileged explored
+    rate, so it is an ablation only."""
 
     def __init__(self, early: float, late: float, switch_at: float) -> None:
         self.early, self.late, self.switch_at = early, late, switch_at
@@ -160,16 +156,14 @@ class FixedOmegaLags:
     switch_at: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("omega", "late_omega", "switch_at"):
+        checked = ("omega", "switch_at") + (("late_omega",) if self.late_omega is not None else ())
+        for name in checked:
             value = getattr(self, name)
-            if name == "late_omega" and value is None:
-                continue
             if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"lags-fixed: {name} must be in [0, 1], got {value!r}")
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
         config = load_config(None, [f"sampler.source={self.source}"])
-        if self.late_omega is None:
-            return run_policy_episode(None, config, grid_map, start, settings, rng, fixed_omega=self.omega)
-        schedule = OmegaSchedule(self.omega, self.late_omega, self.switch_at)
+        late = self.omega if self.late_omega is None else self.late_omega
+        schedule = OmegaSchedule(self.omega, late, self.switch_at)
         return run_policy_episode(schedule, config, grid_map, start, settings, rng, learned_stop=False)
