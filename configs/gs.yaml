@@ -1,47 +1,8 @@
-# GS baseline (Niroui et al.): frontier candidates, global score only, same trainer.
-# Table 2 values: 3 workers (one per training map), T = 30, lr 1e-4 with polynomial decay,
-# Adam, alpha = 0.5, beta = 0.01, gamma = 0.99, rho = 0.95, eta = 0.75, nu = 2.5, kappa = 5.
+# GS baseline (Niroui et al.): frontier candidates, global score only, the same trainer as LAGS.
+# Only what differs from the defaults (python -m lags_rl.train --show-config prints them all).
 env:
-  maps: [maps/train]
   image_size: [96, 96]
-  max_steps: 60
-  sensor_radius: 20.0
-  sensor_beams: 720
-  rho: 0.95
-  path_weight: 0.1
-sampler:
-  source: frontier
-  options: {}
-  max_candidates: 25
-model:
-  hidden: 256
-  eta: 0.75
+scoring:
   use_local: false
-  gain_high: 0.7
-  gain_low: 0.02
-  min_clearance: 1
-loss:
-  gamma: 0.99
-  lmbda: 0.95
-  critic_coeff: 0.5
-  entropy_coeff: 0.01
-  max_grad_norm: 40.0
-optim:
-  lr: 1.0e-4
-  lr_end: 1.0e-6
-  decay_power: 1.0
-  total_frames: 200000
-collector:
-  frames_per_batch: 30
-  workers: null
-  device: cpu
 logger:
   run_name: gs
-  log_dir: runs
-  eval_every: 200
-  eval_maps: [maps/test]
-  eval_episodes: 2
-  image_every: 100
-  checkpoint_every: 100
-seed: 0
-time_limit_minutes: null

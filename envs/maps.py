@@ -18,7 +18,6 @@ import math
 import os
 import shlex
 import sys
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -28,6 +27,8 @@ from typing import Any
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
+
+from .atomic import atomic_path, write_json_atomic
 
 __all__ = ["MapError", "GridMap", "load_map", "find_maps", "main"]
 
@@ -210,17 +211,9 @@ class GridMap:
     # ------------------------------------------------------------------ output
     def to_png(self, path: str | os.PathLike[str]) -> None:
         """Write as 8-bit greyscale PNG (0 = wall, 255 = free), atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         pixels = np.where(self.occupied, 0, 255).astype(np.uint8)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                Image.fromarray(pixels).save(fh, format="PNG")
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp:
+            Image.fromarray(pixels).save(tmp, format="PNG")
 
     def summary(self) -> dict[str, Any]:
         """Size, free cells and component statistics (JSON-able)."""
@@ -358,18 +351,6 @@ def _parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
-def _write_json_atomic(path: Path, data: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _load_manifest(path: Path) -> dict[str, Any]:
     if not path.exists():
         return {}
@@ -423,7 +404,7 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
                       "free cells form one 4-connected component",
         "maps": sorted(kept + entries, key=lambda e: str(e.get("file"))),
     }
-    _write_json_atomic(manifest_path, manifest)
+    write_json_atomic(manifest_path, manifest)
     print(f"updated {manifest_path} ({len(manifest['maps'])} maps)")
     return 0
 

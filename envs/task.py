@@ -17,6 +17,7 @@ import numpy as np
 
 from .candidates import CandidateSet, make_candidate_source
 from .maps import GridMap, MapError, load_map
+from .resources import data_path
 from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
 from .world import ExplorationWorld
 
@@ -26,36 +27,38 @@ CANDIDATE_PLANES = ("binary", "gain")
 # candidate is always visible and its brightness says how much one scan there would reveal
 GAIN_PLANE_FLOOR = 0.25
 # the maps this project generated itself (maps/train, maps/test), the default for training
-EMBEDDED_MAPS = Path(__file__).resolve().parents[1] / "maps"
+EMBEDDED_MAPS = data_path("maps")
 
 
 @dataclass
 class TaskConfig:
     """Settings of an exploration episode (defaults: paper Table 2 where it gives a value)."""
 
-    max_candidates: int = 25  # K: 20 global + 5 local candidates in the paper
-    max_steps: int = 150  # decisions before the episode is truncated
-    candidate_source: str = "frontier"
-    candidate_options: dict[str, Any] = field(default_factory=dict)
-    sensor_radius: float = 20.0
-    sensor_beams: int = 720
+    max_candidates: int = 25  # K: candidates per decision (20 global + 5 local in the paper)
+    max_steps: int = 60  # decisions before the episode is truncated
+    candidate_source: str = "frontier"  # where candidates come from: bo (the paper's), dense or frontier
+    candidate_options: dict[str, Any] = field(default_factory=dict)  # options of the candidate source
+    sensor_radius: float = 20.0  # range of the beam sensor, in cells
+    sensor_beams: int = 720  # beams of the sensor (0.5 degree apart)
     rho: float = 0.95  # explored rate above which stopping is a success (eq. 12)
-    stop_success_reward: float = 1.0
-    stop_failure_reward: float = -0.2
-    path_weight: float = 0.1  # lambda of the path-length cost
-    invalid_action_penalty: float = 0.1
+    stop_success_reward: float = 1.0  # terminal reward for stopping above rho (eq. 12)
+    stop_failure_reward: float = -0.2  # terminal reward for stopping below rho (eq. 12)
+    path_weight: float = 0.1  # lambda of the path-length cost in the reward
+    invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
     trace_cells: bool = False  # record the world's trace at every path cell (for evaluation)
-    candidate_plane: str = "binary"  # "binary": 1 at each candidate; "gain": its MI gain too
+    candidate_plane: str = "binary"  # image plane 3: "binary" (1 at each candidate) or "gain" (its MI gain)
 
     def __post_init__(self) -> None:
         if self.candidate_plane not in CANDIDATE_PLANES:
-            raise ValueError(f"candidate_plane must be one of {CANDIDATE_PLANES}, got {self.candidate_plane!r}")
+            raise ValueError(f"candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, got {self.candidate_plane!r}")
         if self.max_candidates < 1:
-            raise ValueError(f"max_candidates must be >= 1, got {self.max_candidates}")
+            raise ValueError(f"max_candidates: must be >= 1, got {self.max_candidates}")
         if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+            raise ValueError(f"max_steps: must be >= 1, got {self.max_steps}")
+        if self.image_size is not None:
+            self.image_size = tuple(int(x) for x in self.image_size)
 
 
 def resolve_maps(maps: GridMap | str | Sequence[GridMap | str]) -> list[GridMap]:

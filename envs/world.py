@@ -141,12 +141,19 @@ def truth_visibility(grid_map: GridMap, sensor: BeamSensor) -> TruthVisibility:
 
 @dataclass
 class Robot:
-    """One robot's state: where it is, how far it has driven, and where it was sent."""
+    """One robot's state: where it is, how far and through which cells it has driven, and where
+    it was sent."""
 
     position: Cell
     start: Cell
     path_length: float = 0.0
     targets: list[Cell] = field(default_factory=list)
+    # the (K, 2) cells of each move after its first (the cell the move started from)
+    segments: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
+
+    def driven_cells(self) -> np.ndarray:
+        """(N, 2) every cell driven through, from the start on (consecutive cells 8-adjacent)."""
+        return np.concatenate([np.array([self.start], dtype=np.int64), *self.segments])
 
 
 class ExplorationWorld:
@@ -311,6 +318,7 @@ class ExplorationWorld:
                 self.sense(path[1:])
         bot.position = target
         bot.path_length += moved
+        bot.segments.append(path[1:])
         bot.targets.append(target)
         self.trace.append((self.path_length, self.explored_rate))
         return moved

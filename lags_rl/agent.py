@@ -17,20 +17,11 @@ sampled (omega, stop), so the log-probabilities a loss sees are those of omega a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from .config import LagsScoring
 
-@dataclass(frozen=True)
-class LagsScoring:
-    """Parameters of the decision rule (defaults: the paper's)."""
-
-    eta: float = 0.75  # weight of the global score (eq. 14)
-    use_local: bool = True  # False: global score only (the GS baseline)
-    gain_high: float = 0.7  # I_ht as a share of the sensor's largest possible gain
-    gain_low: float = 0.02  # I_lt as a share of the same
-    min_clearance: int = 1  # free cells required to the nearest known obstacle
+__all__ = ["LagsScoring", "fused_scores", "global_score", "local_score", "select_action"]
 
 
 def local_score(mi: np.ndarray, clearance: np.ndarray, max_gain: float, scoring: LagsScoring) -> np.ndarray:

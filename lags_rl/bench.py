@@ -9,7 +9,6 @@ sampling, evaluation, training) without touching the runner.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -22,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from envs import BeamSensor, ExplorationWorld, GridMap, find_maps
+from envs.atomic import write_json_atomic
 from envs.planning import distance_field
 from envs.task import EMBEDDED_MAPS, TaskConfig
 from lags_rl.methods.nf import explore_until
@@ -214,14 +214,14 @@ def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
 def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
     """Training throughput with 1, 2 and 3 asynchronous workers (BO candidates, embedded
     training maps): frames/s after the workers are up, and the learner's busy share."""
-    from lags_rl.config import load_config
+    from lags_rl.config import load_train_config
     from lags_rl.train import DEFAULT_CONFIG, train
 
     frames = 150 if quick else 900
     out: list[Record] = []
     with tempfile.TemporaryDirectory() as folder:
         for workers in (1, 2, 3):
-            config = load_config(DEFAULT_CONFIG, [
+            config = load_train_config(DEFAULT_CONFIG, [
                 f"collector.workers={workers}", f"optim.total_frames={frames}", f"logger.log_dir={folder}",
                 f"logger.run_name=bench{workers}", "logger.eval_every=0", "logger.image_every=0",
                 "logger.checkpoint_every=0",
@@ -239,20 +239,6 @@ def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
 
 def machine_info() -> dict[str, object]:
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
-
-
-def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON through a temporary file in the same folder, then rename over the target."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,14 +1,25 @@
-"""Run configurations: YAML files in ``configs/`` loaded into typed dataclasses.
+"""Run configurations: one tree of typed dataclasses, loaded from YAML with ``key=value`` overrides.
 
-A config is a tree of dataclasses (see :class:`TrainConfig`). ``load_config(path, overrides)``
-reads the YAML, applies ``key=value`` overrides with dotted keys (``optim.lr=3e-4``,
-``env.maps=[maps/train]``), checks every key exists and every value has the declared type, and
-raises :class:`ConfigError` naming the key (and the file) otherwise.
+:class:`TrainConfig` is the whole tree. Its ``env`` section *is* the task's own settings
+(:class:`envs.task.TaskConfig`) and its ``scoring`` section the decision rule's
+(:class:`LagsScoring`), so there is one default per setting and nothing to convert. A YAML file
+lists only what differs from these defaults (see ``configs/``).
+
+``load_config(path, overrides)`` reads the YAML, applies dotted overrides (``optim.lr=3e-4``,
+``maps=[maps/train]``), checks that every key exists and every value has the declared type,
+and raises :class:`ConfigError` naming the key (and the file) otherwise. :func:`load_train_config`
+does that for a training run and also resolves every path once (:func:`resolve_paths`).
+``python -m lags_rl.train --show-config`` prints the effective config with the documentation of
+each field: the comment written beside the field in its dataclass (:func:`field_docs`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
+import io
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -17,96 +28,105 @@ from typing import Any, Sequence
 
 import yaml
 
+from envs.maps import MapError, find_maps, load_map
+from envs.resources import resolve_path
+from envs.task import TaskConfig
+
+CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsScoring
+
 
 class ConfigError(ValueError):
-    """An unknown key, a wrong type or an unreadable config file."""
+    """An unknown key, a wrong type, a missing path or an unreadable config file."""
 
 
-@dataclass
-class EnvConfig:
-    maps: list[str] = field(default_factory=lambda: ["maps/train"])  # one worker per map
-    image_size: list[int] = field(default_factory=lambda: [96, 96])  # maps are padded to this
-    max_steps: int = 60  # decisions per episode before truncation
-    sensor_radius: float = 20.0
-    sensor_beams: int = 720
-    rho: float = 0.95  # explored rate above which stopping is rewarded (eq. 12)
-    path_weight: float = 0.1
-    candidate_plane: str = "binary"  # image plane 3: "binary" (paper) or "gain" (MI-weighted)
+@dataclass(frozen=True)
+class LagsScoring:
+    """Parameters of the LAGS decision rule, eq. 10-14 (defaults: the paper's)."""
 
-    def __post_init__(self) -> None:
-        from envs.task import CANDIDATE_PLANES
-
-        if self.candidate_plane not in CANDIDATE_PLANES:
-            raise ConfigError(f"env.candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, "
-                              f"got {self.candidate_plane!r}")
-
-
-@dataclass
-class SamplerConfig:
-    source: str = "bo"  # candidate source: bo, dense or frontier
-    options: dict[str, Any] = field(default_factory=dict)  # passed to the source
-    max_candidates: int = 25
+    eta: float = 0.75  # weight of the global score (eq. 14)
+    use_local: bool = True  # False: global score only (the GS baseline)
+    gain_high: float = 0.7  # I_ht as a share of the sensor's largest possible gain (eq. 11)
+    gain_low: float = 0.02  # I_lt as a share of the same
+    min_clearance: int = 1  # free cells required to the nearest known obstacle (else local score -1)
 
 
 @dataclass
 class ModelConfig:
+    """The network (Table 3)."""
+
     hidden: int = 256  # FC and LSTM size (Table 3)
-    eta: float = 0.75  # weight of the global score (eq. 14)
-    use_local: bool = True  # False for the GS baseline (global term only)
-    gain_high: float = 0.7  # I_ht as a share of the most a scan can reveal (eq. 11)
-    gain_low: float = 0.02  # I_lt as a share of the same
-    min_clearance: int = 1  # candidates closer to a known obstacle score -1 locally
 
 
 @dataclass
 class LossConfig:
-    gamma: float = 0.99
+    """The A2C loss and its advantages (eq. 16-19)."""
+
+    gamma: float = 0.99  # discount per decision (Table 2)
     lmbda: float = 0.95  # GAE lambda (1.0 = n-step returns)
-    critic_coeff: float = 0.5  # alpha (Table 2)
-    entropy_coeff: float = 0.01  # beta (Table 2)
-    max_grad_norm: float = 40.0
+    critic_coeff: float = 0.5  # alpha, weight of the value loss (Table 2)
+    entropy_coeff: float = 0.01  # beta, weight of the entropy bonus (Table 2)
+    max_grad_norm: float = 40.0  # gradients are clipped to this norm
 
 
 @dataclass
 class OptimConfig:
-    lr: float = 1e-4
-    lr_end: float = 1e-6  # polynomial decay to this
-    decay_power: float = 1.0
-    total_frames: int = 200_000
+    """Adam with a polynomially decaying learning rate."""
+
+    lr: float = 1e-4  # initial learning rate (Table 2)
+    lr_end: float = 1e-6  # the learning rate decays polynomially to this
+    decay_power: float = 1.0  # power of the decay (1 = linear)
+    total_frames: int = 200_000  # decisions to train for, over all workers
 
 
 @dataclass
 class CollectorConfig:
-    frames_per_batch: int = 30  # T (Table 2), per worker
-    workers: int | None = None  # None: one per map
-    device: str = "cpu"
+    """The asynchronous workers."""
+
+    frames_per_batch: int = 30  # T (Table 2): decisions per batch, per worker
+    workers: int | None = None  # collector processes; None: one per training map
+    device: str = "cpu"  # where the workers' policy runs
 
 
 @dataclass
 class LoggerConfig:
-    run_name: str = "lags"
-    log_dir: str = "runs"
-    eval_every: int = 200  # updates between evaluations on the test maps (0 = never)
-    eval_maps: list[str] = field(default_factory=lambda: ["maps/test"])
-    eval_episodes: int = 2
-    image_every: int = 100  # updates between rollout images
-    checkpoint_every: int = 100  # updates between checkpoints
+    """TensorBoard, checkpoints and the periodic evaluation."""
+
+    run_name: str = "lags"  # the run's folder under log_dir
+    log_dir: str = "runs"  # TensorBoard events and checkpoints go to log_dir/run_name
+    eval_every: int = 200  # updates between evaluations on eval_maps (0 = never)
+    eval_maps: list[str] = field(default_factory=lambda: ["maps/test"])  # maps of the periodic evaluation
+    eval_episodes: int = 2  # episodes per evaluation map (starts as in python -m lags_rl.evaluate)
+    image_every: int = 100  # updates between rollout images (0 = never)
+    checkpoint_every: int = 100  # updates between checkpoints (0 = only at the end)
 
 
 @dataclass
 class TrainConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
-    sampler: SamplerConfig = field(default_factory=SamplerConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    collector: CollectorConfig = field(default_factory=CollectorConfig)
-    logger: LoggerConfig = field(default_factory=LoggerConfig)
-    seed: int = 0
+    """A training run (LAGS or GS): what to train on, the task, the rule, the learner."""
+
+    maps: list[str] = field(default_factory=lambda: ["maps/train"])  # training maps (PNG files or folders)
+    env: TaskConfig = field(default_factory=TaskConfig)  # the exploration task (envs.task.TaskConfig)
+    scoring: LagsScoring = field(default_factory=LagsScoring)  # the decision rule (eq. 10-14)
+    model: ModelConfig = field(default_factory=ModelConfig)  # the network
+    loss: LossConfig = field(default_factory=LossConfig)  # the A2C loss
+    optim: OptimConfig = field(default_factory=OptimConfig)  # the optimiser
+    collector: CollectorConfig = field(default_factory=CollectorConfig)  # the workers
+    logger: LoggerConfig = field(default_factory=LoggerConfig)  # logs, checkpoints, evaluation
+    seed: int = 0  # seeds the network's initial weights and every worker's episodes
     time_limit_minutes: float | None = None  # stop (and save) after this much wall time
 
 
-# ------------------------------------------------------------------------------- loading
+# keys of the version-1 layout (checkpoints written before the config tree was unified)
+RENAMED = {
+    "env.maps": "maps",
+    "sampler.source": "env.candidate_source",
+    "sampler.options": "env.candidate_options",
+    "sampler.max_candidates": "env.max_candidates",
+    **{f"model.{k}": f"scoring.{k}" for k in ("eta", "use_local", "gain_high", "gain_low", "min_clearance")},
+}
+
+
+# ------------------------------------------------------------------------------- types
 def check_type(value: Any, annotation: Any, key: str) -> Any:
     """``value`` converted to ``annotation`` where that is lossless, or ConfigError."""
     origin = typing.get_origin(annotation)
@@ -114,19 +134,27 @@ def check_type(value: Any, annotation: Any, key: str) -> Any:
         options = typing.get_args(annotation)
         if value is None and type(None) in options:
             return None
+        errors = []
         for option in options:
             if option is type(None):
                 continue
             try:
                 return check_type(value, option, key)
-            except ConfigError:
-                pass
-        raise ConfigError(f"{key}: expected {annotation}, got {value!r}")
+            except ConfigError as exc:
+                errors.append(exc)
+        if len(errors) == 1:  # X | None: say what X needs
+            raise ConfigError(f"{errors[0]} (or null)") from None
+        raise ConfigError(f"{key}: expected {_type_name(annotation)}, got {value!r}")
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{key}: expected a list, got {value!r}")
         (item,) = typing.get_args(annotation) or (Any,)
         return [check_type(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is tuple:
+        items = typing.get_args(annotation)
+        if not isinstance(value, (list, tuple)) or (items and len(value) != len(items)):
+            raise ConfigError(f"{key}: expected a list of {len(items)} values, got {value!r}")
+        return tuple(check_type(v, t, f"{key}[{i}]") for i, (v, t) in enumerate(zip(value, items or [Any] * len(value))))
     if origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a mapping, got {value!r}")
@@ -147,25 +175,53 @@ def check_type(value: Any, annotation: Any, key: str) -> Any:
     return value
 
 
-def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+def _type_name(annotation: Any) -> str:
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
+
+
+def build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+    """The dataclass ``cls`` from plain data, every key and type checked (errors name the key)."""
     hints = typing.get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - known)
     if unknown:
         key = f"{prefix}{unknown[0]}"
-        raise ConfigError(f"unknown config key {key!r} (known under {prefix or 'the top level'}: {', '.join(sorted(known))})")
+        hint = f"; renamed to {RENAMED[key]!r}" if key in RENAMED else ""
+        raise ConfigError(f"unknown config key {key!r}{hint} (known under {prefix.rstrip('.') or 'the top level'}: "
+                          f"{', '.join(sorted(known))})")
     values = {}
     for name in known & set(data):
         annotation = hints[name]
         if dataclasses.is_dataclass(annotation):
             if not isinstance(data[name], dict):
                 raise ConfigError(f"{prefix}{name}: expected a mapping, got {data[name]!r}")
-            values[name] = _build(annotation, data[name], f"{prefix}{name}.")
+            values[name] = build(annotation, data[name], f"{prefix}{name}.")
         else:
             values[name] = check_type(data[name], annotation, f"{prefix}{name}")
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ValueError as exc:  # a dataclass's own check, "field: what is wrong"
+        raise ConfigError(f"{prefix}{exc}") from None
 
 
+def upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """A version-1 config dict (from an old checkpoint) in today's layout."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in RENAMED.items():
+        section, key = old.split(".")
+        if isinstance(data.get(section), dict) and key in data[section]:
+            value = data[section].pop(key)
+            *parents, leaf = new.split(".")
+            node = data
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+    if isinstance(data.get("sampler"), dict) and not data["sampler"]:
+        del data["sampler"]
+    return data
+
+
+# ------------------------------------------------------------------------------- loading
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"optim.lr=3e-4"`` -> (["optim", "lr"], 0.0003); the value is parsed as YAML."""
     if "=" not in text:
@@ -189,30 +245,122 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
     return data
 
 
-def load_config(path: str | Path | None, overrides: Sequence[str] = (), cls: type = TrainConfig) -> Any:
-    """The config in ``path`` (None: the defaults) with ``key=value`` overrides applied."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: no such config file")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: the top level must be a mapping")
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The top-level mapping of a YAML config file (a relative path may name a bundled config)."""
+    path = resolve_path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping")
+    return data
+
+
+def load_config(path: str | Path | None, overrides: Sequence[str] = (), cls: type = TrainConfig,
+                data: dict[str, Any] | None = None) -> Any:
+    """The config in ``path`` (or in ``data``; neither: the defaults) with overrides applied."""
+    if data is None:
+        data = read_yaml(path) if path is not None else {}
     data = apply_overrides(data, overrides)
     try:
-        return _build(cls, data, "")
+        return build(cls, data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}" if path is not None else str(exc)) from None
 
 
+def config_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> TrainConfig:
+    """A TrainConfig from the plain data a checkpoint stores (older layouts are upgraded)."""
+    return load_config(None, overrides, data=upgrade(data))
+
+
+def resolve_paths(config: TrainConfig) -> TrainConfig:
+    """The config with every map path made absolute (a relative one may name a bundled
+    folder, see :func:`envs.resources.resolve_path`), ConfigError naming a missing one; and
+    ``env.image_size`` fixed (None: the largest training map), as the network needs it."""
+    def resolved(key: str, items: list[str]) -> list[str]:
+        out = []
+        for i, item in enumerate(items):
+            path = resolve_path(item)
+            if not path.exists():
+                raise ConfigError(f"{key}[{i}]: {item}: no such file or folder")
+            out.append(str(path))
+        return out
+
+    config.maps = resolved("maps", config.maps)
+    if config.env.image_size is None:
+        try:
+            shapes = [load_map(p).shape for p in find_maps(config.maps)]
+        except MapError as exc:
+            raise ConfigError(f"maps: {exc}") from None
+        config.env.image_size = (max(h for h, _ in shapes), max(w for _, w in shapes))
+    config.logger.eval_maps = resolved("logger.eval_maps", config.logger.eval_maps) if config.logger.eval_every else \
+        list(config.logger.eval_maps)
+    return config
+
+
+def load_train_config(path: str | Path | None, overrides: Sequence[str] = (),
+                      stored: dict[str, Any] | None = None) -> TrainConfig:
+    """The config of a training run: ``path`` (or a checkpoint's ``stored`` config) plus the
+    overrides, with every path resolved (the one place paths are looked up)."""
+    config = config_from_dict(stored, overrides) if stored is not None else load_config(path, overrides)
+    return resolve_paths(config)
+
+
+# ------------------------------------------------------------------------------- writing
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     """The config as plain data (for YAML, checkpoints and TensorBoard hparams)."""
-    return dataclasses.asdict(config)
+    return _plain(dataclasses.asdict(config))
 
 
 def dump_config(config: Any) -> str:
     return yaml.safe_dump(to_dict(config), sort_keys=False)
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """``{field: documentation}`` of a config dataclass: the comment beside each field."""
+    docs: dict[str, str] = {}
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return docs
+    names = {f.name for f in dataclasses.fields(cls)}
+    for line in source.splitlines():
+        match = re.match(r"\s+(\w+):[^#]*#\s*(.+)$", line)
+        if match and match.group(1) in names and match.group(1) not in docs:
+            docs[match.group(1)] = match.group(2).strip()
+    return docs
+
+
+def describe_config(config: Any) -> str:
+    """The config as YAML with each field's documentation as a comment (``--show-config``)."""
+    out = io.StringIO()
+
+    def write(node: Any, indent: int) -> None:
+        docs = field_docs(type(node))
+        for f in dataclasses.fields(node):
+            value = getattr(node, f.name)
+            pad = "  " * indent
+            doc = f"  # {docs[f.name]}" if f.name in docs else ""
+            if dataclasses.is_dataclass(value):
+                out.write(f"{pad}{f.name}:{doc}\n")
+                write(value, indent + 1)
+            else:
+                text = yaml.safe_dump({f.name: _plain(value)}, default_flow_style=True, width=10**6).strip()
+                out.write(f"{pad}{text[1:-1] if text.startswith('{') else text}{doc}\n")
+
+    write(config, 0)
+    return out.getvalue()

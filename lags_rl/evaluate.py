@@ -47,6 +47,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from envs import GridMap, MapError, find_maps, load_map
+from envs.resources import resolve_path
 from envs.task import EMBEDDED_MAPS
 from lags_rl.config import ConfigError, check_type, parse_override
 from lags_rl.methods import METHODS, EpisodeSettings, make_method
@@ -134,6 +135,29 @@ def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None
     _WORKER_STATE["settings"] = settings
 
 
+def method_rng(seed: int, map_name: str, episode: int, label: str, common_random_numbers: bool = False) -> np.random.Generator:
+    """The random numbers of one method in one episode (see the module docstring)."""
+    key = [seed, stable_id(map_name), episode]
+    return np.random.default_rng(key if common_random_numbers else key + [stable_id(label)])
+
+
+def run_episode(method, job: Job, grid_map: GridMap, settings: EpisodeSettings) -> dict[str, Any]:
+    """One episode of ``method`` as ``job`` describes it: the ``episodes.jsonl`` row, and the
+    targets, trace and driven cells for the figures."""
+    rng = method_rng(job.seed, job.map_name, job.episode, job.method, job.common_random_numbers)
+    result = method.run(grid_map, job.start, settings, rng)
+    row = {
+        "method": job.method,
+        "map": job.map_name,
+        "episode": job.episode,
+        "start": list(job.start),
+        "seed": job.seed,
+        **result.metrics(),
+    }
+    return {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace,
+            "driven_cells": result.driven_cells.astype(np.int32)}
+
+
 def _run_job(job: Job) -> dict[str, Any]:
     """Run one episode (in a worker process or in this one)."""
     grid_map = _MAP_CACHE.get(job.map_path)
@@ -143,18 +167,25 @@ def _run_job(job: Job) -> dict[str, Any]:
     if method is None:
         name, options = _WORKER_STATE["options"][job.method]
         method = _METHOD_CACHE[job.method] = make_method(name, **options)
-    key = [job.seed, stable_id(job.map_name), job.episode]
-    rng = np.random.default_rng(key if job.common_random_numbers else key + [stable_id(job.method)])
-    result = method.run(grid_map, job.start, _WORKER_STATE["settings"], rng)
-    row = {
-        "method": job.method,
-        "map": job.map_name,
-        "episode": job.episode,
-        "start": list(job.start),
-        "seed": job.seed,
-        **result.metrics(),
-    }
-    return {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace}
+    return run_episode(method, job, grid_map, _WORKER_STATE["settings"])
+
+
+def make_jobs(maps: Sequence[tuple[str, GridMap]], methods: Sequence[str], episodes: int, seed: int,
+              starts: Sequence[Cell] | None = None, common_random_numbers: bool = False) -> list[Job]:
+    """Every (map, method, episode) of an evaluation, all methods from the same start cells."""
+    jobs = []
+    for path, grid_map in maps:
+        cells = episode_starts(grid_map, episodes, seed, starts)
+        for method in methods:
+            for e, start in enumerate(cells):
+                jobs.append(Job(method, str(path), grid_map.name, e, start, seed, common_random_numbers))
+    return jobs
+
+
+def add_sizes(rows: list[dict[str, Any]], maps: Sequence[GridMap]) -> list[dict[str, Any]]:
+    """Copies of the rows with the ``size`` of their map ("HxW"), the key of summary_by_size."""
+    size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
+    return [{**row, "size": size_of[row["map"]]} for row in rows]
 
 
 def run_jobs(
@@ -262,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     parser.add_argument("--max-steps", type=int, default=EpisodeSettings.max_steps, help="decisions per episode")
+    parser.add_argument("--sensor-radius", type=float, default=EpisodeSettings.sensor_radius,
+                        help="sensor range in cells, for every method")
+    parser.add_argument("--sensor-beams", type=int, default=EpisodeSettings.sensor_beams, help="sensor beams")
     parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="[METHOD=]PATH",
                         help="trained model for the learned methods (lags, gs; default: checkpoints/<method>.pt); "
@@ -286,6 +320,9 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
         raise EvaluationError(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_steps < 1:
         raise EvaluationError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.sensor_radius <= 0 or args.sensor_beams < 1:
+        raise EvaluationError(f"--sensor-radius must be > 0 and --sensor-beams >= 1, got {args.sensor_radius}, "
+                              f"{args.sensor_beams}")
     if args.workers < 1:
         raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
     checkpoints: dict[str | None, Path] = {}
@@ -293,19 +330,20 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
         name, _, path = item.rpartition("=") if "=" in item else (None, "", item)
         if name is not None and name not in methods and name not in {n for n, _ in specs.values()}:
             raise EvaluationError(f"--checkpoint: {name!r} is not among --methods")
-        checkpoints[name or None] = Path(path)
+        checkpoints[name or None] = resolve_path(path)
     for path in checkpoints.values():
         if not path.is_file():
             raise EvaluationError(f"--checkpoint: {path}: no such file")
     if args.omega is not None and not 0.0 <= args.omega <= 1.0:
         raise EvaluationError(f"--omega must be in [0, 1], got {args.omega}")
     try:
-        map_paths = find_maps(args.maps)
+        map_paths = find_maps([resolve_path(m) for m in args.maps])
     except MapError as exc:
         raise EvaluationError(f"--maps: {exc}") from None
     for label, (name, options) in specs.items():
         params = inspect.signature(METHODS[name]).parameters
         if "checkpoint" in options:  # from the spec (lags:checkpoint=PATH): compare checkpoints in one run
+            options["checkpoint"] = str(resolve_path(options["checkpoint"]))
             if not Path(options["checkpoint"]).is_file():
                 raise EvaluationError(f"--methods: {label}: checkpoint {options['checkpoint']}: no such file")
         elif "checkpoint" in params:
@@ -336,25 +374,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     names = [m.name for m in maps]
     if len(set(names)) != len(names):
         raise EvaluationError("--maps: two maps have the same name; rename one (outputs are keyed by name)")
-    jobs = []
-    for path, grid_map in zip(map_paths, maps):
-        try:
-            cells = episode_starts(grid_map, args.episodes, args.seed, starts)
-        except MapError as exc:
-            raise EvaluationError(f"--starts: {exc}") from None
-        for method in methods:
-            for e, start in enumerate(cells):
-                jobs.append(Job(method, str(path), grid_map.name, e, start, args.seed, args.common_random_numbers))
-    settings = EpisodeSettings(max_steps=args.max_steps)
+    try:
+        jobs = make_jobs(list(zip(map_paths, maps)), methods, args.episodes, args.seed, starts,
+                         args.common_random_numbers)
+    except MapError as exc:
+        raise EvaluationError(f"--starts: {exc}") from None
+    settings = EpisodeSettings(sensor_radius=args.sensor_radius, sensor_beams=args.sensor_beams,
+                               max_steps=args.max_steps)
     results = run_jobs(jobs, options, settings, min(args.workers, len(jobs)), progress=not args.quiet)
     rows = [r["row"] for r in results]
-    size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
-    for row in rows:
-        row["size"] = size_of[row["map"]]
     by_map = summarise(rows, "map")
-    by_size = summarise(rows, "size")
-    for row in rows:
-        del row["size"]
+    by_size = summarise(add_sizes(rows, maps), "size")
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=args.out.parent, prefix=f".{args.out.name}."))

@@ -64,29 +64,6 @@ class LagsEnv(ExplorationEnv):
         return super()._reset(tensordict, **kwargs)
 
 
-def task_config(config: TrainConfig) -> TaskConfig:
-    """The episode settings of a training config."""
-    env, sampler = config.env, config.sampler
-    return TaskConfig(
-        max_candidates=sampler.max_candidates,
-        max_steps=env.max_steps,
-        candidate_source=sampler.source,
-        candidate_options=dict(sampler.options),
-        sensor_radius=env.sensor_radius,
-        sensor_beams=env.sensor_beams,
-        rho=env.rho,
-        path_weight=env.path_weight,
-        image_size=tuple(env.image_size),
-        candidate_plane=env.candidate_plane,
-    )
-
-
-def scoring_config(config: TrainConfig) -> LagsScoring:
-    m = config.model
-    return LagsScoring(eta=m.eta, use_local=m.use_local, gain_high=m.gain_high, gain_low=m.gain_low,
-                       min_clearance=m.min_clearance)
-
-
 def recurrent_primer(hidden: int) -> TensorDictPrimer:
     """Zero LSTM states in the env's specs, so collectors carry them from step to step."""
     spec = {key: Unbounded(shape=(1, hidden), dtype=torch.float32) for key in RECURRENT_KEYS}
@@ -97,14 +74,11 @@ def make_env(
     maps: GridMap | str | Sequence[GridMap | str],
     config: TrainConfig,
     seed: int | None = None,
-    start: tuple[int, int] | None = None,
 ) -> TransformedEnv:
-    """LagsEnv on ``maps`` plus InitTracker, StepCounter, RewardSum and the LSTM primer.
+    """LagsEnv on ``maps`` with the config's task (``config.env``) and decision rule
+    (``config.scoring``), plus InitTracker, StepCounter, RewardSum and the LSTM primer.
 
     Importable and picklable as ``functools.partial(make_env, ...)`` for collector workers.
     """
-    task = task_config(config)
-    if start is not None:
-        task.start = start
-    base = LagsEnv(maps, task, scoring_config(config), seed=seed)
+    base = LagsEnv(maps, config.env, config.scoring, seed=seed)
     return TransformedEnv(base, Compose(InitTracker(), StepCounter(), RewardSum(), recurrent_primer(config.model.hidden)))

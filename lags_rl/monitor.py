@@ -5,7 +5,9 @@ frames/s, the omega distribution and the stop rate of the batch. Every finished 
 return, path length, explored rate, efficiency, steps and whether it ended by the stop action.
 Every ``image_every`` updates: a picture of the batch's last belief with the robot's path and the
 candidates. Every ``eval_every`` updates: the deterministic policy on the evaluation maps,
-path length to 95 % against nearest frontier from the same starts. Once: the config as text
+computed as ``python -m lags_rl.evaluate`` computes ``summary_by_size.csv`` (path length to 95 %
+against nearest frontier from the same starts, a ratio of sums), per map size
+(``eval/<HxW>/...``) and over all evaluation maps (``eval/...``). Once: the config as text
 and hparams.
 """
 
@@ -20,8 +22,17 @@ from tensordict import TensorDictBase
 from envs import find_maps, load_map
 
 from .config import TrainConfig, dump_config, to_dict
-from .methods import EpisodeSettings, make_method
-from .methods.lags import run_policy_episode
+from .evaluate import add_sizes, make_jobs, run_episode, summarise
+from .methods import EpisodeSettings, LagsMethod, make_method
+
+# summary_by_size.csv column -> TensorBoard tag under eval/ (and eval/<size>/)
+EVAL_SCALARS = {
+    "path_length": "path_length",
+    "explored_rate": "explored_rate",
+    "path_length_to_95": "path_length_to_95",
+    "reached_95": "reached_95",
+    "ratio_to_nf_95": "path_to_95_vs_nf",
+}
 
 
 class RunLogger:
@@ -31,20 +42,29 @@ class RunLogger:
         self.logger = logger
         self.writer = logger.experiment
         self.config = config
-        self._eval_jobs: list[tuple[Any, tuple[int, int], float | None]] | None = None
+        self._eval: tuple[list, list, list] | None = None  # evaluation maps, jobs, NF rows
 
     def log_config(self) -> None:
+        """The config as YAML text, and its scalar settings as hparams (``section.key``), both in
+        the run's own event file: ``SummaryWriter.add_hparams`` would write them into a timestamped
+        sub-folder, a second run in TensorBoard. The hparams' metrics are the run's eval scalars."""
+        from torch.utils.tensorboard.summary import hparams
+
         self.writer.add_text("config", "```yaml\n" + dump_config(self.config) + "\n```", 0)
-        flat = {}
-        for section, values in to_dict(self.config).items():
-            if isinstance(values, dict):
-                for key, value in values.items():
-                    if isinstance(value, (int, float, str, bool)):
-                        flat[f"{section}.{key}"] = value
-            else:
-                flat[section] = values
+        flat: dict[str, Any] = {}
+
+        def add(prefix: str, value: Any) -> None:
+            if isinstance(value, dict):
+                for key, item in value.items():
+                    add(f"{prefix}.{key}" if prefix else str(key), item)
+            elif isinstance(value, (int, float, str, bool)):
+                flat[prefix] = value
+
+        add("", to_dict(self.config))
+        metrics = dict.fromkeys(["eval/path_to_95_vs_nf", "eval/explored_rate", "eval/path_length"], 0.0)
         try:
-            self.logger.log_hparams(flat)
+            for summary in hparams(flat, metrics):  # experiment, session start, session end
+                self.writer.file_writer.add_summary(summary)
         except Exception:  # noqa: BLE001 - hparams are a convenience; never stop a run for them
             pass
 
@@ -64,54 +84,85 @@ class RunLogger:
             for value in values.tolist():
                 self.logger.log_scalar(f"episode/{name}", value, step=step)
 
-    def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase) -> None:
-        """The last belief of the batch (free white, unknown grey, wall black), the robot's
-        positions over the batch in red, the last candidates in blue."""
-        image = batch.get("image")[-1].numpy()
-        belief = image[0]
-        rgb = np.stack([1.0 - belief] * 3, axis=-1)
+    def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:
+        """The batch's last belief (free white, unknown grey, wall black) cropped to the map, the
+        last episode's driven path (red line) through its decision positions (dark red cells), its
+        start cyan, the robot magenta, the last candidates blue; upscaled by an integer factor,
+        nearest neighbour, to about ``size`` pixels.
+
+        The path between two decision positions is the shortest path over the known-free cells of
+        the belief observed at the first of them, the path the robot drove (up to ties between
+        equally short paths); the batch holds no cells between decisions.
+        """
+        from PIL import Image, ImageDraw
+
+        from envs.planning import distance_field
+
+        image = batch.get("image")
+        images = image.reshape(-1, *image.shape[-3:])
+        k = batch.get("candidate_mask").shape[-1]
+        belief = images[-1, 0].numpy()
+        # padding (below and right of the map) is 1.0 = occupied: keep the cells that are not,
+        # plus one cell of frame so that a known outer wall of the map stays in the picture
+        inside = np.argwhere(belief < 1.0)
+        h, w = np.minimum(inside.max(axis=0) + 2, belief.shape) if len(inside) else belief.shape
+        rgb = np.repeat((255 * (1.0 - belief[:h, :w, None])).astype(np.uint8), 3, axis=2)
         positions = batch.get("position").reshape(-1, 2).numpy()
         done = batch.get(("next", "done")).reshape(-1).numpy()
         last_start = int(np.flatnonzero(done[:-1])[-1] + 1) if done[:-1].any() else 0
-        for r, c in positions[last_start:]:
-            rgb[r, c] = (0.9, 0.1, 0.1)
-        mask = batch.get("candidate_mask")[-1].numpy()
-        for r, c in batch.get("candidate_points")[-1].numpy()[mask]:
-            rgb[r, c] = (0.1, 0.3, 1.0)
-        self.writer.add_image("rollout/belief_path_candidates", rgb, counters["frames"], dataformats="HWC")
+        stops = positions[last_start:]
+        legs = [stops[:1]]
+        known_free = images[last_start:, 0, :h, :w].numpy() == 0.0
+        for free, here, there in zip(known_free[:-1], stops[:-1].tolist(), stops[1:].tolist()):
+            if here != there:
+                try:
+                    legs.append(distance_field(free, tuple(here)).path_to(tuple(there))[1:])
+                except ValueError:  # not over known-free cells (cannot happen in the task): straight
+                    legs.append(np.array([there]))
+        driven = np.concatenate(legs)
+        mask = batch.get("candidate_mask").reshape(-1, k)[-1].numpy()
+        candidates = batch.get("candidate_points").reshape(-1, k, 2)[-1].numpy()[mask]
+        red, dark_red, cyan, magenta, blue = (220, 30, 30), (130, 0, 0), (0, 200, 230), (230, 0, 230), (25, 75, 255)
+        rgb[stops[:, 0], stops[:, 1]] = dark_red
+        rgb[candidates[:, 0], candidates[:, 1]] = blue
+        rgb[stops[0, 0], stops[0, 1]] = cyan
+        rgb[stops[-1, 0], stops[-1, 1]] = magenta
+        scale = max(1, round(size / max(h, w)))
+        picture = Image.fromarray(np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1))
+        if len(driven) > 1:
+            centres = driven[:, ::-1] * scale + scale // 2  # (x, y) pixel of each cell's centre
+            ImageDraw.Draw(picture).line(centres.ravel().tolist(), fill=red, width=max(1, scale // 3))
+        self.writer.add_image("rollout/belief_path_candidates", np.asarray(picture), counters["frames"],
+                              dataformats="HWC")
 
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
-        """Deterministic episodes on the evaluation maps: path to 95 % relative to NF."""
-        from .train import REPO
-
-        settings = EpisodeSettings(max_steps=self.config.env.max_steps)
-        if self._eval_jobs is None:  # fixed starts and NF references, computed once
-            paths = [p if p.exists() else REPO / p for p in map(__import__("pathlib").Path, self.config.logger.eval_maps)]
-            self._eval_jobs = []
-            nf = make_method("nf")
-            for path in find_maps(paths):
-                grid_map = load_map(path)
-                for e in range(self.config.logger.eval_episodes):
-                    start = grid_map.random_start(np.random.default_rng([self.config.seed, e]))
-                    reference = nf.run(grid_map, start, settings, np.random.default_rng(0)).path_length_to_95
-                    self._eval_jobs.append((grid_map, start, reference))
-        import copy
-
-        policy = agent.get_policy_operator()
-        ratios, explored, lengths = [], [], []
-        for grid_map, start, reference in self._eval_jobs:
-            result = run_policy_episode(policy, copy.deepcopy(self.config), grid_map, start, settings,
-                                        np.random.default_rng(0))
-            explored.append(result.explored_rate)
-            lengths.append(result.path_length)
-            if result.path_length_to_95 is not None and reference:
-                ratios.append(result.path_length_to_95 / reference)
+        """The deterministic policy on the evaluation maps, computed exactly as
+        ``python -m lags_rl.evaluate --methods nf,<lags|gs> --maps <eval_maps> --episodes
+        <eval_episodes> --seed <seed>`` computes ``summary_by_size.csv`` (same starts, same random
+        numbers, same ratio of sums to NF), per map size and over all evaluation maps."""
+        label = "lags" if self.config.scoring.use_local else "gs"
+        env = self.config.env
+        settings = EpisodeSettings(sensor_radius=env.sensor_radius, sensor_beams=env.sensor_beams, rho=env.rho)
+        if self._eval is None:  # the starts and the NF reference episodes, computed once
+            maps = [(path, load_map(path)) for path in find_maps(self.config.logger.eval_maps)]
+            jobs = make_jobs(maps, ["nf", label], self.config.logger.eval_episodes, self.config.seed)
+            nf, by_name = make_method("nf"), {m.name: m for _, m in maps}
+            reference = [run_episode(nf, job, by_name[job.map_name], settings)["row"] for job in jobs if job.method == "nf"]
+            self._eval = ([m for _, m in maps], [job for job in jobs if job.method == label], reference)
+        grid_maps, jobs, reference = self._eval
+        by_name = {m.name: m for m in grid_maps}
+        method = LagsMethod.from_policy(agent.get_policy_operator(), self.config)
+        rows = reference + [run_episode(method, job, by_name[job.map_name], settings)["row"] for job in jobs]
+        rows = add_sizes(rows, grid_maps)
         step = counters["frames"]
-        self.logger.log_scalar("eval/explored_rate", float(np.mean(explored)), step=step)
-        self.logger.log_scalar("eval/path_length", float(np.mean(lengths)), step=step)
-        self.logger.log_scalar("eval/reached_95", len(ratios) / len(self._eval_jobs), step=step)
-        if ratios:
-            self.logger.log_scalar("eval/path_to_95_vs_nf", float(np.mean(ratios)), step=step)
+        for group, key in ((rows, "size"), ([{**r, "all": "all"} for r in rows], "all")):
+            for summary in summarise(group, key):
+                if summary["method"] != label:
+                    continue
+                prefix = "eval" if key == "all" else f"eval/{summary['map']}"  # summarise keeps the group in "map"
+                for field, tag in EVAL_SCALARS.items():
+                    if summary[field] is not None:
+                        self.logger.log_scalar(f"{prefix}/{tag}", float(summary[field]), step=step)
 
     def close(self) -> None:
         self.writer.flush()

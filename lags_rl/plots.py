@@ -8,9 +8,8 @@ BO iterations, (e) the local round, (f) the chosen global (red) and local (blue)
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -20,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from envs import BeamSensor, ExplorationWorld, GridMap, MapError, load_map  # noqa: E402
+from envs.atomic import atomic_path  # noqa: E402
 from envs.candidates import BOSource, mi_surface  # noqa: E402
 from envs.candidates.dense import surface_image  # noqa: E402
 from lags_rl.methods.nf import explore_until  # noqa: E402
@@ -33,16 +33,11 @@ def belief_rgb(world: ExplorationWorld) -> np.ndarray:
 
 
 def save_figure_atomic(fig, path: Path, dpi: int = 120) -> None:
-    """Save a matplotlib figure through a temporary file in the same folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    """Save a matplotlib figure atomically, in the format of ``path``'s suffix (default PNG)."""
+    path = Path(path)
+    fmt = path.suffix[1:].lower() or matplotlib.rcParams["savefig.format"]
+    with atomic_path(path) as tmp:  # a .tmp file: the format must be given
+        fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight")
 
 
 def candidates_figure(world: ExplorationWorld, source: BOSource, seed: int):
@@ -101,41 +96,86 @@ def mean_coverage(traces: list[list[tuple[float, float]]], grid: np.ndarray) -> 
     return out
 
 
+_TAB20_ORDER = [*range(0, 20, 2), *range(1, 20, 2)]  # the ten strong tab20 colours first, then their light pairs
+_LINE_STYLES = ["-", "--", "-.", ":"]
+
+
+def method_styles(methods: list[str]) -> dict[str, tuple[tuple[float, ...], str]]:
+    """A (colour, line style) per method, by its position in ``methods``: tab20 colours and four
+    line styles, so the first 80 methods all get different pairs."""
+    palette = plt.get_cmap("tab20").colors
+    return {
+        method: (palette[_TAB20_ORDER[k % 20]], _LINE_STYLES[(k + k // 20) % len(_LINE_STYLES)])
+        for k, method in enumerate(methods)
+    }
+
+
+def wrap_label(label: str, width: int = 30) -> str:
+    """A method label over lines of at most ``width`` characters, broken after its ``:`` options;
+    a path-valued option (``checkpoint=dir/x.pt``) shows its file name only."""
+    name, *options = label.split(":")
+    parts = [name] + [f"{key}={Path(value).name}" if "/" in value else f"{key}={value}"
+                      for key, _, value in (option.partition("=") for option in options)]
+    lines = [parts[0]]
+    for part in parts[1:]:
+        if len(lines[-1]) + 1 + len(part) <= width:
+            lines[-1] += ":" + part
+        else:
+            lines[-1] += ":"
+            lines.append(part)
+    return "\n".join(piece for line in lines for piece in textwrap.wrap(line, width, break_on_hyphens=False))
+
+
 def coverage_figure(traces: dict[tuple[str, str], list], methods: list[str]):
     """Paper Fig. 6: explored rate against path length, one panel per map size, one curve per
-    method (mean over episodes, band = 25-75 % of episodes)."""
+    method (mean over episodes, light band = 25-75 % of episodes), one legend for all panels
+    right of them; every method has its own colour and line style (:func:`method_styles`)."""
     sizes = sorted({size for _, size in traces}, key=lambda s: [int(v) for v in s.split("x")])
-    fig, axes = plt.subplots(1, len(sizes), figsize=(5.2 * len(sizes), 4.2), squeeze=False)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.6 * len(sizes) + 2.6, 4.0), squeeze=False,
+                             layout="constrained")
+    styles = method_styles(methods)
     for ax, size in zip(axes[0], sizes):
         longest = max((t[-1][0] for m in methods for t in traces.get((m, size), []) if t), default=1.0)
         grid = np.linspace(0.0, max(longest, 1.0), 300)
-        for k, method in enumerate(methods):
+        counts = set()
+        for method in methods:
             group = traces.get((method, size))
             if not group:
                 continue
+            counts.add(len(group))
             rates = mean_coverage(group, grid)
-            colour = colours[k % len(colours)]
-            ax.plot(grid, rates.mean(axis=0), label=f"{method} ({len(group)})", color=colour)
+            colour, style = styles[method]
+            ax.plot(grid, rates.mean(axis=0), color=colour, linestyle=style, linewidth=1.4, label=method)
             low, high = np.percentile(rates, [25, 75], axis=0)
-            ax.fill_between(grid, low, high, color=colour, alpha=0.15, linewidth=0)
-        ax.axhline(0.95, color="grey", linestyle=":", linewidth=1)
-        ax.set_title(f"{size} maps")
+            ax.fill_between(grid, low, high, color=colour, alpha=0.07, linewidth=0)
+        ax.axhline(0.95, color="black", linestyle=(0, (1, 3)), linewidth=0.8, alpha=0.6)
+        episodes = f", {counts.pop()} episodes per method" if len(counts) == 1 else ""
+        ax.set_title(f"{size} maps{episodes}", fontsize=10)
         ax.set_xlabel("path length (cells)")
         ax.set_ylabel("explored rate")
         ax.set_ylim(0, 1.02)
-        ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
+        ax.grid(alpha=0.25, linewidth=0.5)
+    handles = [plt.Line2D([], [], color=colour, linestyle=style, linewidth=1.6) for colour, style in styles.values()]
+    fig.legend(handles, [wrap_label(m, 36) for m in methods], loc="outside right upper", fontsize=8,
+               handlelength=3.2, frameon=False)
     return fig
 
 
 def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]]):
-    """Paper Fig. 7: the true map and each method's sequence of targets (rows = episodes).
+    """Paper Fig. 7: the true map and the path each method drove (columns = methods, rows =
+    episodes). An episode is a dict with ``driven_cells`` ((N, 2) cells, start first),
+    ``targets`` and ``row`` (its ``path_length`` and ``explored_rate``).
 
-    Cyan: start; magenta: end; blue: the lines between consecutive targets (not the driven path).
+    Blue: the driven path through the centres of its cells (so it never crosses a wall); orange
+    dots: the targets; cyan: start; magenta: end. The top row's titles carry the method label.
     """
     rows = max((len(v) for v in episodes.values()), default=1)
-    fig, axes = plt.subplots(rows, len(methods), figsize=(3.2 * len(methods), 3.0 * rows), squeeze=False)
+    h, w = grid_map.shape
+    panel = 2.5  # inches per panel's width: a dozen methods stay ~300 px a panel at 120 dpi
+    header_lines = max((wrap_label(m).count("\n") + 1 for m in methods), default=1)  # labels over the top row
+    height = (panel * h / w + 0.25) * rows + 0.13 * header_lines + 0.35
+    fig, axes = plt.subplots(rows, len(methods), figsize=(panel * len(methods), height), squeeze=False,
+                             layout="constrained")
     picture = np.where(grid_map.occupied[..., None], BELIEF_COLOURS[1], BELIEF_COLOURS[0])
     for col, method in enumerate(methods):
         for row in range(rows):
@@ -143,18 +183,24 @@ def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list
             ax.imshow(picture, interpolation="nearest")
             ax.set_xticks([])
             ax.set_yticks([])
+            if col == 0:
+                ax.set_ylabel(f"episode {row}", fontsize=8)
+            header = wrap_label(method) + "\n" if row == 0 else ""
             if row >= len(episodes.get(method, [])):
+                ax.set_title(header, fontsize=7.5)
                 ax.axis("off")
                 continue
             episode = episodes[method][row]
-            points = np.array([episode["start"], *episode["targets"]])
-            ax.plot(points[:, 1], points[:, 0], color="tab:blue", linewidth=1.0)
-            ax.plot(points[0, 1], points[0, 0], "o", color="cyan", markersize=6, markeredgecolor="black")
-            ax.plot(points[-1, 1], points[-1, 0], "o", color="magenta", markersize=6, markeredgecolor="black")
+            cells = np.asarray(episode["driven_cells"]).reshape(-1, 2)
+            targets = np.asarray(episode["targets"]).reshape(-1, 2)
+            ax.plot(cells[:, 1], cells[:, 0], color="tab:blue", linewidth=1.0, alpha=0.8, solid_joinstyle="round")
+            ax.plot(targets[:, 1], targets[:, 0], "o", color="tab:orange", markersize=2.5, markeredgewidth=0)
+            ax.plot(cells[0, 1], cells[0, 0], "o", color="cyan", markersize=5, markeredgecolor="black")
+            ax.plot(cells[-1, 1], cells[-1, 0], "o", color="magenta", markersize=5, markeredgecolor="black")
             stats = episode["row"]
-            ax.set_title(f"{method}: {stats['path_length']:.0f} cells, {stats['explored_rate']:.2f}", fontsize=8)
-    fig.suptitle(grid_map.name, fontsize=10)
-    fig.tight_layout()
+            ax.set_title(f"{header}{stats['path_length']:.0f} cells, explored {stats['explored_rate']:.2f}",
+                         fontsize=7.5)
+    fig.suptitle(f"{grid_map.name}: driven paths (blue), targets (orange), start (cyan), end (magenta)", fontsize=10)
     return fig
 
 

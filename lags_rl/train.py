@@ -20,9 +20,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,15 +36,16 @@ from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
 
 from envs import find_maps
-from envs.task import EMBEDDED_MAPS
+from envs.resources import data_path
 
-from .config import ConfigError, TrainConfig, dump_config, load_config, to_dict
+from .checkpoint import CheckpointError, export_checkpoint, is_resumable, load_checkpoint, save_checkpoint
+from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config
 from .lags_env import make_env
 from .models import make_agent
+from .monitor import RunLogger
 from .threads import single_threaded
 
-REPO = EMBEDDED_MAPS.parent
-DEFAULT_CONFIG = REPO / "configs" / "lags.yaml"
+DEFAULT_CONFIG = data_path("configs", "lags.yaml")
 
 
 class TrainingError(RuntimeError):
@@ -110,14 +109,8 @@ def build_learner(config: TrainConfig) -> Learner:
 
 
 def training_maps(config: TrainConfig) -> list[str]:
-    """The training map files (relative paths are taken from the repository root too)."""
-    paths = []
-    for item in config.env.maps:
-        path = Path(item)
-        if not path.exists() and not path.is_absolute() and (REPO / path).exists():
-            path = REPO / path
-        paths.append(path)
-    return [str(p) for p in find_maps(paths)]
+    """The training map files (``config.maps``, resolved when the config was loaded)."""
+    return [str(p) for p in find_maps(config.maps)]
 
 
 def worker_maps(config: TrainConfig) -> list[list[str]]:
@@ -160,56 +153,8 @@ def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) 
     )
 
 
-# ------------------------------------------------------------------------------- checkpoints
-def save_checkpoint(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
-    """Everything a run needs to continue, written through a temporary file (atomic)."""
-    state = {
-        "version": 1,
-        "model": learner.agent.state_dict(),
-        "optimizer": learner.optimizer.state_dict(),
-        "scheduler": learner.scheduler.state_dict(),
-        "counters": dict(counters),
-        "config": to_dict(config),
-        "torch_rng": torch.get_rng_state(),
-    }
-    _save_atomic(state, path)
-
-
-def _save_atomic(state: dict[str, Any], path: Path) -> None:
-    """torch.save through a temporary file in the same folder, then rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(state, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """A checkpoint written by :func:`save_checkpoint`, or TrainingError naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise TrainingError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
-        raise TrainingError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-    missing = {"model", "optimizer", "scheduler", "counters", "config"} - set(state)
-    if missing:
-        raise TrainingError(f"{path}: not a lags-rl checkpoint (missing {', '.join(sorted(missing))})")
-    return state
-
-
-def export_checkpoint(source: str | Path, target: str | Path) -> None:
-    """A small copy of a training checkpoint for shipping: model, counters and config only
-    (no optimiser or scheduler state, so it evaluates but does not resume)."""
-    state = load_checkpoint(source)
-    small = {k: state[k] for k in ("version", "model", "counters", "config")}
-    small.update(optimizer=None, scheduler=None, exported_from=str(source))
-    _save_atomic(small, Path(target))
+def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
+    save_checkpoint(path, learner.agent, learner.optimizer, learner.scheduler, config, counters)
 
 
 # ------------------------------------------------------------------------------- the loop
@@ -259,15 +204,13 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     from torchrl.record.loggers.tensorboard import TensorboardLogger
     from tqdm import tqdm
 
-    from .monitor import RunLogger
-
     single_threaded()
     learner = build_learner(config)
     counters = {"updates": 0, "frames": 0, "episodes": 0}
     if resume is not None:
         state = load_checkpoint(resume)
-        if state["optimizer"] is None:
-            raise TrainingError(f"{resume}: an exported checkpoint (model only) cannot be resumed")
+        if not is_resumable(state):
+            raise CheckpointError(f"{resume}: an exported checkpoint (model only) cannot be resumed")
         learner.agent.load_state_dict(state["model"])
         learner.optimizer.load_state_dict(state["optimizer"])
         learner.scheduler.load_state_dict(state["scheduler"])
@@ -323,7 +266,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
             if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
                 logger.log_evaluation(counters, learner.agent)
             if config.logger.checkpoint_every and counters["updates"] % config.logger.checkpoint_every == 0:
-                save_checkpoint(checkpoint, learner, config, counters)
+                save(checkpoint, learner, config, counters)
             bar.update(frames)
             bar.set_postfix(updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
             if counters["frames"] >= config.optim.total_frames:
@@ -336,7 +279,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     finally:
         bar.close()
         collector.shutdown()
-    save_checkpoint(checkpoint, learner, config, counters)
+    save(checkpoint, learner, config, counters)
     logger.close()
     if failure is not None:
         raise TrainingError(f"{failure}. Stopped after {counters['updates']} updates; saved {checkpoint}, "
@@ -347,35 +290,30 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m lags_rl.train", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML config (default: configs/lags.yaml)")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                        help="YAML config; a relative path may name a bundled one (default: configs/lags.yaml)")
     parser.add_argument("--resume", help="continue from this checkpoint (its config, then the overrides)")
+    parser.add_argument("--show-config", action="store_true",
+                        help="print the effective config (defaults, file, overrides) with every field's documentation, "
+                             "and exit")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--export", nargs=2, metavar=("CHECKPOINT", "OUT"),
                         help="write a small evaluation-only copy of a checkpoint (model + config) and exit")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value, e.g. optim.lr=3e-4")
     args = parser.parse_args(argv)
-    if args.export:
-        try:
-            export_checkpoint(*args.export)
-        except TrainingError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-        print(f"wrote {args.export[1]}")
-        return 0
     try:
-        if args.resume:
-            state = load_checkpoint(args.resume)
-            with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
-                import yaml
-
-                yaml.safe_dump(state["config"], fh)
-            config = load_config(fh.name, args.overrides)
-            os.unlink(fh.name)
-        else:
-            config = load_config(args.config, args.overrides)
+        if args.export:
+            export_checkpoint(*args.export)
+            print(f"wrote {args.export[1]}")
+            return 0
+        stored = load_checkpoint(args.resume)["config"] if args.resume else None
+        config = load_train_config(args.config, args.overrides, stored=stored)
+        if args.show_config:
+            print(describe_config(config), end="")
+            return 0
         print(dump_config(config), file=sys.stderr) if not args.quiet else None
         result = train(config, resume=args.resume, progress=not args.quiet)
-    except (ConfigError, TrainingError, ValueError) as exc:
+    except (ConfigError, TrainingError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(f"{result['status']}: {result['updates']} updates, {result['frames']} frames, "

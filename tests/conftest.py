@@ -1,16 +1,19 @@
-"""Shared fixtures: the repo's maps and, where present, the HouseExpo maps in ../shared."""
+"""Shared fixtures: the repo's maps and, where present, the HouseExpo maps in ../shared.
+
+The map builders and path constants themselves live in tests/kit.py (plain functions, importable
+from every test file because this folder is put on sys.path here).
+"""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-HOUSEEXPO = REPO.parent / "shared" / "maps" / "houseexpo"
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference.py
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/kit.py, tests/reference.py
+
+from kit import HOUSEEXPO, REPO, TEST_MAPS_DIR, random_walls  # noqa: E402,F401  (re-exported)
 
 
 @pytest.fixture(scope="session")
@@ -22,11 +25,4 @@ def houseexpo_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def test_maps_dir() -> Path:
-    return REPO / "maps" / "test"
-
-
-def random_walls(rng: np.random.Generator, shape: tuple[int, int], density: float) -> np.ndarray:
-    """A random wall grid with one guaranteed free cell in the middle."""
-    walls = rng.random(shape) < density
-    walls[shape[0] // 2, shape[1] // 2] = False
-    return walls
+    return TEST_MAPS_DIR

@@ -9,7 +9,8 @@ from sklearn.gaussian_process.kernels import Matern
 
 from envs import BeamSensor, ExplorationWorld, GridMap, TaskConfig
 from envs.candidates import BOSource, DenseSource, FrontierSource, mi_surface, sample_candidates
-from envs.candidates.domain import safe_cells, select_spaced
+from envs.candidates.domain import near_robot, safe_cells, select_spaced, spaced_global_and_local
+from envs.candidates.sobol import sobol_draws
 from envs.candidates.gp import IncrementalGP, log_marginal_likelihood, matern
 from envs.task import ExplorationTask
 
@@ -229,20 +230,69 @@ def test_frontier_source_is_nearest_first(mid_world):
     assert len(cands) == 6 and (np.diff(d) >= 0).all()
 
 
+def brute_force_spaced(cells, scores, k, spacing, taken=(), taken_spacing=None):
+    """select_spaced by the definition: walk the whole ranking (score, then position), keep a
+    cell if it is far enough from every kept one and from every taken one."""
+    taken_spacing = spacing if taken_spacing is None else taken_spacing
+    kept = []
+    for i in sorted(range(len(cells)), key=lambda i: (-float(scores[i]), i)):
+        if len(kept) == k:
+            break
+        far = all(((cells[i] - cells[j]) ** 2).sum() >= spacing**2 for j in kept)
+        if far and all(((cells[i] - np.asarray(t)) ** 2).sum() >= taken_spacing**2 for t in taken):
+            kept.append(i)
+    return kept
+
+
 def test_select_spaced_prefix_shortcut_equals_the_full_ranking():
     rng = np.random.default_rng(8)
     cells = rng.integers(0, 60, (3000, 2))
     for scores in (rng.random(3000), rng.integers(0, 4, 3000).astype(float)):  # distinct and tied
         for spacing in (0.0, 3.0, 9.0):
             fast = select_spaced(cells, scores, 20, spacing)
-            order = np.lexsort((np.arange(3000), -scores))
-            alive, slow = np.ones(3000, bool), []
-            for i in order:
-                if alive[i] and len(slow) < 20:
-                    slow.append(i)
-                    alive &= ((cells - cells[i]) ** 2).sum(1) >= spacing**2
-                    alive[i] = False
-            assert fast.tolist() == slow
+            assert fast.tolist() == brute_force_spaced(cells, scores, 20, spacing)
+
+
+def test_spaced_global_and_local_equals_brute_force():
+    rng = np.random.default_rng(11)
+    for trial in range(24):
+        cells = rng.integers(0, 40, (rng.integers(1, 400), 2))  # repeated cells included
+        tied = trial % 2 == 1
+        scores = rng.integers(0, 3, len(cells)).astype(float) if tied else rng.random(len(cells))
+        centre, radius = rng.integers(0, 40, 2), rng.uniform(0, 15)
+        near = np.flatnonzero(((cells - centre) ** 2).sum(1) <= radius**2)
+        local_scores = None if trial % 3 == 0 else rng.integers(0, 3, len(near)).astype(float)
+        n_global, n_local, spacing = int(rng.integers(0, 25)), int(rng.integers(0, 8)), float(rng.choice([0, 2, 5]))
+        g, loc = spaced_global_and_local(cells, scores, near, n_global, n_local, spacing, local_scores=local_scores)
+        want_g = brute_force_spaced(cells, scores, n_global, spacing)
+        ranked = scores[near] if local_scores is None else local_scores
+        want_loc = near[brute_force_spaced(cells[near], ranked, n_local, spacing, taken=cells[want_g], taken_spacing=1.0)]
+        assert g.tolist() == want_g and loc.tolist() == want_loc.tolist(), trial
+        assert set(loc.tolist()) <= set(near.tolist()) and not set(loc.tolist()) & set(g.tolist())
+
+
+def test_near_robot_equals_brute_force(mid_world):
+    cells = safe_cells(mid_world, 1)
+    r, c = mid_world.position
+    for window in (None, 0.0, 3.0, 7.5):
+        radius = mid_world.sensor.radius if window is None else window
+        want = [i for i, (a, b) in enumerate(cells) if (a - r) ** 2 + (b - c) ** 2 <= radius**2]
+        assert near_robot(mid_world, cells, window).tolist() == want
+
+
+def test_bo_and_dense_candidates_are_the_shared_spacing_of_their_scores(mid_world):
+    source = BOSource()
+    run = source.run(mid_world, np.random.default_rng(2))
+    g, loc = spaced_global_and_local(run.domain, run.mean_global, run.local_domain, source.n_global,
+                                     source.n_local, source.min_spacing, local_scores=run.mean_local)
+    points = run.domain[np.concatenate([g, loc])]
+    keep = mid_world.mi_gain(points) > 0
+    np.testing.assert_array_equal(run.candidates.points, points[keep])
+    np.testing.assert_array_equal(run.candidates.is_local, (np.arange(len(points)) >= len(g))[keep])
+    cells, mi = mi_surface(mid_world)
+    g, loc = spaced_global_and_local(cells, mi.astype(float), near_robot(mid_world, cells), 20, 5, 5.0)
+    points = cells[np.concatenate([g, loc])]
+    np.testing.assert_array_equal(DenseSource()(mid_world).points, points[mid_world.mi_gain(points) > 0])
 
 
 def test_lattice_kernel_equals_the_matern_kernel():
@@ -264,3 +314,52 @@ def test_sobol_seeding_on_a_domain_the_first_draw_cannot_cover():
     assert np.array_equal(picked, source._sobol_cells(None, domain, np.random.default_rng(0)))
     small = source._sobol_cells(None, domain[:10], np.random.default_rng(1))  # fewer cells than n
     assert sorted(small.tolist()) == list(range(10))
+
+
+def test_sobol_draws_are_balanced_power_of_two_prefixes_of_one_sequence():
+    from scipy.stats import qmc
+
+    draws = sobol_draws(40, np.random.default_rng(3))
+    parts = [next(draws) for _ in range(4)]
+    assert [len(p) for p in parts] == [64, 64, 128, 256]  # 2^6 first, then doubling the total
+    points = np.concatenate(parts)
+    assert points.shape == (512, 2) and ((points >= 0) & (points < 1)).all()
+    whole = qmc.Sobol(d=2, scramble=True, seed=np.random.default_rng(3)).random_base2(9)
+    np.testing.assert_array_equal(points, whole)  # the same points, in the same order
+    for n, first in ((0, 2), (1, 2), (2, 2), (3, 4), (64, 64), (65, 128)):
+        assert len(next(sobol_draws(n, np.random.default_rng(0)))) == first
+    assert [len(p) for p in sobol_draws(3, np.random.default_rng(0), max_log2=4)] == [4, 4, 8, 16]
+
+
+def test_sobol_draws_are_seeded_and_take_the_scrambling_from_rng_at_once():
+    a, b = next(sobol_draws(40, np.random.default_rng(5))), next(sobol_draws(40, np.random.default_rng(5)))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, next(sobol_draws(40, np.random.default_rng(6))))
+    rng = np.random.default_rng(7)
+    first = sobol_draws(40, rng)  # nothing drawn yet, but the scrambling is fixed now
+    second = next(sobol_draws(40, rng))  # a later call on the same generator scrambles anew
+    np.testing.assert_array_equal(next(first), next(sobol_draws(40, np.random.default_rng(7))))
+    assert not np.array_equal(second, next(sobol_draws(40, np.random.default_rng(7))))
+
+
+def test_sobol_cells_of_bo_and_ls_lie_in_their_domains_and_follow_the_seed(mid_world):
+    rng = np.random.default_rng(12)
+    domain = np.unique(rng.integers(0, 50, (300, 2)), axis=0)
+    source = BOSource()
+    picked = source._sobol_cells(None, domain, np.random.default_rng(0))
+    assert len(picked) == source.n_initial == len(np.unique(picked))
+    assert ((picked >= 0) & (picked < len(domain))).all()
+    np.testing.assert_array_equal(picked, source._sobol_cells(None, domain, np.random.default_rng(0)))
+    assert not np.array_equal(picked, source._sobol_cells(None, domain, np.random.default_rng(1)))
+
+    from lags_rl.methods.ls import LocalStrategy
+
+    ls = LocalStrategy()
+    cells = safe_cells(mid_world, ls.min_clearance)
+    window = {tuple(x) for x in cells[near_robot(mid_world, cells)].tolist()}
+    assert len(window) > ls.n_points  # so LS samples rather than returning the whole window
+    a = ls.sample(mid_world, np.random.default_rng(0))
+    assert 0 < len(a) <= ls.n_points and {tuple(x) for x in a.tolist()} <= window
+    assert len(np.unique(a, axis=0)) == len(a)
+    np.testing.assert_array_equal(a, ls.sample(mid_world, np.random.default_rng(0)))
+    assert not np.array_equal(a, ls.sample(mid_world, np.random.default_rng(1)))

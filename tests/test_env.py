@@ -9,26 +9,25 @@ small sensor (radius 4, 90 beams) make exploration take several decisions and ke
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from kit import TRAIN_MAP, room
+from kit import TEST_MAPS_DIR as TEST_MAPS  # 60x80, 77x93, 95x95
+from kit import corridor as _corridor
+from kit import two_rooms as _two_rooms
 from tensordict import TensorDict
 from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from envs.gym_env import ENV_ID, ExplorationGymEnv
-from envs.maps import GridMap, MapError
+from envs.maps import MapError
 from envs.sensor import FREE, OCCUPIED, UNKNOWN
 from envs.task import STOP_REASONS, TaskConfig
 from envs.torchrl_env import ExplorationEnv
-
-REPO = Path(__file__).resolve().parents[1]
-TEST_MAPS = REPO / "maps" / "test"  # 60x80, 77x93, 95x95
-TRAIN_MAP = REPO / "maps" / "train" / "gen_60x80_s0_0.png"
 
 K = 6  # max_candidates in most tests: small, but more than the tiny maps ever offer at once
 
@@ -39,27 +38,12 @@ def small_config(**kw) -> TaskConfig:
     return TaskConfig(**opts)
 
 
-def corridor() -> GridMap:
-    """12x30: a 10x28 free room inside a one-cell wall; radius 4 needs many scans."""
-    a = np.ones((12, 30), dtype=bool)
-    a[1:-1, 1:-1] = False
-    return GridMap.from_array(a, name="corridor")
-
-
-def two_rooms() -> GridMap:
-    """Two 10x13 rooms joined by a 2x2 door in a two-cell-thick wall."""
-    a = np.ones((12, 30), dtype=bool)
-    a[1:-1, 1:14] = False
-    a[1:-1, 16:-1] = False
-    a[5:7, 14:16] = False
-    return GridMap.from_array(a, name="two_rooms")
-
-
-def closet() -> GridMap:
-    """5x5 with a 3x3 room: one scan of radius 4 from the centre sees every cell."""
-    a = np.ones((5, 5), dtype=bool)
-    a[1:-1, 1:-1] = False
-    return GridMap.from_array(a, name="closet")
+# 12x30: a 10x28 free room inside a one-cell wall; radius 4 needs many scans.
+corridor = functools.partial(_corridor, length=28, width=10)
+# 12x30: two 10x13 rooms joined by a 2x2 door (rows 5..6) in a two-cell-thick wall (columns 14..15).
+two_rooms = functools.partial(_two_rooms, 10, 13, wall=2, door=2)
+# 5x5 with a 3x3 room: one scan of radius 4 from the centre sees every cell.
+closet = functools.partial(room, 3, 3, name="closet")
 
 
 def first_valid(td: TensorDict) -> TensorDict:
@@ -399,9 +383,8 @@ def test_first_scan_sees_everything_ends_with_no_candidates():
 
 
 def test_one_move_explores_all_then_no_candidates():
-    a = np.ones((5, 9), dtype=bool)
-    a[1:-1, 1:-1] = False  # a 3x7 room; radius 4 from the left end does not see the right end
-    env = ExplorationEnv(GridMap.from_array(a, name="shelf"), small_config(start=(2, 1)), seed=0)
+    shelf = room(3, 7, name="shelf")  # a 3x7 room; radius 4 from the left end does not see the right end
+    env = ExplorationEnv(shelf, small_config(start=(2, 1)), seed=0)
     td = env.reset()
     assert td["explored_rate"].item() < 1.0 and n_valid(td) == 1
     nxt = step_action(env, td, 0)

@@ -2,28 +2,21 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
+from kit import corridor
+from kit import two_rooms as _two_rooms
 
-from envs import BeamSensor, ExplorationWorld, GridMap
+from envs import BeamSensor, ExplorationWorld
 from lags_rl.methods import EpisodeSettings, make_method, nearest_frontier
 
 SMALL = EpisodeSettings(sensor_radius=5, sensor_beams=180, max_steps=200)
 
-
-def corridor() -> GridMap:
-    occ = np.ones((5, 60), dtype=bool)
-    occ[1:4, 1:59] = False
-    return GridMap.from_array(occ, name="corridor")
-
-
-def two_rooms() -> GridMap:
-    """Two 9 x 12 rooms side by side, a 3-cell door between them."""
-    occ = np.ones((11, 27), dtype=bool)
-    occ[1:10, 1:13] = False
-    occ[1:10, 14:26] = False
-    occ[4:7, 13] = False
-    return GridMap.from_array(occ, name="two_rooms")
+# corridor(): 5 x 60, a free 3 x 58 corridor. two_rooms(): 11 x 27, two 9 x 12 rooms side by
+# side, a 3-cell door (rows 4..6) in the one-cell wall at column 13 between them.
+two_rooms = functools.partial(_two_rooms, 9, 12, door=3)
 
 
 @pytest.mark.parametrize("method", ["nf", "mi", "ls"])
@@ -87,6 +80,15 @@ def test_runs_are_reproducible_and_seeds_matter_for_ls():
     a = make_method("ls").run(m, (5, 3), SMALL, np.random.default_rng(3))
     b = make_method("ls").run(m, (5, 3), SMALL, np.random.default_rng(3))
     assert a.targets == b.targets and a.path_length == b.path_length
+    # on this map the draws matter: the start's window holds more safe cells (46) than LS
+    # samples (40), so the rng-scrambled Sobol points pick a subset, and two rngs pick differently
+    ls = make_method("ls")
+    world = ExplorationWorld(two_rooms(), start=(5, 3), sensor=SMALL.sensor())
+    draws = [{tuple(p) for p in ls.sample(world, np.random.default_rng(s)).tolist()} for s in (3, 4)]
+    assert draws[0] != draws[1]
+    c = make_method("ls").run(two_rooms(), (5, 3), SMALL, np.random.default_rng(4))
+    assert c.explored_rate == a.explored_rate == 1.0
+    assert c.targets != a.targets and c.path_length != a.path_length
 
 
 def test_max_steps_cuts_an_episode():

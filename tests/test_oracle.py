@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from kit import TEST_MAPS, corridor, room
+from kit import two_rooms as _two_rooms
 
 from envs import BeamSensor, ExplorationWorld, GridMap
 from envs.planning import distance_field
@@ -24,23 +26,9 @@ from lags_rl.methods.oracle import (
     two_opt,
 )
 
-TEST_MAPS = sorted((Path(__file__).resolve().parents[1] / "maps" / "test").glob("*.png"))
-
-
-def corridor() -> GridMap:
-    """5 x 60, walls around a free 3 x 58 corridor (rows 1..3, columns 1..58)."""
-    occ = np.ones((5, 60), dtype=bool)
-    occ[1:4, 1:59] = False
-    return GridMap.from_array(occ, name="corridor")
-
-
-def two_rooms() -> GridMap:
-    """Two 23 x 24 rooms side by side, joined by a 3-cell door in the wall at column 25."""
-    occ = np.ones((25, 51), dtype=bool)
-    occ[1:24, 1:25] = False
-    occ[1:24, 26:50] = False
-    occ[11:14, 25] = False
-    return GridMap.from_array(occ, name="two_rooms")
+# corridor(): 5 x 60, walls around a free 3 x 58 corridor (rows 1..3, columns 1..58).
+# two_rooms(): two 23 x 24 rooms side by side, joined by a 3-cell door (rows 11..13) in the wall at column 25.
+two_rooms = functools.partial(_two_rooms, 23, 24, door=3)
 
 
 def scanned(grid_map: GridMap, start, sensor: BeamSensor, viewpoints) -> ExplorationWorld:
@@ -150,9 +138,7 @@ def test_plain_greedy_cover_reaches_the_target():
 
 
 def test_start_that_sees_everything_gives_an_empty_tour():
-    occ = np.ones((7, 7), dtype=bool)
-    occ[1:6, 1:6] = False
-    grid_map = GridMap.from_array(occ, name="box")
+    grid_map = room(5, 5, name="box")
     result = Oracle().run(grid_map, (3, 3), EpisodeSettings(sensor_radius=10), np.random.default_rng(0))
     assert result.path_length == 0.0 and result.steps == 0 and result.targets == []
     assert result.explored_rate == 1.0 and result.efficiency == 0.0

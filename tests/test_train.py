@@ -10,7 +10,9 @@ from envs import GridMap
 from lags_rl.config import load_config
 from lags_rl.lags_env import make_env
 from lags_rl.models import ActorHead
-from lags_rl.train import build_learner, load_checkpoint, make_collector, train, update
+from lags_rl.checkpoint import CheckpointError, export_checkpoint, load_checkpoint
+from lags_rl.train import build_learner, make_collector, train, update
+from lags_rl.train import save as save_checkpoint
 
 
 @pytest.fixture()
@@ -22,8 +24,8 @@ def tiny_config(tmp_path):
     for name in ("a", "b"):
         GridMap.from_array(occ, name=name).to_png(tmp_path / "maps" / f"{name}.png")
     return load_config(None, [
-        f"env.maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
-        "env.sensor_beams=120", "sampler.source=frontier", "sampler.max_candidates=6", "model.hidden=32",
+        f"maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
+        "env.sensor_beams=120", "env.candidate_source=frontier", "env.max_candidates=6", "model.hidden=32",
         "collector.frames_per_batch=8", "collector.workers=2", "optim.total_frames=32",
         f"logger.log_dir={tmp_path / 'runs'}", "logger.run_name=smoke", "logger.eval_every=0",
         "logger.image_every=2", "logger.checkpoint_every=2",
@@ -31,7 +33,7 @@ def tiny_config(tmp_path):
 
 
 def collect_batch(config, learner, steps=16):
-    env = make_env(config.env.maps[0], config, seed=0)
+    env = make_env(config.maps[0], config, seed=0)
     with torch.no_grad():
         return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
 
@@ -119,13 +121,11 @@ def test_a_dead_worker_stops_training_with_its_map_and_a_checkpoint(tiny_config,
 
 
 def test_bad_resume_file_is_a_clear_error(tmp_path):
-    from lags_rl.train import TrainingError
-
     bad = tmp_path / "bad.pt"
     bad.write_text("not a checkpoint")
-    with pytest.raises(TrainingError, match="bad.pt: not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="bad.pt: not a readable checkpoint"):
         load_checkpoint(bad)
-    with pytest.raises(TrainingError, match="missing.pt: no such checkpoint"):
+    with pytest.raises(CheckpointError, match="missing.pt: no such checkpoint"):
         load_checkpoint(tmp_path / "missing.pt")
 
 
@@ -141,7 +141,6 @@ def test_non_finite_loss_stops_with_a_message(tiny_config):
 
 def test_exported_checkpoint_evaluates_but_does_not_resume(tiny_config, tmp_path):
     from lags_rl.methods import EpisodeSettings, make_method
-    from lags_rl.train import TrainingError, export_checkpoint, save_checkpoint
 
     learner = build_learner(tiny_config)
     full = tmp_path / "full.pt"
@@ -154,7 +153,7 @@ def test_exported_checkpoint_evaluates_but_does_not_resume(tiny_config, tmp_path
         grid_map, (5, 5), EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=12), np.random.default_rng(0)
     )
     assert 0 < result.explored_rate <= 1 and result.steps >= 1
-    with pytest.raises(TrainingError, match="cannot be resumed"):
+    with pytest.raises(CheckpointError, match="cannot be resumed"):
         train(tiny_config, resume=str(small), progress=False)
 
 
@@ -163,7 +162,6 @@ def test_lags_method_can_ignore_the_learned_stop(tiny_config, tmp_path, learned_
     """A policy that always stops ends at once; with learned_stop=False it explores on."""
     from lags_rl.methods import EpisodeSettings, make_method
     from lags_rl.models import ActorHead
-    from lags_rl.train import save_checkpoint
 
     learner = build_learner(tiny_config)
     head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
@@ -188,7 +186,6 @@ def test_checkpoints_compared_in_one_evaluation(tiny_config, tmp_path):
 
     from lags_rl.evaluate import main
     from lags_rl.models import ActorHead
-    from lags_rl.train import save_checkpoint
 
     paths = {}
     for name, bias in (("stops", 20.0), ("explores", -20.0)):
@@ -214,7 +211,6 @@ def test_checkpoints_compared_in_one_evaluation(tiny_config, tmp_path):
 def test_checkpoint_flag_serves_every_variant_of_its_method(tiny_config, tmp_path):
     """--checkpoint lags=PATH is used by lags and by lags:learned_stop=false alike."""
     from lags_rl.evaluate import build_parser, resolve
-    from lags_rl.train import save_checkpoint
 
     path = tmp_path / "mine.pt"
     save_checkpoint(path, build_learner(tiny_config), tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
@@ -223,3 +219,36 @@ def test_checkpoint_flag_serves_every_variant_of_its_method(tiny_config, tmp_pat
     _, _, specs, _ = resolve(args)
     assert {label: options["checkpoint"] for label, (_, options) in specs.items()} == {
         "lags": str(path), "lags:learned_stop=false": str(path)}
+
+
+def test_periodic_evaluation_equals_the_evaluate_command(tiny_config, tmp_path):
+    """The eval/ curves in TensorBoard are summary_by_size.csv of ``python -m lags_rl.evaluate``
+    for the same weights: same starts, same random numbers, same ratio of sums to NF."""
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from lags_rl.evaluate import main
+
+    tiny_config.logger.eval_maps = [str(tmp_path / "maps")]
+    tiny_config.logger.eval_every = 4  # the last of the 4 updates, whose weights the final checkpoint holds
+    tiny_config.seed = 3
+    result = train(tiny_config, progress=False)
+    assert result["updates"] == 4
+    events = EventAccumulator(str(tmp_path / "runs" / "smoke"))
+    events.Reload()
+    logged = {tag: events.Scalars(tag)[-1].value for tag in events.Tags()["scalars"] if tag.startswith("eval/")}
+    assert logged, "no evaluation was logged"
+    out = tmp_path / "evaluation"
+    assert main(["--methods", "nf,lags", "--checkpoint", f"lags={result['checkpoint']}", "--maps", str(tmp_path / "maps"),
+                 "--episodes", "2", "--seed", "3", "--sensor-radius", "6", "--sensor-beams", "120",
+                 "--out", str(out), "--quiet", "--workers", "1", "--no-figures"]) == 0
+    with open(out / "summary_by_size.csv") as fh:
+        (row,) = [r for r in csv.DictReader(fh) if r["method"] == "lags"]
+    for column, tag in (("path_length", "path_length"), ("explored_rate", "explored_rate"),
+                        ("reached_95", "reached_95"), ("ratio_to_nf_95", "path_to_95_vs_nf")):
+        if row[column] == "":
+            assert f"eval/20x30/{tag}" not in logged
+            continue
+        assert logged[f"eval/20x30/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column
+        assert logged[f"eval/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column  # one size: all = 20x30

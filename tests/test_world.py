@@ -2,31 +2,24 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import pytest
+from kit import corridor
+from kit import two_rooms as _two_rooms
 from reference import brute_force_gain, brute_force_scan
 
 from envs import BeamSensor, ExplorationWorld, GridMap, MapError
+from envs.planning import path_length
 from envs.sensor import FREE, OCCUPIED, UNKNOWN
 
-
-def corridor_map() -> GridMap:
-    """A 5 x 30 room: wall border, free 3 x 28 inside."""
-    occ = np.ones((5, 30), dtype=bool)
-    occ[1:4, 1:29] = False
-    return GridMap.from_array(occ, name="corridor")
-
-
-def two_rooms() -> GridMap:
-    """Two 6 x 8 rooms joined by a one-cell door, plus an isolated closet."""
-    occ = np.ones((8, 22), dtype=bool)
-    occ[1:7, 1:9] = False
-    occ[1:7, 10:18] = False
-    occ[3, 9] = False  # door
-    occ[2:4, 19:21] = False  # closet, another component
-    return GridMap.from_array(occ, name="two_rooms")
+# A 5 x 30 room: wall border, free 3 x 28 inside.
+corridor_map = functools.partial(corridor, length=28, width=3)
+# 8 x 22: two 6 x 8 rooms joined by a one-cell door at (3, 9), plus an isolated 2 x 2 closet
+# (rows 2..3, columns 19..20), another component.
+two_rooms = functools.partial(_two_rooms, 6, 8, door=1, closet=2)
 
 
 def test_initial_state_by_hand():
@@ -195,3 +188,23 @@ def test_trace_cells_records_the_rate_after_every_path_cell(test_maps_dir):
         assert added[-1] == (pytest.approx(coarse.path_length), pytest.approx(coarse.explored_rate))
         assert all(b[0] > a[0] for a, b in zip(fine.trace[:-1], fine.trace[1:]))
     assert np.array_equal(fine.belief.array, coarse.belief.array)
+
+
+def test_driven_cells_go_round_the_wall_through_every_target():
+    m = two_rooms()  # the wall column 9 between the rooms is open at the door (3, 9) only
+    world = ExplorationWorld(m, start=(6, 5), sensor=BeamSensor(20, 360))
+    targets = [(3, 9), (6, 5), (6, 12)]  # the straight line (6, 5) -> (6, 12) crosses the wall at (6, 9)
+    for target in targets:
+        world.move_to(target)
+    cells = world.robots[0].driven_cells()
+    steps = np.diff(cells, axis=0)
+    assert tuple(cells[0]) == (6, 5) and tuple(cells[-1]) == world.position == (6, 12)
+    assert np.abs(steps).max() == 1 and np.abs(steps).sum(axis=1).min() >= 1  # 8-adjacent, no standing still
+    assert not m.occupied[cells[:, 0], cells[:, 1]].any()
+    diagonal = np.abs(steps).sum(axis=1) == 2  # no corner cut: both cells beside a diagonal step are free
+    assert not m.occupied[cells[:-1][diagonal, 0], cells[1:][diagonal, 1]].any()
+    assert not m.occupied[cells[1:][diagonal, 0], cells[:-1][diagonal, 1]].any()
+    ends = np.cumsum([len(segment) for segment in world.robots[0].segments])  # each move ends at its target
+    assert cells[ends].tolist() == [list(t) for t in targets]
+    assert [3, 9] in cells[ends[1] : ends[2]].tolist()  # the last move goes back through the door
+    assert path_length(cells) == pytest.approx(world.path_length)

@@ -22,17 +22,16 @@ so a fully explored map gives no candidates.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
-from scipy.stats import qmc
 
 from ..world import ExplorationWorld
 from .base import CandidateSet, register_source
-from .domain import safe_cells, select_spaced
+from .domain import near_robot, safe_cells, spaced_global_and_local
 from .gp import IncrementalGP, LatticeMaternKernel, fit_length_scale
+from .sobol import sobol_draws
 
 
 @dataclass
@@ -103,18 +102,16 @@ class BOSource:
         sampled[initial_idx] = True
         bo_idx, bo_mi, converged = self._optimise(world, gp, domain, sampled, self.n_bo)
         mean_global, std_global = gp.mean.copy(), gp.std.copy()
-        chosen_global = select_spaced(domain, mean_global, self.n_global, self.min_spacing)
 
-        r, c = world.position
-        window = self.local_window if self.local_window is not None else world.sensor.radius
-        local_domain = np.flatnonzero(((domain - (r, c)) ** 2).sum(axis=1) <= window**2)
+        local_domain = near_robot(world, domain, self.local_window)
         local_gp = gp.restrict(local_domain)
         local_idx, local_mi, _ = self._optimise(world, local_gp, domain[local_domain], sampled[local_domain],
                                                 self.n_local_bo, stop_early=False)
-        chosen_local = select_spaced(domain[local_domain], local_gp.mean, self.n_local, self.min_spacing,
-                                     taken=domain[chosen_global], taken_spacing=1.0)
+        chosen_global, chosen_local = spaced_global_and_local(
+            domain, mean_global, local_domain, self.n_global, self.n_local, self.min_spacing,
+            local_scores=local_gp.mean)
 
-        points = np.concatenate([domain[chosen_global], domain[local_domain][chosen_local]])
+        points = np.concatenate([domain[chosen_global], domain[chosen_local]])
         is_local = np.r_[np.zeros(len(chosen_global), bool), np.ones(len(chosen_local), bool)]
         mi = world.mi_gain(points) if len(points) else np.zeros(0, dtype=np.int64)
         keep = mi > 0
@@ -149,20 +146,12 @@ class BOSource:
         _, (near_r, near_c) = ndimage.distance_transform_edt(~in_domain, return_indices=True)
         index_of = np.full(tuple(span), -1, dtype=np.int64)
         index_of[tuple((domain - lo).T)] = np.arange(len(domain))
-        sobol = qmc.Sobol(d=2, scramble=True, seed=rng)
+        draws = sobol_draws(n, rng)  # a power-of-two draw first, then doubling while cells repeat
         chosen = np.empty(0, dtype=np.int64)
-        m = max(int(np.ceil(np.log2(max(n, 2)))), 1)
-        drawn = 0
         while len(chosen) < n:
-            # Sobol balance needs every draw to bring the total to a power of two: 2^m points
-            # first, then as many again each round (2^m, 2^(m+1), ...) while cells repeat
-            m_draw = m if drawn == 0 else int(np.log2(drawn))
-            if m_draw > 16:  # 65k points have hit every cell of any box of a few thousand cells
+            unit = next(draws, None)
+            if unit is None:  # 65k points have hit every cell of any box of a few thousand cells
                 break
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                unit = sobol.random_base2(m_draw)
-            drawn += len(unit)
             cells = np.minimum((unit * span).astype(np.int64), span - 1)
             hits = index_of[near_r[cells[:, 0], cells[:, 1]], near_c[cells[:, 0], cells[:, 1]]]
             hits = hits[~np.isin(hits, chosen)]

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..world import ExplorationWorld
 from .base import CandidateSet, register_source
-from .domain import safe_cells, select_spaced
+from .domain import near_robot, safe_cells, spaced_global_and_local
 
 
 def mi_surface(world: ExplorationWorld, min_clearance: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -26,26 +26,6 @@ def surface_image(world: ExplorationWorld, cells: np.ndarray, values: np.ndarray
     image = np.full(world.map.shape, np.nan)
     image[cells[:, 0], cells[:, 1]] = values
     return image
-
-
-def spaced_global_and_local(
-    world: ExplorationWorld,
-    cells: np.ndarray,
-    scores: np.ndarray,
-    n_global: int,
-    n_local: int,
-    min_spacing: float,
-    local_window: float | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the ``n_global`` best-scored spaced cells, then of ``n_local`` more within
-    ``local_window`` (default: the sensor radius) of the robot, spaced among themselves and
-    distinct from the global ones."""
-    chosen_global = select_spaced(cells, scores, n_global, min_spacing)
-    window = local_window if local_window is not None else world.sensor.radius
-    near = np.flatnonzero(((cells - world.position) ** 2).sum(axis=1) <= window**2)
-    local = select_spaced(cells[near], scores[near], n_local, min_spacing, taken=cells[chosen_global], taken_spacing=1.0)
-    chosen_local = near[local]
-    return chosen_global, chosen_local
 
 
 @register_source("dense")
@@ -63,8 +43,8 @@ class DenseSource:
         cells, mi = mi_surface(world, self.min_clearance)
         if len(cells) == 0:
             return CandidateSet.empty()
-        g, loc = spaced_global_and_local(world, cells, mi.astype(np.float64), self.n_global, self.n_local,
-                                         self.min_spacing, self.local_window)
+        g, loc = spaced_global_and_local(cells, mi.astype(np.float64), near_robot(world, cells, self.local_window),
+                                         self.n_global, self.n_local, self.min_spacing)
         idx = np.concatenate([g, loc])
         is_local = np.r_[np.zeros(len(g), bool), np.ones(len(loc), bool)]
         keep = mi[idx] > 0

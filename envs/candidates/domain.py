@@ -23,6 +23,40 @@ def safe_cells(world: ExplorationWorld, min_clearance: int = 1, robot: int = 0) 
     return np.argwhere(ok)
 
 
+def near_robot(world: ExplorationWorld, cells: np.ndarray, window: float | None = None, robot: int = 0) -> np.ndarray:
+    """Indices of the ``cells`` within ``window`` (Euclidean, inclusive; default: the sensor
+    radius) of the robot's cell, in the order of ``cells``."""
+    window = window if window is not None else world.sensor.radius
+    r, c = world.robots[robot].position
+    return np.flatnonzero(((cells - (r, c)) ** 2).sum(axis=1) <= window**2)
+
+
+def spaced_global_and_local(
+    cells: np.ndarray,
+    scores: np.ndarray,
+    near: np.ndarray,
+    n_global: int,
+    n_local: int,
+    min_spacing: float,
+    local_scores: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into ``cells`` of the global and of the local candidates.
+
+    Global: the ``n_global`` best-scored cells, pairwise at least ``min_spacing`` apart.
+    Local: the ``n_local`` best of the cells ``cells[near]`` (the local window, e.g. from
+    :func:`near_robot`), scored by ``local_scores`` (one per ``near`` entry; default
+    ``scores[near]``), at least ``min_spacing`` from each other and at least one cell from
+    every global one (distinct from them but free to lie close, so that the robot always has
+    nearby choices). Both by :func:`select_spaced`, so ties go to the earlier cell.
+    """
+    near = np.asarray(near, dtype=np.int64)
+    chosen_global = select_spaced(cells, scores, n_global, min_spacing)
+    local_scores = np.asarray(scores)[near] if local_scores is None else local_scores
+    local = select_spaced(cells[near], local_scores, n_local, min_spacing, taken=cells[chosen_global],
+                          taken_spacing=1.0)
+    return chosen_global, near[local]
+
+
 def select_spaced(
     cells: np.ndarray,
     scores: np.ndarray,

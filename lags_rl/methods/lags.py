@@ -2,84 +2,29 @@
 
 ``lags`` and ``gs`` load a checkpoint written by ``python -m lags_rl.train`` (its config says
 which candidates and which scoring it was trained with) and act deterministically: omega is
-the mode of the policy's Beta, stop the mode of its Bernoulli. ``lags-fixed`` needs no network:
-a constant omega (``--omega``, default 0.5), no learned stop, BO candidates and the LAGS
-scoring — the ablation that shows what the learned weighting buys.
+the mode of the policy's Beta, stop the mode of its Bernoulli (:mod:`lags_rl.rollout`).
+``lags-fixed`` needs no network: a constant omega (``--omega``, default 0.5), no learned stop,
+BO candidates and the LAGS scoring, the ablation that shows what the learned weighting buys.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from envs import GridMap
+from envs.resources import data_path
 
+from ..checkpoint import config_of, load_checkpoint
 from ..config import TrainConfig, load_config
+from ..models import make_agent
+from ..rollout import run_policy_episode
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
 
-SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"
-
-
-def config_from_checkpoint(state: dict[str, Any]) -> TrainConfig:
-    import tempfile
-
-    import yaml
-
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
-        yaml.safe_dump(state["config"], fh)
-    try:
-        return load_config(fh.name)
-    finally:
-        Path(fh.name).unlink()
-
-
-def run_policy_episode(
-    policy,
-    config: TrainConfig,
-    grid_map: GridMap,
-    start: Cell,
-    settings: EpisodeSettings,
-    rng: np.random.Generator,
-    learned_stop: bool = True,
-) -> EpisodeResult:
-    """One deterministic episode of a (omega, stop) policy on a map from a start cell.
-
-    ``learned_stop=False`` ignores the policy's stop action: the episode then ends when no
-    candidate is left (or at the step limit), as for the baselines.
-    """
-    from ..lags_env import make_env
-
-    config.env.max_steps = settings.max_steps
-    config.env.sensor_radius, config.env.sensor_beams = settings.sensor_radius, settings.sensor_beams
-    config.env.rho = settings.rho
-    h, w = config.env.image_size
-    if grid_map.height > h or grid_map.width > w:
-        config.env.image_size = [max(h, grid_map.height), max(w, grid_map.width)]
-    env = make_env([grid_map], config, seed=int(rng.integers(2**31)), start=start)
-    env.base_env.task.config.trace_cells = True
-    decide_s, steps = 0.0, 0
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        while True:
-            tic = time.perf_counter()
-            td = policy(td)
-            if not learned_stop:
-                td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
-            decide_s += time.perf_counter() - tic
-            td = env.step(td)
-            steps += 1
-            if td.get(("next", "done")).any():
-                break
-            td = step_mdp(td)
-    task = env.base_env.task
-    decide_s += task.sampling_s  # a decision includes proposing its candidates
-    return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
+SHIPPED = data_path("checkpoints")
 
 
 @register_method("lags")
@@ -96,12 +41,16 @@ class LagsMethod:
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
 
-    def load(self) -> None:
-        from ..models import make_agent
-        from ..train import load_checkpoint
+    @classmethod
+    def from_policy(cls, policy, config: TrainConfig, learned_stop: bool = True) -> "LagsMethod":
+        """The method for a policy in memory (the periodic evaluation of a training run)."""
+        method = cls(checkpoint="", learned_stop=learned_stop)
+        method._policy, method._config = policy, config
+        return method
 
+    def load(self) -> None:
         state = load_checkpoint(self.checkpoint)
-        self._config = config_from_checkpoint(state)
+        self._config = config_of(state)
         agent, _ = make_agent(tuple(self._config.env.image_size), self._config.model.hidden)
         agent.load_state_dict(state["model"])
         agent.eval()
@@ -110,9 +59,7 @@ class LagsMethod:
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
         if self._policy is None:
             self.load()
-        import copy
-
-        return run_policy_episode(self._policy, copy.deepcopy(self._config), grid_map, start, settings, rng,
+        return run_policy_episode(self._policy, self._config, grid_map, start, settings, rng,
                                   learned_stop=self.learned_stop)
 
 
@@ -163,7 +110,7 @@ class FixedOmegaLags:
                 raise ValueError(f"lags-fixed: {name} must be in [0, 1], got {value!r}")
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
-        config = load_config(None, [f"sampler.source={self.source}"])
+        config = load_config(None, [f"env.candidate_source={self.source}"])
         late = self.omega if self.late_omega is None else self.late_omega
         schedule = OmegaSchedule(self.omega, late, self.switch_at)
         return run_policy_episode(schedule, config, grid_map, start, settings, rng, learned_stop=False)

@@ -9,14 +9,13 @@ point gains more than ``min_gain`` — frontier rescue sends the robot to the ne
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
 
 from envs import ExplorationWorld
-from envs.candidates.domain import safe_cells
+from envs.candidates.domain import near_robot, safe_cells
+from envs.candidates.sobol import sobol_draws
 
 from .base import Explorer, register_method
 from .nf import nearest_frontier
@@ -34,14 +33,12 @@ class LocalStrategy(Explorer):
         """Up to ``n_points`` distinct safe cells near the robot, from Sobol points in its window."""
         window = self.window if self.window is not None else world.sensor.radius
         cells = safe_cells(world, self.min_clearance)
-        r, c = world.position
-        near = cells[((cells - (r, c)) ** 2).sum(axis=1) <= window**2]
+        near = cells[near_robot(world, cells, window)]
         if len(near) <= self.n_points:
             return near
-        sobol = qmc.Sobol(d=2, scramble=True, seed=rng)
-        with warnings.catch_warnings():  # 64 = 2^6 points keep the Sobol balance; we use the first 40
-            warnings.simplefilter("ignore", UserWarning)
-            unit = sobol.random_base2(int(np.ceil(np.log2(self.n_points))))[: self.n_points]
+        # one balanced power-of-two draw (64 = 2^6 points for 40); we use the first n_points
+        unit = next(sobol_draws(self.n_points, rng))[: self.n_points]
+        r, c = world.position
         points = (r, c) + (2 * unit - 1) * window  # the square around the robot
         # each Sobol point snaps to the nearest safe cell of the window
         d2 = ((points[:, None, :] - near[None, :, :]) ** 2).sum(axis=-1)

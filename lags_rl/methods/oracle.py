@@ -43,7 +43,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from envs import BeamSensor, GridMap
-from envs.planning import free_space_graph
+from envs.planning import DistanceField, free_space_graph
 from envs.world import TruthVisibility, truth_visibility
 
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
@@ -88,6 +88,19 @@ def open_path_length(order: np.ndarray, dist: np.ndarray) -> float:
     """Length of the open path 0 -> order[0] -> ... -> order[-1] under ``dist``."""
     path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
     return float(dist[path[:-1], path[1:]].sum())
+
+
+def tour_cells(grid_map: GridMap, start: Cell, viewpoints: np.ndarray) -> np.ndarray:
+    """(N, 2) cells of a tour driven on the true map: shortest paths start -> v1 -> ... -> vK,
+    the graph of :func:`~envs.planning.distance_field` (one Dijkstra per leg)."""
+    graph = free_space_graph(np.asarray(grid_map.free))
+    h, w = grid_map.shape
+    stops = np.concatenate([np.array([start], dtype=np.int64), np.asarray(viewpoints, dtype=np.int64).reshape(-1, 2)])
+    legs = [stops[:1]]
+    for (r, c), target in zip(stops[:-1].tolist(), stops[1:].tolist()):
+        dist, pred = dijkstra(graph, directed=True, indices=r * w + c, return_predecessors=True)
+        legs.append(DistanceField((r, c), dist.reshape(h, w), pred).path_to(tuple(target))[1:])
+    return np.concatenate(legs)
 
 
 def two_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50) -> np.ndarray:
@@ -661,6 +674,7 @@ class Oracle:
             decision_ms=elapsed_ms / max(steps, 1),
             targets=[(int(r), int(c)) for r, c in full.viewpoints],
             trace=list(full.trace),
+            driven_cells=tour_cells(grid_map, start, full.viewpoints),
         )
 
 

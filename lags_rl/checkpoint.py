@@ -1,0 +1,83 @@
+"""Checkpoints: save (atomically), load, export for shipping, and the config they carry.
+
+A checkpoint is a ``torch.save``'d dict: ``model`` (the agent's state dict), ``optimizer`` and
+``scheduler`` (None in an exported, evaluation-only copy), ``counters`` (updates, frames,
+episodes), ``config`` (the run's :class:`~lags_rl.config.TrainConfig` as plain data),
+``config_version`` and ``torch_rng``. Checkpoints written before the config tree was unified
+(version 1) load too: :func:`lags_rl.config.config_from_dict` upgrades their config.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from envs.atomic import atomic_path
+
+from .config import CONFIG_VERSION, TrainConfig, config_from_dict, to_dict
+
+REQUIRED_KEYS = ("model", "optimizer", "scheduler", "counters", "config")
+
+
+class CheckpointError(RuntimeError):
+    """A missing, unreadable or unsuitable checkpoint file: a one-line message naming it."""
+
+
+def save_atomic(state: dict[str, Any], path: str | Path) -> None:
+    """torch.save through a temporary file in the same folder, then rename over ``path``."""
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def save_checkpoint(path: str | Path, agent: torch.nn.Module, optimizer, scheduler, config: TrainConfig,
+                    counters: dict[str, int]) -> None:
+    """Everything a run needs to continue, written atomically."""
+    save_atomic({
+        "version": 1,
+        "config_version": CONFIG_VERSION,
+        "model": agent.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "counters": dict(counters),
+        "config": to_dict(config),
+        "torch_rng": torch.get_rng_state(),
+    }, path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint written by :func:`save_checkpoint` or :func:`export_checkpoint`."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a lags-rl checkpoint (a {type(state).__name__}, not a dict)")
+    missing = set(REQUIRED_KEYS) - set(state)
+    if missing:
+        raise CheckpointError(f"{path}: not a lags-rl checkpoint (missing {', '.join(sorted(missing))})")
+    return state
+
+
+def is_resumable(state: dict[str, Any]) -> bool:
+    """False for an exported (model-only) checkpoint."""
+    return state.get("optimizer") is not None
+
+
+def config_of(state: dict[str, Any], overrides=()) -> TrainConfig:
+    """The run config stored in a checkpoint (paths as stored, not looked up)."""
+    return config_from_dict(state["config"], overrides)
+
+
+def export_checkpoint(source: str | Path, target: str | Path) -> None:
+    """A small copy of a training checkpoint for shipping: model, counters and config only
+    (no optimiser or scheduler state, so it evaluates but does not resume)."""
+    state = load_checkpoint(source)
+    small = {k: state[k] for k in ("model", "counters", "config")}
+    small.update(version=state.get("version", 1), config_version=state.get("config_version", 1),
+                 optimizer=None, scheduler=None, exported_from=str(source))
+    save_atomic(small, target)

@@ -1,0 +1,73 @@
+"""One deterministic episode of a trained (omega, stop) policy: what the evaluation and the
+periodic in-training evaluation both run.
+
+The episode's task is the policy's training task (``config.env``: candidates, image plane,
+reward) with the evaluation's sensor, step limit and success rate (``settings``), the given
+start, and the image grown to the map where the map is larger than the training image. The
+config passed in is not changed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from envs import GridMap
+
+from .config import TrainConfig
+from .lags_env import make_env
+from .episode import Cell, EpisodeResult, EpisodeSettings
+
+
+def episode_config(config: TrainConfig, grid_map: GridMap, start: Cell, settings: EpisodeSettings) -> TrainConfig:
+    """A copy of ``config`` whose task runs one evaluation episode on ``grid_map``."""
+    h, w = config.env.image_size or (grid_map.height, grid_map.width)
+    task = dataclasses.replace(
+        config.env,
+        max_steps=settings.max_steps,
+        sensor_radius=settings.sensor_radius,
+        sensor_beams=settings.sensor_beams,
+        rho=settings.rho,
+        image_size=(max(h, grid_map.height), max(w, grid_map.width)),
+        start=tuple(start),
+        trace_cells=True,
+    )
+    return dataclasses.replace(config, env=task)
+
+
+def run_policy_episode(
+    policy,
+    config: TrainConfig,
+    grid_map: GridMap,
+    start: Cell,
+    settings: EpisodeSettings,
+    rng: np.random.Generator,
+    learned_stop: bool = True,
+) -> EpisodeResult:
+    """One deterministic episode of ``policy`` (omega: the Beta's mode, stop: the Bernoulli's).
+
+    ``learned_stop=False`` ignores the policy's stop action: the episode then ends when no
+    candidate is left (or at the step limit), as for the baselines.
+    """
+    env = make_env([grid_map], episode_config(config, grid_map, start, settings), seed=int(rng.integers(2**31)))
+    decide_s, steps = 0.0, 0
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        while True:
+            tic = time.perf_counter()
+            td = policy(td)
+            if not learned_stop:
+                td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
+            decide_s += time.perf_counter() - tic
+            td = env.step(td)
+            steps += 1
+            if td.get(("next", "done")).any():
+                break
+            td = step_mdp(td)
+    task = env.base_env.task
+    decide_s += task.sampling_s  # a decision includes proposing its candidates
+    return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)

@@ -1,0 +1,435 @@
+"""Adapter conformance: the same reset / step / seed / spec checks against every env adapter.
+
+Every adapter over :class:`envs.task.ExplorationTask` is one entry of :data:`ADAPTERS`: a
+factory that builds the env on a small kit map and wraps it in an :class:`Adapter`, a uniform
+face of callables (seeded reset, step, a random valid action, the observation as numpy arrays,
+the spec check, the masks, the way on after an episode ended). Every check below is
+parametrised over that list, so the coming PettingZoo ``ParallelEnv`` (multi-robot) adapter is
+one more factory: its observation flattens to ``{"<agent>/<key>": array}``, ``masks`` returns
+one entry per robot, and ``group="multi-robot"`` keeps it out of the single-robot
+same-episode comparison.
+
+The adapters today: the Gymnasium env (``envs.gym_env``, through ``gymnasium.make``), the
+TorchRL env (``envs.torchrl_env``), and the LAGS-action TorchRL env (``lags_rl.lags_env``) bare
+and as built for training by ``make_env`` (with its transforms). Library-specific behaviour is
+checked as each library documents it: ``check_env`` / ``check_env_specs``; after an episode
+ended a Gymnasium caller must call ``reset()``, while a TorchRL caller just goes on: ``rollout``
+(``step_and_maybe_reset``: ``step``, ``step_mdp``, ``maybe_reset``) resets where ``done`` is set.
+The suite runs in a few seconds: a 12 x 30 map, frontier candidates, episodes of <= 6 steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils import seeding
+from gymnasium.utils.env_checker import check_env
+from kit import two_rooms
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from envs.gym_env import ENV_ID, ExplorationGymEnv
+from envs.maps import GridMap
+from envs.task import ExplorationTask, TaskConfig
+from envs.torchrl_env import ExplorationEnv
+from lags_rl.config import TrainConfig
+from lags_rl.lags_env import LagsEnv, make_env
+
+K = 5  # candidate slots: few, but the kit map still leaves some of them empty most of the time
+MAX_STEPS = 6  # short episodes: every run below ends by truncation at the latest
+STOP_PROBABILITY = 0.1  # of a random valid action; the rest drive to a random valid candidate
+TASK_KEYS = frozenset({"image", "position", "candidate_points", "candidate_mi", "candidate_distance",
+                       "candidate_clearance", "candidate_is_local", "candidate_mask", "action_mask",
+                       "explored_rate"})  # the observation of ExplorationTask, shared by every adapter
+
+
+def task_config() -> TaskConfig:
+    # image_size explicit: make_env takes the TaskConfig as given, the others would pad to the map
+    return TaskConfig(candidate_source="frontier", max_candidates=K, max_steps=MAX_STEPS,
+                      sensor_radius=4, sensor_beams=90, image_size=(12, 30))
+
+
+def task_map() -> GridMap:
+    """12 x 30: two 10 x 13 rooms and a 2-row door; radius 4 needs many decisions to explore it."""
+    return two_rooms(10, 13, wall=2, door=2)
+
+
+@dataclass
+class Step:
+    obs: Any  # the adapter's native observation (dict of arrays, TensorDict, ...)
+    reward: float
+    terminated: bool
+    truncated: bool
+    task_action: int  # the ExplorationTask action this step took (candidate index, K = stop)
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+@dataclass
+class Adapter:
+    """One env behind a uniform face; built fresh by each factory in ADAPTERS."""
+
+    name: str
+    env: Any
+    task: ExplorationTask  # the task behind the env, for white-box checks
+    reset: Callable[[int | None], Any]  # reset(seed) -> native observation (None: keep the RNG going)
+    step: Callable[[Any], Step]  # step(action) -> Step
+    random_valid_action: Callable[[Any, np.random.Generator], Any]  # (native obs, rng) -> action
+    action_in_space: Callable[[Any], bool]  # the action lies in the declared action space
+    observation_keys: frozenset[str]  # the keys of arrays(obs), from the declared space / spec
+    arrays: Callable[[Any], dict[str, np.ndarray]]  # native observation -> flat numpy dict
+    in_spec: Callable[[Any], bool]  # the observation (and flags, reward) lies in the declared space / spec
+    # per robot: (action_mask, candidate_points) of the observation and the task's candidate points
+    masks: Callable[[Any], list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
+    next_episode: Callable[[], Any]  # after a done step: the library's documented way on -> first observation
+    library_check: Callable[[], None]  # the library's own env checker
+    from_task_action: Callable[[int], Any] | None  # the action taking task action i; None: not drivable so
+    action_kind: str = "discrete"  # adapters of one kind (and group) can replay each other's actions
+    group: str = "single-robot"  # adapters of one group must give the same episode for a seed
+
+
+def random_discrete(obs: dict[str, np.ndarray], rng: np.random.Generator) -> int:
+    """Stop (the last action) with STOP_PROBABILITY or when nothing is valid, else a valid candidate."""
+    valid = np.flatnonzero(np.asarray(obs["action_mask"])[:-1])
+    if len(valid) == 0 or rng.random() < STOP_PROBABILITY:
+        return K
+    return int(rng.choice(valid))
+
+
+# ------------------------------------------------------------------------------ the adapters
+def gymnasium_adapter() -> Adapter:
+    env = gym.make(ENV_ID, maps=task_map(), config=task_config())
+    raw: ExplorationGymEnv = env.unwrapped
+
+    def reset(seed):
+        return env.reset(seed=seed)[0]
+
+    def step(action):
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert isinstance(reward, float) and isinstance(terminated, bool) and isinstance(truncated, bool)
+        assert np.array_equal(info["action_mask"], obs["action_mask"])
+        return Step(obs, reward, terminated, truncated, int(action))
+
+    def masks(obs):
+        return [(obs["action_mask"], obs["candidate_points"], raw.task.candidates.points)]
+
+    return Adapter(
+        name="gymnasium",
+        env=env,
+        task=raw.task,
+        reset=reset,
+        step=step,
+        random_valid_action=random_discrete,
+        action_in_space=env.action_space.contains,
+        observation_keys=frozenset(env.observation_space.spaces),
+        arrays=lambda obs: {key: np.array(value) for key, value in obs.items()},
+        in_spec=env.observation_space.contains,
+        masks=masks,
+        next_episode=lambda: env.reset()[0],  # gymnasium: after terminated/truncated the caller resets
+        library_check=lambda: check_env(raw, skip_render_check=True),
+        from_task_action=int,
+    )
+
+
+def torchrl_adapter(env: ExplorationEnv, name: str, *, lags_action: bool) -> Adapter:
+    """An Adapter over a TorchRL env (bare or transformed); ``lags_action``: (omega, stop) actions."""
+    base = env.base_env if hasattr(env, "base_env") else env
+    keys = frozenset(env.observation_spec.keys(True, True))
+    # "root": the TensorDict the next action is written into; "pending": the step_mdp of the last
+    # step, reset (where done) only when the next action or episode needs it, so that a done
+    # step's observation can still be checked against the task it came from
+    state: dict[str, Any] = {"root": None, "pending": None}
+
+    def root():
+        if state["pending"] is not None:
+            # torchrl: what rollout / step_and_maybe_reset do between two steps
+            state["root"], state["pending"] = env.maybe_reset(state["pending"]), None
+        return state["root"]
+
+    def reset(seed):
+        if seed is not None:
+            env.set_seed(seed)
+        state["root"], state["pending"] = env.reset(), None
+        return state["root"]
+
+    def step(action):
+        td = root().clone()
+        if lags_action:
+            td.set(("action", "omega"), action["omega"])
+            td.set(("action", "stop"), action["stop"])
+        else:
+            td.set("action", action)
+        stepped = env.step(td)
+        state["pending"] = step_mdp(stepped)
+        nxt = stepped.get("next")
+        task_action = int(nxt["selected"].item()) if lags_action else int(action.item())
+        return Step(nxt, float(nxt["reward"].item()), bool(nxt["terminated"].item()),
+                    bool(nxt["truncated"].item()), task_action)
+
+    def in_spec(td):
+        ok = env.observation_spec.is_in(td.select(*keys)) and env.full_done_spec.is_in(
+            td.select(*env.full_done_spec.keys(True, True)))
+        if "reward" in td.keys():
+            ok = ok and env.full_reward_spec.is_in(td.select(*env.full_reward_spec.keys(True, True)))
+        return bool(ok)
+
+    def masks(td):
+        return [(td["action_mask"].numpy(), td["candidate_points"].numpy(), base.task.candidates.points)]
+
+    if lags_action:
+        def random_action(td, rng):
+            stop = rng.random() < STOP_PROBABILITY
+            return {"omega": torch.tensor([rng.random()], dtype=torch.float32),
+                    "stop": torch.tensor([float(stop)], dtype=torch.float32)}
+
+        def action_in_space(action):
+            return bool(env.full_action_spec["action"].is_in(TensorDict(action, batch_size=[])))
+    else:
+        def random_action(td, rng):
+            return torch.tensor(random_discrete({"action_mask": td["action_mask"].numpy()}, rng), dtype=torch.int64)
+
+        def action_in_space(action):
+            return bool(env.action_spec.is_in(action))
+
+    def next_episode():
+        td = root()  # torchrl resets where "done" is set: the caller just goes on stepping
+        assert not td["done"].item()
+        return td
+
+    def library_check():
+        check_env_specs(env, seed=0)
+        # rollout goes on across episodes: the step after a done one starts a fresh episode
+        env.set_seed(0)
+        rollout = env.rollout(2 * MAX_STEPS + 1, drive_policy, break_when_any_done=False)
+        done = rollout["next", "done"].reshape(-1)
+        assert done.any() and rollout.batch_size[0] == 2 * MAX_STEPS + 1
+        t = int(done.nonzero()[0])
+        assert rollout[t]["next", "path_length"].item() > 0  # the ended episode drove somewhere
+        assert rollout[t + 1]["path_length"].item() == 0.0 and not rollout[t + 1]["done"].item()
+        assert rollout[t + 1]["stop_reason"].item() == 0
+
+    def drive_policy(td):
+        """Never stops: the first valid candidate, or (LAGS) omega 0.5 without stop."""
+        if lags_action:
+            return td.update({("action", "omega"): torch.tensor([0.5]), ("action", "stop"): torch.tensor([0.0])})
+        return td.update({"action": td["action_mask"].to(torch.int64).argmax(-1)})
+
+    return Adapter(
+        name=name,
+        env=env,
+        task=base.task,
+        reset=reset,
+        step=step,
+        random_valid_action=random_action,
+        action_in_space=action_in_space,
+        observation_keys=keys,
+        arrays=lambda td: {key: td[key].numpy().copy() for key in keys},
+        in_spec=in_spec,
+        masks=masks,
+        next_episode=next_episode,
+        library_check=library_check,
+        from_task_action=None if lags_action else (lambda i: torch.tensor(i, dtype=torch.int64)),
+        action_kind="lags" if lags_action else "discrete",
+    )
+
+
+# Every adapter, by name: a factory building a fresh env over task_map() / task_config().
+# (Next: "pettingzoo", the multi-robot ParallelEnv, with group="multi-robot".)
+ADAPTERS: dict[str, Callable[[], Adapter]] = {
+    "gymnasium": gymnasium_adapter,
+    "torchrl": lambda: torchrl_adapter(ExplorationEnv(task_map(), task_config()), "torchrl", lags_action=False),
+    "lags": lambda: torchrl_adapter(LagsEnv(task_map(), task_config()), "lags", lags_action=True),
+    "lags-make-env": lambda: torchrl_adapter(make_env(task_map(), TrainConfig(env=task_config())), "lags-make-env",
+                                             lags_action=True),
+}
+
+
+@pytest.fixture(params=list(ADAPTERS))
+def make_adapter(request) -> Callable[[], Adapter]:
+    return ADAPTERS[request.param]
+
+
+# ------------------------------------------------------------------------------ helpers
+@dataclass
+class Record:
+    """One observation of a run and the step that led to it (None for the reset)."""
+
+    obs: dict[str, np.ndarray]
+    reward: float | None = None
+    terminated: bool = False
+    truncated: bool = False
+    task_action: int | None = None
+    filled: tuple[int, ...] = ()  # candidate slots the task filled, per robot
+
+
+def filled_slots(adapter: Adapter, obs: Any) -> tuple[int, ...]:
+    return tuple(len(filled) for _, _, filled in adapter.masks(obs))
+
+
+def check_observation(adapter: Adapter, obs: Any) -> None:
+    """The per-step contract: declared keys, inside the spec, masks = filled slots + stop."""
+    assert set(adapter.arrays(obs)) == adapter.observation_keys
+    assert adapter.observation_keys >= TASK_KEYS or adapter.group != "single-robot"
+    assert adapter.in_spec(obs), f"{adapter.name}: observation outside the declared space/spec"
+    for action_mask, points, filled in adapter.masks(obs):
+        n = len(filled)
+        assert action_mask.dtype == bool and action_mask.shape == (K + 1,)
+        assert action_mask.tolist() == [True] * n + [False] * (K - n) + [True]  # stop always valid
+        np.testing.assert_array_equal(points[:n], filled)
+        assert not points[n:].any()  # empty slots are zero
+
+
+def run(adapter: Adapter, seed: int | None, actions: list | None = None,
+        action_seed: int = 0) -> tuple[list[Record], list]:
+    """Reset with ``seed``, then step until done (at most MAX_STEPS): replay ``actions`` or draw
+    random valid ones from ``np.random.default_rng(action_seed)``. Every observation is checked
+    (check_observation) and every action against the action space. Returns records and actions."""
+    rng = np.random.default_rng(action_seed)
+    obs = adapter.reset(seed)
+    check_observation(adapter, obs)
+    records, taken = [Record(adapter.arrays(obs), filled=filled_slots(adapter, obs))], []
+    for t in range(MAX_STEPS):
+        action = actions[t] if actions is not None else adapter.random_valid_action(obs, rng)
+        assert adapter.action_in_space(action)
+        step = adapter.step(action)
+        check_observation(adapter, step.obs)
+        taken.append(action)
+        records.append(Record(adapter.arrays(step.obs), step.reward, step.terminated, step.truncated,
+                              step.task_action, filled_slots(adapter, step.obs)))
+        obs = step.obs
+        if step.done:
+            break
+    return records, taken
+
+
+def assert_same_run(a: list[Record], b: list[Record], keys=None, rel: float = 0.0) -> None:
+    assert len(a) == len(b)
+    for t, (ra, rb) in enumerate(zip(a, b)):
+        for key in keys if keys is not None else ra.obs:
+            np.testing.assert_array_equal(ra.obs[key], rb.obs[key], err_msg=f"step {t}: {key}")
+        assert (ra.terminated, ra.truncated, ra.task_action) == (rb.terminated, rb.truncated, rb.task_action), t
+        if ra.reward is None:
+            assert rb.reward is None
+        else:
+            assert ra.reward == pytest.approx(rb.reward, rel=rel, abs=rel * 0.1), t
+
+
+def same_obs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+# ------------------------------------------------------------------------------ the checks
+def test_library_checker(make_adapter):
+    adapter = make_adapter()
+    adapter.library_check()
+    # the checker left the env usable: a seeded episode still runs and conforms
+    records, _ = run(adapter, seed=0)
+    assert len(records) >= 2
+
+
+def test_same_seed_same_reset(make_adapter):
+    adapter = make_adapter()
+    first = adapter.arrays(adapter.reset(7))
+    run(adapter, seed=3)  # another episode in between must leave nothing behind
+    again = adapter.arrays(adapter.reset(7))
+    fresh = make_adapter()
+    assert same_obs(first, again)
+    assert same_obs(first, fresh.arrays(fresh.reset(7)))
+
+
+def test_same_seed_and_actions_same_trajectory(make_adapter):
+    adapter = make_adapter()
+    records, actions = run(adapter, seed=3, action_seed=11)
+    assert len(records) >= 3 and any(r.reward != 0 for r in records[1:])
+    assert any(r.task_action < K for r in records[1:])  # the robot drove somewhere
+    replay, _ = run(adapter, seed=3, actions=actions)
+    assert_same_run(records, replay)
+    other, _ = run(make_adapter(), seed=3, actions=actions)
+    assert_same_run(records, other)
+
+
+def test_different_seeds_give_different_episodes(make_adapter):
+    adapter = make_adapter()
+    runs = [run(adapter, seed, action_seed=11)[0] for seed in range(4)]
+    starts = [r[0].obs for r in runs]
+    assert all(not same_obs(starts[i], starts[j]) for i in range(4) for j in range(i))  # four distinct starts
+
+
+def test_observation_and_masks_conform_every_step(make_adapter):
+    """run() checks keys, spec and masks at every observation; here over several episodes, so
+    that partly filled candidate lists (some slots valid, some not) are among them."""
+    adapter = make_adapter()
+    filled = []
+    for seed in range(3):
+        records, _ = run(adapter, seed, action_seed=seed)
+        filled += [n for r in records for n in r.filled]
+    assert len(filled) >= 6
+    assert any(0 < n < K for n in filled)  # the mask check saw valid and invalid candidate slots
+
+
+def test_after_the_episode_ended(make_adapter):
+    adapter = make_adapter()
+    records, _ = run(adapter, seed=5, action_seed=2)
+    last = records[-1]
+    assert last.terminated or last.truncated  # MAX_STEPS bounds every episode
+    obs = adapter.next_episode()
+    check_observation(adapter, obs)
+    task = adapter.task
+    assert task.steps == 0 and task.stop_reason == "" and task.world.path_length == 0.0
+    fresh, arrays = task.observation(), adapter.arrays(obs)
+    for key in fresh.keys() & arrays.keys():
+        np.testing.assert_array_equal(arrays[key], fresh[key], err_msg=key)  # the new episode's start
+    step = adapter.step(adapter.random_valid_action(obs, np.random.default_rng(0)))
+    check_observation(adapter, step.obs)
+    assert task.steps == 1 and step.task_action in range(K + 1)
+
+
+def test_every_adapter_gives_the_same_episode(make_adapter):
+    """The episode of one adapter (its random actions, seed 21) is the episode of the bare task
+    and of every other adapter of the group driven by the same task actions.
+
+    Seeding: ExplorationGymEnv draws from gymnasium's ``seeding.np_random(seed)`` and the TorchRL
+    envs from ``np.random.default_rng(seed)`` (``set_seed``); both are PCG64(SeedSequence(seed)),
+    so the public seeding APIs agree and the bare ExplorationTask is driven with
+    ``np.random.default_rng(seed)`` as the reference.
+    """
+    seed = 21
+    assert seeding.np_random(seed)[0].bit_generator.state == np.random.default_rng(seed).bit_generator.state
+    leader = make_adapter()
+    records, leader_actions = run(leader, seed, action_seed=4)
+    task_actions = [r.task_action for r in records[1:]]
+    assert len(task_actions) >= 3 and any(a < K for a in task_actions)
+
+    # the reference: the bare task with an explicit generator
+    task = ExplorationTask(task_map(), task_config())
+    rng = np.random.default_rng(seed)
+    reference = [Record(task.reset(rng))]
+    for action in task_actions:
+        obs, reward, terminated, truncated, _ = task.step(action, rng)
+        reference.append(Record(obs, reward, terminated, truncated, action))
+    # torchrl carries rewards as float32
+    assert_same_run(records, reference, keys=TASK_KEYS, rel=1e-6)
+
+    compared = []
+    for make in ADAPTERS.values():
+        if make is make_adapter:
+            continue
+        follower = make()
+        if follower.group != leader.group:
+            continue
+        if follower.from_task_action is not None:  # driven by the task's actions
+            replay, _ = run(follower, seed, actions=[follower.from_task_action(a) for a in task_actions])
+        elif follower.action_kind == leader.action_kind:  # driven by the leader's own actions
+            replay, _ = run(follower, seed, actions=leader_actions)
+        else:
+            continue
+        assert_same_run(records, replay, keys=TASK_KEYS, rel=1e-6)
+        compared.append(follower.name)
+    assert compared, f"no other adapter could replay the {leader.name} episode"
