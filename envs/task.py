@@ -21,7 +21,9 @@ from .resources import data_path
 from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
 from .world import ExplorationWorld
 
+Cell = tuple[int, int]
 STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
+MAX_ROBOTS = 8
 CANDIDATE_PLANES = ("binary", "gain")
 # "gain" plane: a candidate shows as GAIN_PLANE_FLOOR + (1 - floor) * min(MI / G_max, 1), so a
 # candidate is always visible and its brightness says how much one scan there would reveal
@@ -49,8 +51,22 @@ class TaskConfig:
     image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
     trace_cells: bool = False  # record the world's trace at every path cell (for evaluation)
     candidate_plane: str = "binary"  # image plane 3: "binary" (1 at each candidate) or "gain" (its MI gain)
+    robots: int = 1  # robots sharing the map and its belief (1..8)
+    starts: list[tuple[int, int]] | None = None  # fixed start cells, one per robot (overrides start)
+    start_spread: float | None = 5.0  # random teammate starts lie this close to robot 0's (None: anywhere)
+    allow_shared_starts: bool = False  # may two robots start on the same cell
+    teammate_radius: float = 10.0  # a candidate this close to a teammate's current target is flagged
+    mask_teammate_targets: bool = False  # and, if True, masked out
 
     def __post_init__(self) -> None:
+        if not isinstance(self.robots, int) or not 1 <= self.robots <= MAX_ROBOTS:
+            raise ValueError(f"robots: expected 1 to {MAX_ROBOTS}, got {self.robots!r}")
+        if self.starts is not None:
+            self.starts = [tuple(int(v) for v in cell) for cell in self.starts]
+            if len(self.starts) != self.robots:
+                raise ValueError(f"starts: {len(self.starts)} start cells for {self.robots} robot(s)")
+            if not self.allow_shared_starts and len(set(self.starts)) < len(self.starts):
+                raise ValueError(f"starts: two robots share a start cell {self.starts} (allow_shared_starts=True allows it)")
         if self.candidate_plane not in CANDIDATE_PLANES:
             raise ValueError(f"candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, got {self.candidate_plane!r}")
         if self.max_candidates < 1:
@@ -84,38 +100,80 @@ _BELIEF_TO_PROBABILITY[FREE] = 0.0
 _BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
 
 
-class ExplorationTask:
-    """One robot exploring maps drawn at random; a decision picks a candidate or stops.
+def team_starts(grid_map: GridMap, robots: int, rng: np.random.Generator, spread: float | None = 5.0) -> list[Cell]:
+    """Start cells for a team: robot 0 uniformly in the largest free component (the single-robot
+    draw, so one robot starts where it always did), each teammate at a distinct cell of that
+    component drawn uniformly within ``spread`` cells of robot 0 (everywhere if ``spread`` is
+    None or too few cells lie that close). MapError if the component has fewer cells than robots."""
+    first = grid_map.random_start(rng)
+    if robots == 1:
+        return [first]
+    component = np.argwhere(grid_map.component_of(first))
+    if len(component) < robots:
+        raise MapError(f"{grid_map.label}: {robots} robots need distinct start cells, the free component has "
+                       f"{len(component)}")
+    others = component[(component != first).any(axis=1)]
+    if spread is not None:
+        near = others[((others - first) ** 2).sum(axis=1) <= spread**2]
+        others = near if len(near) >= robots - 1 else others
+    picked = rng.choice(len(others), size=robots - 1, replace=False)
+    return [first] + [tuple(int(v) for v in others[i]) for i in picked]
 
-    Observation (numpy dict; K = ``max_candidates``):
+
+# belief -> occupancy probability (paper section 4.1: unknown cells have p = 0.5)
+_BELIEF_TO_PROBABILITY = np.zeros(3, dtype=np.float32)
+_BELIEF_TO_PROBABILITY[UNKNOWN] = 0.5
+_BELIEF_TO_PROBABILITY[FREE] = 0.0
+_BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
+
+
+class ExplorationTask:
+    """``robots`` robots (default one) exploring maps drawn at random with one shared belief; at
+    every decision each robot picks one of its candidates, or stops.
+
+    Observation of a robot (numpy dict; K = ``max_candidates``):
 
     * ``image`` (3, H, W) float32: occupancy probability of the belief (free 0, unknown 0.5,
-      occupied 1; padding counts as occupied), the robot's cell, the valid candidates' cells —
+      occupied 1; padding counts as occupied), the robot's cell, its valid candidates' cells —
       the paper's combined image (section 5.2), padded to ``image_size``. With
       ``candidate_plane="gain"`` a candidate's pixel is ``0.25 + 0.75 * min(MI / G_max, 1)``
-      instead of 1, so the network also sees what each candidate would reveal.
+      instead of 1, so the network also sees what each candidate would reveal. With several
+      robots two more planes: the teammates' cells, and their current targets.
     * ``position`` (2,) int64: the robot's cell.
     * ``candidate_points`` (K, 2) int64, ``candidate_mi`` (K,) exact MI gain in cells,
-      ``candidate_distance`` (K,) path length in cells, ``candidate_clearance`` (K,) distance to
-      the nearest known obstacle, ``candidate_is_local`` (K,) bool, ``candidate_mask`` (K,) bool
-      (valid slot). Empty slots are zero.
-    * ``action_mask`` (K + 1,) bool: the valid candidates, then the stop action (always valid).
+      ``candidate_distance`` (K,) path length from this robot in cells, ``candidate_clearance``
+      (K,) distance to the nearest known obstacle, ``candidate_is_local`` (K,) bool,
+      ``candidate_mask`` (K,) bool (valid slot). Empty slots are zero.
+    * with several robots: ``candidate_near_teammate`` (K,) bool (within ``teammate_radius`` of a
+      teammate's current target), ``teammate_positions`` and ``teammate_targets`` (N - 1, 2)
+      int64 (a teammate without a target: -1, -1).
+    * ``action_mask``: the valid candidates, then the stop action (always valid), then, with
+      several robots, "continue to my current target" (valid while the robot has one).
     * ``explored_rate`` (1,) float32.
 
-    Action: an integer in [0, K]; ``i < K`` drives to candidate ``i``, ``K`` stops. Choosing an
-    empty slot wastes the step: the robot stays and gets ``-invalid_action_penalty``.
+    Action of a robot: an integer; ``i < K`` drives to candidate ``i``, ``K`` stops, and with
+    several robots ``K + 1`` keeps its current target. Choosing an empty slot wastes the step: the
+    robot stays and gets ``-invalid_action_penalty``.
 
-    Reward of a decision ``t`` that moved the robot a path length ``L_t`` and lowered the map
-    entropy from ``H_{t-1}`` to ``H_t`` (eq. 4, one bit per unknown cell):
+    Time model (several robots): all robots move at the same speed, one cell per unit of time (a
+    diagonal step costs its length), scanning at every cell into the one shared belief (perfect
+    communication). At each decision every robot that has not stopped picks a target; then all
+    advance along their shortest paths at once until the first one arrives; then every robot
+    decides again (a robot on its way may keep its target). A robot that stops stays where it
+    is for the rest of the episode. With one robot this is the single-robot task: the robot drives
+    all the way to its target.
 
-        r_t = (H_{t-1} - H_t) / G_max - path_weight * L_t / R
+    Reward of a decision ``t`` for robot i, which drove a path length ``L_i`` while the team
+    lowered the map entropy from ``H_{t-1}`` to ``H_t`` (eq. 4, one bit per unknown cell):
+
+        r_i = (H_{t-1} - H_t) / G_max - path_weight * L_i / R
 
     with ``G_max`` the most cells one scan can reveal (``sensor.max_gain``) and ``R`` the sensor
-    radius, so both terms are about 1 for one full new scan / one sensor radius of driving.
-    The stop action adds the terminal reward of eq. 12: ``+1`` if the explored rate is above
-    ``rho`` (0.95), else ``-0.2``, and ends the episode (terminated). The episode also ends,
-    terminated without a terminal reward, when no reachable candidate is left, and is truncated
-    after ``max_steps`` decisions.
+    radius, so both terms are about 1 for one full new scan / one sensor radius of driving. A
+    robot that has stopped gets 0. When the last robot stops, the episode ends (terminated) and
+    every robot gets the terminal reward of eq. 12: ``+1`` if the explored rate is above ``rho``
+    (0.95), else ``-0.2``. The episode also ends, terminated without a terminal reward, when no
+    robot has a candidate or a target left, and is truncated after ``max_steps`` decisions.
     """
 
     def __init__(self, maps: GridMap | str | Sequence[GridMap | str], config: TaskConfig | None = None) -> None:
@@ -130,61 +188,120 @@ class ExplorationTask:
         for m in self.maps:
             if m.height > self.image_size[0] or m.width > self.image_size[1]:
                 raise MapError(f"{m.source or m.name}: {m.height}x{m.width} map is larger than image_size {self.image_size}")
+        self.n_robots = self.config.robots
         self.world: ExplorationWorld | None = None
-        self.candidates = CandidateSet.empty()
+        self.team_candidates = [CandidateSet.empty() for _ in range(self.n_robots)]
+        self.targets: list[Cell | None] = [None] * self.n_robots  # each robot's current target
+        self.stopped = [False] * self.n_robots
         self.steps = 0
         self.stop_reason = ""
         self.sampling_s = 0.0
 
     @property
     def n_actions(self) -> int:
-        return self.config.max_candidates + 1
+        """Actions of one robot: K candidates and stop, and with several robots "continue"."""
+        return self.config.max_candidates + (1 if self.n_robots == 1 else 2)
+
+    @property
+    def stop_action(self) -> int:
+        return self.config.max_candidates
+
+    @property
+    def continue_action(self) -> int | None:
+        return self.config.max_candidates + 1 if self.n_robots > 1 else None
+
+    @property
+    def candidates(self) -> CandidateSet:
+        """Robot 0's candidates (the single-robot view)."""
+        return self.team_candidates[0]
 
     # ----------------------------------------------------------------- episode
     def reset(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """Start an episode on a random map from a random (or the configured) start cell."""
+        """Start an episode (see :meth:`reset_team`); returns robot 0's observation."""
+        return self.reset_team(rng)[0]
+
+    def step(self, action: int, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        """One decision of a single robot; returns (observation, reward, terminated, truncated, info)."""
+        if self.n_robots != 1:
+            raise ValueError(f"step() drives one robot; this task has {self.n_robots}: use step_team()")
+        observations, rewards, terminated, truncated, info = self.step_team([action], rng)
+        return observations[0], rewards[0], terminated, truncated, info
+
+    def reset_team(self, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+        """Start an episode on a random map from random (or the configured) start cells; returns
+        every robot's observation."""
+        cfg = self.config
         grid_map = self.maps[int(rng.integers(len(self.maps)))]
-        start = self.config.start if self.config.start is not None else grid_map.random_start(rng)
-        self.world = ExplorationWorld(grid_map, start=start, sensor=self.sensor, trace_cells=self.config.trace_cells)
+        if cfg.starts is not None:
+            starts = [grid_map.check_start(s) for s in cfg.starts]
+        elif cfg.start is not None and self.n_robots == 1:
+            starts = [grid_map.check_start(cfg.start)]
+        else:
+            starts = team_starts(grid_map, self.n_robots, rng, cfg.start_spread)
+        self.world = ExplorationWorld(grid_map, starts=starts, sensor=self.sensor, trace_cells=cfg.trace_cells)
+        self.targets = [None] * self.n_robots
+        self.stopped = [False] * self.n_robots
         self.steps = 0
         self.stop_reason = ""
         self.sampling_s = 0.0  # wall time spent proposing candidates this episode
         self._refresh_candidates(rng)
-        return self.observation()
+        return self.observations()
 
-    def step(self, action: int, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
-        """Apply one decision; returns (observation, reward, terminated, truncated, info)."""
+    def step_team(self, actions: Sequence[int], rng: np.random.Generator
+                  ) -> tuple[list[dict[str, np.ndarray]], list[float], bool, bool, dict]:
+        """One team decision: every robot's action at once (a stopped robot's is ignored).
+        Returns (observations, rewards, terminated, truncated, info), one observation and one
+        reward per robot."""
         world, cfg = self._require_world(), self.config
-        action = int(action)
-        if not 0 <= action <= cfg.max_candidates:
-            raise ValueError(f"action {action} is outside [0, {cfg.max_candidates}]")
+        if len(actions) != self.n_robots:
+            raise ValueError(f"step_team: {len(actions)} actions for {self.n_robots} robot(s)")
         self.steps += 1
-        reward, terminated, moved = 0.0, False, 0.0
-        if action == cfg.max_candidates:
-            success = world.explored_rate > cfg.rho
-            reward = cfg.stop_success_reward if success else cfg.stop_failure_reward
-            terminated, self.stop_reason = True, "terminal"
-        elif action >= len(self.candidates):
-            reward = -cfg.invalid_action_penalty
-        else:
-            entropy_before = world.entropy
-            moved = world.move_to(tuple(self.candidates.points[action]))
+        rewards = [0.0] * self.n_robots
+        paths: dict[int, np.ndarray] = {}
+        acting = [i for i in range(self.n_robots) if not self.stopped[i]]
+        for i in acting:
+            action = int(actions[i])
+            if not 0 <= action < self.n_actions:
+                raise ValueError(f"action {action} of robot {i} is outside [0, {self.n_actions - 1}]")
+            if action == self.stop_action:
+                self.stopped[i], self.targets[i] = True, None
+            elif action == self.continue_action and self.targets[i] is not None:
+                paths[i] = world.path_to(self.targets[i], i)
+            elif action == self.continue_action or action >= len(self.team_candidates[i]):
+                rewards[i] = -cfg.invalid_action_penalty
+            else:
+                self.targets[i] = tuple(int(v) for v in self.team_candidates[i].points[action])
+                paths[i] = world.path_to(self.targets[i], i)
+        entropy_before = world.entropy
+        moved = world.advance(paths)
+        for i in paths:
             reward = (entropy_before - world.entropy) / self.sensor.max_gain
-            reward -= cfg.path_weight * moved / self.sensor.radius
+            rewards[i] = reward - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
+            if world.robots[i].position == self.targets[i]:
+                self.targets[i] = None  # arrived
+        if paths:
             self._refresh_candidates(rng)
-        if not terminated and len(self.candidates) == 0:
+        terminated = all(self.stopped)
+        if terminated:
+            self.stop_reason = "terminal"
+            success = world.explored_rate > cfg.rho
+            terminal = cfg.stop_success_reward if success else cfg.stop_failure_reward
+            rewards = [r + terminal for r in rewards] if self.n_robots > 1 else [terminal]
+        elif all(self.stopped[i] or (len(self.team_candidates[i]) == 0 and self.targets[i] is None)
+                 for i in range(self.n_robots)):
             terminated, self.stop_reason = True, "no_candidates"
         truncated = not terminated and self.steps >= cfg.max_steps
         if truncated:
             self.stop_reason = "max_steps"
         info = {
             "path_length": world.path_length,
-            "step_length": moved,
+            "step_length": float(sum(moved.values())) if moved else 0.0,
             "entropy": world.entropy,
             "explored_rate": world.explored_rate,
+            "elapsed": world.elapsed,
             "stop_reason": self.stop_reason,
         }
-        return self.observation(), float(reward), terminated, truncated, info
+        return self.observations(), [float(r) for r in rewards], terminated, truncated, info
 
     def _require_world(self) -> ExplorationWorld:
         if self.world is None:
@@ -192,24 +309,35 @@ class ExplorationTask:
         return self.world
 
     def _refresh_candidates(self, rng: np.random.Generator) -> None:
-        tic = time.perf_counter()
-        candidates = self.candidate_source(self._require_world(), rng)
-        self.sampling_s += time.perf_counter() - tic
-        k = self.config.max_candidates
-        if len(candidates) > k:
-            candidates = CandidateSet(candidates.points[:k], candidates.is_local[:k], candidates.mi[:k])
-        self.candidates = candidates
+        """New candidates for every robot that has not stopped (in robot order)."""
+        world, k = self._require_world(), self.config.max_candidates
+        for i in range(self.n_robots):
+            if self.stopped[i]:
+                self.team_candidates[i] = CandidateSet.empty()
+                continue
+            tic = time.perf_counter()
+            candidates = self.candidate_source(world, rng, robot=i)
+            self.sampling_s += time.perf_counter() - tic
+            if len(candidates) > k:
+                candidates = CandidateSet(candidates.points[:k], candidates.is_local[:k], candidates.mi[:k])
+            self.team_candidates[i] = candidates
 
     # ----------------------------------------------------------------- observation
-    def observation(self) -> dict[str, np.ndarray]:
+    def observations(self) -> list[dict[str, np.ndarray]]:
+        """Every robot's observation."""
+        return [self.observation(i) for i in range(self.n_robots)]
+
+    def observation(self, robot: int = 0) -> dict[str, np.ndarray]:
         world, k = self._require_world(), self.config.max_candidates
+        robot = world.check_robot(robot)
         h, w = world.map.shape
-        cand = self.candidates
+        cand = self.team_candidates[robot]
         n = len(cand)
-        image = np.zeros((3,) + self.image_size, dtype=np.float32)
+        team = self.n_robots > 1
+        image = np.zeros((5 if team else 3,) + self.image_size, dtype=np.float32)
         image[0].fill(1.0)
         image[0, :h, :w] = _BELIEF_TO_PROBABILITY[world.belief.array]
-        r, c = world.position
+        r, c = world.robots[robot].position
         image[1, r, c] = 1.0
         if self.config.candidate_plane == "gain":
             share = np.minimum(cand.mi / self.sensor.max_gain, 1.0)
@@ -223,13 +351,13 @@ class ExplorationTask:
         distance = np.zeros(k, dtype=np.float32)
         clearance = np.zeros(k, dtype=np.float32)
         if n:
-            distance[:n] = world.distances()[cand.points[:, 0], cand.points[:, 1]]
+            distance[:n] = world.distances(robot)[cand.points[:, 0], cand.points[:, 1]]
             clearance[:n] = world.clearance_at(cand.points)
         is_local = np.zeros(k, dtype=bool)
         is_local[:n] = cand.is_local
         mask = np.zeros(k, dtype=bool)
         mask[:n] = True
-        return {
+        obs = {
             "image": image,
             "position": np.array([r, c], dtype=np.int64),
             "candidate_points": points,
@@ -240,4 +368,30 @@ class ExplorationTask:
             "candidate_mask": mask,
             "action_mask": np.append(mask, True),
             "explored_rate": np.array([world.explored_rate], dtype=np.float32),
+        }
+        if team:
+            obs.update(self._teammate_view(robot, image, points, mask))
+        return obs
+
+    def _teammate_view(self, robot: int, image: np.ndarray, points: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:
+        """The teammates' planes (image planes 3 and 4), their cells and targets, the flag of
+        candidates near a teammate's target, and the action mask with "continue"."""
+        world = self._require_world()
+        mates = [j for j in range(self.n_robots) if j != robot]
+        positions = np.array([world.robots[j].position for j in mates], dtype=np.int64)
+        targets = np.array([self.targets[j] if self.targets[j] is not None else (-1, -1) for j in mates], dtype=np.int64)
+        image[3, positions[:, 0], positions[:, 1]] = 1.0
+        claimed = targets[(targets >= 0).all(axis=1)]
+        image[4, claimed[:, 0], claimed[:, 1]] = 1.0
+        near = np.zeros(len(points), dtype=bool)
+        if len(claimed):
+            d2 = ((points[:, None, :] - claimed[None, :, :]) ** 2).sum(axis=-1)
+            near = mask & (d2 <= self.config.teammate_radius**2).any(axis=1)
+        valid = mask & ~near if self.config.mask_teammate_targets else mask
+        keep_going = self.targets[robot] is not None and not self.stopped[robot]
+        return {
+            "candidate_near_teammate": near,
+            "teammate_positions": positions,
+            "teammate_targets": targets,
+            "action_mask": np.concatenate([valid, [True, keep_going]]),
         }

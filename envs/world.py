@@ -202,7 +202,9 @@ class ExplorationWorld:
         self.initial_entropy = float(grid_map.height * grid_map.width)  # H0: all cells unknown
         self._cache: dict[str, tuple[object, object]] = {}
         self.sense(np.array(cells))
-        self.trace: list[tuple[float, float]] = [(0.0, self.explored_rate)]
+        self.elapsed = 0.0  # team time: robots move at one cell per unit of time (see advance)
+        self.trace: list[tuple[float, float]] = [(0.0, self.explored_rate)]  # (total path, explored rate)
+        self.time_trace: list[tuple[float, float]] = [(0.0, self.explored_rate)]  # (elapsed time, explored rate)
 
     # ----------------------------------------------------------------- state and metrics
     @property
@@ -274,7 +276,7 @@ class ExplorationWorld:
 
     def distance_field(self, robot: int = 0) -> DistanceField:
         """Shortest paths over known-free cells from the robot (cached until the world changes)."""
-        source = self.robots[robot].position
+        source = self.robots[self.check_robot(robot)].position
         return self._cached(f"dist{robot}", lambda: distance_field(self.belief.array == FREE, source))
 
     def distances(self, robot: int = 0) -> np.ndarray:
@@ -303,37 +305,106 @@ class ExplorationWorld:
         return self._cached("frontiers", compute, per_position=False)
 
     # ----------------------------------------------------------------- acting
+    def check_robot(self, robot: int) -> int:
+        """``robot`` if it indexes a robot of this world, else ValueError naming it."""
+        if not isinstance(robot, (int, np.integer)) or not 0 <= robot < len(self.robots):
+            raise ValueError(f"robot index {robot!r} is out of range: this world has {len(self.robots)} robot(s)")
+        return int(robot)
+
     def move_to(self, target: Cell, robot: int = 0) -> float:
         """Drive the robot along the shortest known-free path to ``target``, scanning at every
         cell of the path. Returns the length moved. Raises ValueError if unreachable."""
+        robot = self.check_robot(robot)
         target = (int(target[0]), int(target[1]))
         path = self.path_to(target, robot)
         bot = self.robots[robot]
         moved = path_length(path)
-        start_length, start_rate = self.path_length, self.explored_rate
         if len(path) > 1:
             if self.trace_cells:
-                self._trace_along(path, start_length, start_rate)
+                steps = np.cumsum(_step_lengths(path))
+                self._sense_traced(path[1:], self.path_length + steps, self.elapsed + steps)
             else:
                 self.sense(path[1:])
         bot.position = target
         bot.path_length += moved
         bot.segments.append(path[1:])
         bot.targets.append(target)
-        self.trace.append((self.path_length, self.explored_rate))
+        self.elapsed += moved
+        self._add_trace_point()
         return moved
 
-    def _trace_along(self, path: np.ndarray, start_length: float, start_rate: float) -> None:
-        """Sense along the path and add a trace point after the scan at every path cell."""
-        revealed, by = self._visibility.revealed_by(self.belief.flat_index(path[1:]))
+    def advance(self, paths: dict[int, np.ndarray]) -> dict[int, float]:
+        """Move several robots at once, at the same speed (one cell per unit of time, a diagonal
+        step its length), each along its (K, 2) cell path (from its cell to its target), until the
+        first of them arrives; every robot scans at every cell it passes. A robot that arrives
+        records its target. Returns the length each robot moved (``elapsed`` grows by the time
+        that passed: the shortest of the paths).
+
+        One moving robot drives its whole path, as :meth:`move_to`.
+        """
+        moving = {}
+        for robot, path in paths.items():
+            robot, path = self.check_robot(robot), np.asarray(path, dtype=np.int64).reshape(-1, 2)
+            if tuple(path[0]) != self.robots[robot].position:
+                raise ValueError(f"advance: the path of robot {robot} starts at {tuple(path[0])}, "
+                                 f"not at its cell {self.robots[robot].position}")
+            if len(path) > 1:
+                moving[robot] = path
+        if len(moving) == 1:
+            ((robot, path),) = moving.items()
+            return {robot: self.move_to(tuple(path[-1]), robot)}
+        if not moving:
+            return {}
+        arrival = {robot: np.cumsum(_step_lengths(path)) for robot, path in moving.items()}
+        horizon = min(float(t[-1]) for t in arrival.values())
+        cells, costs, times, owners = [], [], [], []
+        for robot, path in moving.items():
+            n = int(np.searchsorted(arrival[robot], horizon + 1e-9, side="right"))  # cells reached in time
+            cells.append(path[1 : n + 1])
+            costs.append(_step_lengths(path)[:n])
+            times.append(arrival[robot][:n])
+            owners.append(np.full(n, robot))
+        cells, costs, times, owners = map(np.concatenate, (cells, costs, times, owners))
+        order = np.argsort(times, kind="stable")  # scans in time order (robot order at equal times)
+        if self.trace_cells:
+            self._sense_traced(cells[order], self.path_length + np.cumsum(costs[order]), self.elapsed + times[order])
+        else:
+            self.sense(cells)
+        moved = {}
+        for robot, path in moving.items():
+            mine = owners == robot
+            bot = self.robots[robot]
+            moved[robot] = float(costs[mine].sum())
+            if mine.any():
+                bot.position = tuple(int(v) for v in cells[mine][-1])
+                bot.path_length += moved[robot]
+                bot.segments.append(cells[mine])
+            if bot.position == tuple(int(v) for v in path[-1]):
+                bot.targets.append(bot.position)
+        self.elapsed += horizon
+        self._add_trace_point()
+        return moved
+
+    def _add_trace_point(self) -> None:
+        self.trace.append((self.path_length, self.explored_rate))
+        self.time_trace.append((self.elapsed, self.explored_rate))
+
+    def _sense_traced(self, cells: np.ndarray, lengths: np.ndarray, times: np.ndarray) -> None:
+        """Scan from the (N, 2) cells in turn, with a trace point after each scan but the last
+        (the caller adds that one): total path ``lengths[i]`` and elapsed time ``times[i]``."""
+        revealed, by = self._visibility.revealed_by(self.belief.flat_index(cells))
         new = (self.belief.padded.reshape(-1)[revealed] == UNKNOWN) & self._counted_flat[revealed]
-        cells, by = revealed[new], by[new]
-        order = np.lexsort((by, cells))  # each newly seen free cell counts at its first scan
+        flat, by = revealed[new], by[new]
+        order = np.lexsort((by, flat))  # each newly seen free cell counts at its first scan
         first = np.ones(len(order), dtype=bool)
-        first[1:] = cells[order][1:] != cells[order][:-1]
-        gained = np.cumsum(np.bincount(by[order][first], minlength=len(path) - 1))
-        steps = np.where(np.abs(np.diff(path, axis=0)).sum(axis=1) == 2, np.sqrt(2.0), 1.0)
-        lengths = start_length + np.cumsum(steps)
-        rates = start_rate + gained / self._component_size
-        self.trace.extend(zip(lengths[:-1].tolist(), rates[:-1].tolist()))  # the last one follows
+        first[1:] = flat[order][1:] != flat[order][:-1]
+        gained = np.cumsum(np.bincount(by[order][first], minlength=len(cells)))
+        rates = (self.explored_rate + gained / self._component_size)[:-1].tolist()
+        self.trace.extend(zip(lengths[:-1].tolist(), rates))
+        self.time_trace.extend(zip(times[:-1].tolist(), rates))
         self.belief.reveal(revealed, self._visibility.truth_flat)
+
+
+def _step_lengths(path: np.ndarray) -> np.ndarray:
+    """(K - 1,) length of each step of a (K, 2) cell path: 1 straight, sqrt(2) diagonal."""
+    return np.where(np.abs(np.diff(path, axis=0)).sum(axis=1) == 2, np.sqrt(2.0), 1.0)

@@ -39,9 +39,10 @@ class CandidateSet:
 
 
 class CandidateSource(Protocol):
-    """Anything that proposes candidates for a world state; ``rng`` drives any random choice."""
+    """Anything that proposes candidates for one robot (default robot 0) in a world state;
+    ``rng`` drives any random choice."""
 
-    def __call__(self, world: ExplorationWorld, rng: np.random.Generator) -> CandidateSet: ...
+    def __call__(self, world: ExplorationWorld, rng: np.random.Generator, robot: int = 0) -> CandidateSet: ...
 
 
 CANDIDATE_SOURCES: dict[str, Callable[..., CandidateSource]] = {}

@@ -76,13 +76,13 @@ class BOSource:
     min_clearance: int = 1  # free cells required between a candidate and a known obstacle
     min_spacing: float = 5.0  # cells between chosen candidates
 
-    def __call__(self, world: ExplorationWorld, rng: np.random.Generator) -> CandidateSet:
-        return self.run(world, rng).candidates
+    def __call__(self, world: ExplorationWorld, rng: np.random.Generator, robot: int = 0) -> CandidateSet:
+        return self.run(world, rng, robot).candidates
 
     # ----------------------------------------------------------------- one round
-    def run(self, world: ExplorationWorld, rng: np.random.Generator) -> BORun:
-        """Run the global and the local round; returns the candidates and the trace."""
-        domain = safe_cells(world, self.min_clearance)
+    def run(self, world: ExplorationWorld, rng: np.random.Generator, robot: int = 0) -> BORun:
+        """Run the global and the local round for one robot; returns the candidates and the trace."""
+        domain = safe_cells(world, self.min_clearance, robot)
         empty2 = np.zeros((0, 2), dtype=np.int64)
         nothing = np.zeros(0)
         if len(domain) == 0:
@@ -103,7 +103,7 @@ class BOSource:
         bo_idx, bo_mi, converged = self._optimise(world, gp, domain, sampled, self.n_bo)
         mean_global, std_global = gp.mean.copy(), gp.std.copy()
 
-        local_domain = near_robot(world, domain, self.local_window)
+        local_domain = near_robot(world, domain, self.local_window, robot)
         local_gp = gp.restrict(local_domain)
         local_idx, local_mi, _ = self._optimise(world, local_gp, domain[local_domain], sampled[local_domain],
                                                 self.n_local_bo, stop_early=False)

@@ -15,9 +15,10 @@ from .base import CandidateSet, register_source
 from .domain import near_robot, safe_cells, spaced_global_and_local
 
 
-def mi_surface(world: ExplorationWorld, min_clearance: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) safe cells and their exact MI gains (eq. 5), one batched ``mi_gain`` call."""
-    cells = safe_cells(world, min_clearance)
+def mi_surface(world: ExplorationWorld, min_clearance: int = 1, robot: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) safe cells (reachable by ``robot``) and their exact MI gains (eq. 5), one batched
+    ``mi_gain`` call."""
+    cells = safe_cells(world, min_clearance, robot)
     return cells, world.mi_gain(cells) if len(cells) else np.zeros(0, dtype=np.int64)
 
 
@@ -39,11 +40,11 @@ class DenseSource:
     min_clearance: int = 1
     min_spacing: float = 5.0
 
-    def __call__(self, world: ExplorationWorld, rng: np.random.Generator | None = None) -> CandidateSet:
-        cells, mi = mi_surface(world, self.min_clearance)
+    def __call__(self, world: ExplorationWorld, rng: np.random.Generator | None = None, robot: int = 0) -> CandidateSet:
+        cells, mi = mi_surface(world, self.min_clearance, robot)
         if len(cells) == 0:
             return CandidateSet.empty()
-        g, loc = spaced_global_and_local(cells, mi.astype(np.float64), near_robot(world, cells, self.local_window),
+        g, loc = spaced_global_and_local(cells, mi.astype(np.float64), near_robot(world, cells, self.local_window, robot),
                                          self.n_global, self.n_local, self.min_spacing)
         idx = np.concatenate([g, loc])
         is_local = np.r_[np.zeros(len(g), bool), np.ones(len(loc), bool)]

@@ -23,12 +23,12 @@ class FrontierSource:
     max_candidates: int = 25
     min_cluster_size: int = 1
 
-    def __call__(self, world: ExplorationWorld, rng: np.random.Generator | None = None) -> CandidateSet:
+    def __call__(self, world: ExplorationWorld, rng: np.random.Generator | None = None, robot: int = 0) -> CandidateSet:
         clusters = world.frontier_clusters()
         points = clusters.representatives[clusters.sizes >= self.min_cluster_size]
         if len(points) == 0:
             return CandidateSet.empty()
-        distance = world.distances()[points[:, 0], points[:, 1]]
+        distance = world.distances(robot)[points[:, 0], points[:, 1]]
         reachable = np.isfinite(distance)
         points, distance = points[reachable], distance[reachable]
         order = np.lexsort((points[:, 1], points[:, 0], distance))[: self.max_candidates]
