@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .candidates import CandidateSet, make_candidate_source
+from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source
 from .maps import GridMap, MapError, load_map
 from .resources import data_path
 from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
@@ -71,10 +71,22 @@ class TaskConfig:
             raise ValueError(f"candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, got {self.candidate_plane!r}")
         if self.max_candidates < 1:
             raise ValueError(f"max_candidates: must be >= 1, got {self.max_candidates}")
+        if self.candidate_source not in CANDIDATE_SOURCES:
+            raise ValueError(f"candidate_source: expected one of {', '.join(sorted(CANDIDATE_SOURCES))}, "
+                             f"got {self.candidate_source!r}")
+        try:  # bad options fail here, where the settings are read, not inside a worker later
+            make_candidate_source(self.candidate_source, **self.candidate_options)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"candidate_options: {self.candidate_source}: {exc}") from None
+        if self.sensor_radius <= 0 or self.sensor_beams < 1:
+            raise ValueError(f"sensor_radius / sensor_beams: must be > 0 / >= 1, got {self.sensor_radius}, "
+                             f"{self.sensor_beams}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps: must be >= 1, got {self.max_steps}")
         if self.image_size is not None:
             self.image_size = tuple(int(x) for x in self.image_size)
+            if len(self.image_size) != 2 or min(self.image_size) < 1:
+                raise ValueError(f"image_size: expected (height, width) >= 1, got {self.image_size}")
 
 
 def resolve_maps(maps: GridMap | str | Sequence[GridMap | str]) -> list[GridMap]:

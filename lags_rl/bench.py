@@ -157,6 +157,37 @@ def candidate_round(world: ExplorationWorld, seed: int) -> dict[str, float]:
     return {"bo_ms": bo_ms, "dense_ms": dense_ms, "recall": chosen_mean / best_mean if best_mean > 0 else 1.0}
 
 
+@benchmark("multi_robot")
+def bench_multi_robot(maps: list[GridMap], quick: bool) -> list[Record]:
+    """Team decisions per second: 4 robots on the 95x95 maps (the largest given map if none),
+    every robot to its nearest candidate, frontier and BO candidates, resetting when done."""
+    from envs.task import ExplorationTask
+
+    chosen = [m for m in maps if m.shape == (95, 95)] or [max(maps, key=lambda m: m.height * m.width)]
+    decisions = 10 if quick else 40
+    out: list[Record] = []
+    for source in ("frontier", "bo"):
+        for m in chosen:
+            task = ExplorationTask([m], TaskConfig(robots=4, candidate_source=source, max_steps=200))
+            rng = np.random.default_rng(0)
+            observations = task.reset_team(rng)
+            samples = []
+            for _ in range(decisions):
+                actions = []
+                for obs in observations:
+                    distance = np.where(obs["candidate_mask"], obs["candidate_distance"], np.inf)
+                    actions.append(int(distance.argmin()) if obs["candidate_mask"].any() else task.stop_action)
+                start = time.perf_counter()
+                observations, _, terminated, truncated, _ = task.step_team(actions, rng)
+                samples.append(time.perf_counter() - start)
+                if terminated or truncated:
+                    observations = task.reset_team(rng)
+            ms = 1e3 * statistics.median(samples)
+            out.append({"name": f"team_decision_4_robots_{source}", "map": m.name, "runs": decisions,
+                        "median_ms": ms, "decisions_per_s": round(1e3 / ms, 1)})
+    return out
+
+
 @benchmark("candidates")
 def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
     """GPR/BO candidates vs the dense exact MI surface at mid-exploration states.

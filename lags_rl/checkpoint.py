@@ -77,6 +77,17 @@ def export_checkpoint(source: str | Path, target: str | Path) -> None:
     """A small copy of a training checkpoint for shipping: model, counters and config only
     (no optimiser or scheduler state, so it evaluates but does not resume)."""
     state = load_checkpoint(source)
+    target = Path(target)
+    if target.exists() and target.resolve() == Path(source).resolve():
+        raise CheckpointError(f"{target}: refusing to export a checkpoint onto itself (it would stop being resumable)")
+    if target.is_file():
+        try:
+            earlier = load_checkpoint(target)
+        except CheckpointError:
+            earlier = None
+        if earlier is not None and is_resumable(earlier):
+            raise CheckpointError(f"{target}: refusing to replace a resumable checkpoint with an exported copy; "
+                                  f"choose another file")
     small = {k: state[k] for k in ("model", "counters", "config")}
     small.update(version=state.get("version", 1), config_version=state.get("config_version", 1),
                  optimizer=None, scheduler=None, exported_from=str(source))

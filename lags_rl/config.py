@@ -33,6 +33,7 @@ from envs.resources import resolve_path
 from envs.task import TaskConfig
 
 CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsScoring
+MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4, then 4/2)
 
 
 class ConfigError(ValueError):
@@ -56,6 +57,9 @@ class ModelConfig:
 
     hidden: int = 256  # FC and LSTM size (Table 3)
 
+    def __post_init__(self) -> None:
+        _require(self.hidden >= 1, "hidden", "must be >= 1", self.hidden)
+
 
 @dataclass
 class LossConfig:
@@ -67,6 +71,13 @@ class LossConfig:
     entropy_coeff: float = 0.01  # beta, weight of the entropy bonus (Table 2)
     max_grad_norm: float = 40.0  # gradients are clipped to this norm
 
+    def __post_init__(self) -> None:
+        _require(0.0 < self.gamma <= 1.0, "gamma", "must be in (0, 1]", self.gamma)
+        _require(0.0 <= self.lmbda <= 1.0, "lmbda", "must be in [0, 1]", self.lmbda)
+        _require(self.critic_coeff >= 0.0, "critic_coeff", "must be >= 0", self.critic_coeff)
+        _require(self.entropy_coeff >= 0.0, "entropy_coeff", "must be >= 0", self.entropy_coeff)
+        _require(self.max_grad_norm > 0.0, "max_grad_norm", "must be > 0", self.max_grad_norm)
+
 
 @dataclass
 class OptimConfig:
@@ -77,6 +88,12 @@ class OptimConfig:
     decay_power: float = 1.0  # power of the decay (1 = linear)
     total_frames: int = 200_000  # decisions to train for, over all workers
 
+    def __post_init__(self) -> None:
+        _require(self.lr > 0.0, "lr", "must be > 0", self.lr)
+        _require(0.0 <= self.lr_end <= self.lr, "lr_end", "must be in [0, lr]", self.lr_end)
+        _require(self.decay_power > 0.0, "decay_power", "must be > 0", self.decay_power)
+        _require(self.total_frames >= 1, "total_frames", "must be >= 1", self.total_frames)
+
 
 @dataclass
 class CollectorConfig:
@@ -85,6 +102,11 @@ class CollectorConfig:
     frames_per_batch: int = 30  # T (Table 2): decisions per batch, per worker
     workers: int | None = None  # collector processes; None: one per training map
     device: str = "cpu"  # where the workers' policy runs
+
+    def __post_init__(self) -> None:
+        _require(self.frames_per_batch >= 1, "frames_per_batch", "must be >= 1", self.frames_per_batch)
+        _require(self.workers is None or self.workers >= 1, "workers", "must be >= 1, or null for one per map",
+                 self.workers)
 
 
 @dataclass
@@ -98,6 +120,13 @@ class LoggerConfig:
     eval_episodes: int = 2  # episodes per evaluation map (starts as in python -m lags_rl.evaluate)
     image_every: int = 100  # updates between rollout images (0 = never)
     checkpoint_every: int = 100  # updates between checkpoints (0 = only at the end)
+
+    def __post_init__(self) -> None:
+        _require(bool(self.run_name) and "/" not in self.run_name and self.run_name not in (".", ".."),
+                 "run_name", "must be a folder name (no '/')", self.run_name)
+        for name in ("eval_every", "image_every", "checkpoint_every"):
+            _require(getattr(self, name) >= 0, name, "must be >= 0 (0 = never)", getattr(self, name))
+        _require(self.eval_episodes >= 1, "eval_episodes", "must be >= 1", self.eval_episodes)
 
 
 @dataclass
@@ -114,6 +143,20 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # logs, checkpoints, evaluation
     seed: int = 0  # seeds the network's initial weights and every worker's episodes
     time_limit_minutes: float | None = None  # stop (and save) after this much wall time
+
+    def __post_init__(self) -> None:
+        _require(self.time_limit_minutes is None or self.time_limit_minutes > 0, "time_limit_minutes",
+                 "must be > 0 or null", self.time_limit_minutes)
+        smallest = MIN_IMAGE_SIZE
+        if self.env.image_size is not None and min(self.env.image_size) < smallest:
+            raise ValueError(f"env.image_size: the network (Table 3) needs at least {smallest}x{smallest}, "
+                             f"got {list(self.env.image_size)}")
+
+
+def _require(ok: bool, name: str, rule: str, value: Any) -> None:
+    """A dataclass check: ValueError ``"name: rule, got value"`` (ConfigError adds the section)."""
+    if not ok:
+        raise ValueError(f"{name}: {rule}, got {value!r}")
 
 
 # keys of the version-1 layout (checkpoints written before the config tree was unified)

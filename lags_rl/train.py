@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +52,33 @@ DEFAULT_CONFIG = data_path("configs", "lags.yaml")
 
 class TrainingError(RuntimeError):
     """A run that cannot go on (non-finite loss, bad resume file): a one-line message."""
+
+
+class RunInterrupted(BaseException):
+    """SIGTERM (what ``timeout``, schedulers and container stops send), handled like Ctrl-C."""
+
+
+EXIT_CODES = {"interrupted": 130, "terminated (SIGTERM)": 143}  # 128 + the signal, as shells report it
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise RunInterrupted()
+
+
+def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
+    """Remove temporary files a killed save left behind; refuse to start a new run over an
+    earlier one's checkpoint or TensorBoard events unless ``overwrite`` (which deletes them)."""
+    for orphan in run_dir.glob(".checkpoint.pt.*.tmp"):
+        orphan.unlink(missing_ok=True)
+    if resume is not None:
+        return
+    earlier = [p for p in [run_dir / "checkpoint.pt", *run_dir.glob("events.out.tfevents*")] if p.exists()]
+    if earlier and not overwrite:
+        raise TrainingError(f"{run_dir} already holds a run ({', '.join(sorted({p.name.split('.')[0] for p in earlier}))}): "
+                            f"continue it with --resume {run_dir / 'checkpoint.pt'}, start it over with --overwrite "
+                            f"(deletes it), or choose another logger.run_name")
+    for path in earlier:
+        path.unlink()
 
 
 class CompositeA2CLoss(A2CLoss):
@@ -199,12 +228,18 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dic
     return out
 
 
-def train(config: TrainConfig, resume: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run (or continue) a training run; returns the final counters and the checkpoint path."""
+def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Any]:
+    """Run (or continue) a training run; returns the final counters and the checkpoint path.
+
+    Every way a run can end saves the checkpoint first: the frame budget, the time limit, Ctrl-C,
+    SIGTERM, a dead worker, a failed periodic evaluation (a non-finite loss keeps the last good one).
+    """
     from torchrl.record.loggers.tensorboard import TensorboardLogger
     from tqdm import tqdm
 
     single_threaded()
+    run_dir = Path(config.logger.log_dir) / config.logger.run_name
+    prepare_run_dir(run_dir, resume, overwrite)
     learner = build_learner(config)
     counters = {"updates": 0, "frames": 0, "episodes": 0}
     if resume is not None:
@@ -217,7 +252,6 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
         counters.update(state["counters"])
         if "torch_rng" in state:
             torch.set_rng_state(state["torch_rng"])
-    run_dir = Path(config.logger.log_dir) / config.logger.run_name
     checkpoint = run_dir / "checkpoint.pt"
     logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
     if counters["updates"] == 0:
@@ -228,6 +262,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
     started, frames_at_start = time.perf_counter(), counters["frames"]
     status, learner_s, stats, failure = "finished", 0.0, {}, None
     batches = iter(collector)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous_handler = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
         while True:
             try:
@@ -263,10 +299,15 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
                 break
             if config.logger.image_every and counters["updates"] % config.logger.image_every == 0:
                 logger.log_rollout_image(counters, batch)
-            if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
-                logger.log_evaluation(counters, learner.agent)
             if config.logger.checkpoint_every and counters["updates"] % config.logger.checkpoint_every == 0:
                 save(checkpoint, learner, config, counters)
+            if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
+                try:
+                    logger.log_evaluation(counters, learner.agent)
+                except Exception as exc:  # noqa: BLE001 - reported as the evaluation's failure, after the save
+                    failure = (f"the periodic evaluation (logger.eval_maps) failed at update {counters['updates']}: "
+                               f"{type(exc).__name__}: {exc}")
+                    break
             bar.update(frames)
             bar.set_postfix(updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
             if counters["frames"] >= config.optim.total_frames:
@@ -276,11 +317,19 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True)
                 break
     except KeyboardInterrupt:
         status = "interrupted"
+    except RunInterrupted:
+        status = "terminated (SIGTERM)"
     finally:
         bar.close()
-        collector.shutdown()
-    save(checkpoint, learner, config, counters)
-    logger.close()
+        if main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the final save short
+        try:
+            collector.shutdown()
+        finally:
+            save(checkpoint, learner, config, counters)
+            logger.close()
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous_handler)
     if failure is not None:
         raise TrainingError(f"{failure}. Stopped after {counters['updates']} updates; saved {checkpoint}, "
                             f"continue with --resume {checkpoint}")
@@ -297,6 +346,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="print the effective config (defaults, file, overrides) with every field's documentation, "
                              "and exit")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start a new run even if logger.log_dir/logger.run_name holds an earlier one (deletes its "
+                             "checkpoint and TensorBoard events)")
     parser.add_argument("--export", nargs=2, metavar=("CHECKPOINT", "OUT"),
                         help="write a small evaluation-only copy of a checkpoint (model + config) and exit")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value, e.g. optim.lr=3e-4")
@@ -312,13 +364,15 @@ def main(argv: list[str] | None = None) -> int:
             print(describe_config(config), end="")
             return 0
         print(dump_config(config), file=sys.stderr) if not args.quiet else None
-        result = train(config, resume=args.resume, progress=not args.quiet)
+        result = train(config, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
     except (ConfigError, TrainingError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(f"{result['status']}: {result['updates']} updates, {result['frames']} frames, "
           f"{result['episodes']} episodes; checkpoint {result['checkpoint']}")
-    return 0
+    if result["status"] in EXIT_CODES:
+        print(f"the run did not finish; continue it with --resume {result['checkpoint']}", file=sys.stderr)
+    return EXIT_CODES.get(result["status"], 0)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ from lags_rl.config import ConfigError, TrainConfig, dump_config, load_config, l
 
 
 def test_defaults_and_overrides():
-    config = load_config(None, ["optim.lr=3e-4", "maps=[a, b]", "collector.workers=2", "env.candidate_options={n_bo: 30}"])
+    config = load_config(None, ["optim.lr=3e-4", "maps=[a, b]", "collector.workers=2", "env.candidate_source=bo",
+                                "env.candidate_options={n_bo: 30}"])
     assert isinstance(config, TrainConfig)
     assert config.optim.lr == 3e-4 and isinstance(config.optim.lr, float)
     assert config.maps == ["a", "b"] and config.collector.workers == 2
@@ -43,6 +44,17 @@ def test_yaml_file_round_trip(tmp_path):
         ("collector.workers=two", "collector.workers"),
         ("novalue", "expected key=value"),
         ("env.candidate_plane=colour", "env.candidate_plane: expected one of binary, gain"),
+        # checked when the config is read, not inside a worker (issue 11)
+        ("collector.frames_per_batch=0", "collector.frames_per_batch: must be >= 1, got 0"),
+        ("optim.lr=0", "optim.lr: must be > 0"),
+        ("collector.workers=-1", "collector.workers: must be >= 1, or null for one per map"),
+        ("collector.workers=0", "collector.workers: must be >= 1, or null for one per map"),
+        ("env.image_size=[10,10]", "env.image_size: the network .Table 3. needs at least 20x20"),
+        ("env.max_steps=0", "env.max_steps: must be >= 1"),
+        ("env.candidate_source=foo", "env.candidate_source: expected one of bo, dense, frontier, got 'foo'"),
+        ("env.candidate_options={nope: 1}", "env.candidate_options: frontier: .*unexpected keyword argument 'nope'"),
+        ("logger.run_name=a/b", "logger.run_name: must be a folder name"),
+        ("loss.gamma=1.5", "loss.gamma: must be in"),
     ],
 )
 def test_bad_keys_and_values_name_the_key(override, message):

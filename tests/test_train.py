@@ -252,3 +252,77 @@ def test_periodic_evaluation_equals_the_evaluate_command(tiny_config, tmp_path):
             continue
         assert logged[f"eval/20x30/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column
         assert logged[f"eval/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column  # one size: all = 20x30
+
+
+@pytest.mark.parametrize("signame, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signame, code):
+    """SIGTERM (timeout, schedulers, container stops) saves like Ctrl-C; both exit 128 + signal."""
+    import signal
+    import subprocess
+    import sys
+
+    import yaml
+
+    from lags_rl.config import to_dict
+
+    tiny_config.optim.total_frames = 100_000
+    tiny_config.logger.checkpoint_every = 0  # only the final save writes a checkpoint
+    config_file = tmp_path / "run.yaml"
+    config_file.write_text(yaml.safe_dump(to_dict(tiny_config)))
+    proc = subprocess.Popen([sys.executable, "-m", "lags_rl.train", "--config", str(config_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen = b""
+    while b"updates=2" not in seen:  # the progress bar shows the run is under way
+        chunk = proc.stderr.read1(4096)
+        assert chunk, f"training ended early: {seen.decode(errors='replace')[-2000:]}"
+        seen += chunk
+    proc.send_signal(getattr(signal, signame))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err.decode(errors="replace")[-2000:]
+    assert b"--resume" in err
+    state = load_checkpoint(tmp_path / "runs" / "smoke" / "checkpoint.pt")
+    assert state["counters"]["updates"] >= 2
+
+
+def test_a_new_run_never_replaces_an_earlier_one_silently(tiny_config, tmp_path):
+    from lags_rl.train import TrainingError
+
+    run_dir = tmp_path / "runs" / "smoke"
+    train(tiny_config, progress=False)
+    first = load_checkpoint(run_dir / "checkpoint.pt")
+    with pytest.raises(TrainingError, match=r"already holds a run.*--resume .*checkpoint.pt.*--overwrite"):
+        train(tiny_config, progress=False)
+    assert load_checkpoint(run_dir / "checkpoint.pt")["counters"] == first["counters"]
+    (run_dir / ".checkpoint.pt.x1y2.tmp").write_bytes(b"half a save")  # as a SIGKILL mid-save leaves it
+    train(tiny_config, progress=False, overwrite=True)
+    assert len(list(run_dir.glob("events.out.tfevents*"))) == 1  # one run on the TensorBoard page
+    assert not list(run_dir.glob(".checkpoint.pt.*.tmp"))
+
+
+def test_export_never_replaces_a_resumable_checkpoint(tiny_config, tmp_path):
+    full = tmp_path / "full.pt"
+    other = tmp_path / "other.pt"
+    for path in (full, other):
+        save_checkpoint(path, build_learner(tiny_config), tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    with pytest.raises(CheckpointError, match="onto itself"):
+        export_checkpoint(full, full)
+    with pytest.raises(CheckpointError, match="refusing to replace a resumable checkpoint"):
+        export_checkpoint(full, other)
+    assert load_checkpoint(full)["optimizer"] is not None and load_checkpoint(other)["optimizer"] is not None
+    export_checkpoint(full, tmp_path / "small.pt")
+    export_checkpoint(full, tmp_path / "small.pt")  # an exported copy may be exported again
+
+
+def test_a_failing_periodic_evaluation_saves_first_and_names_itself(tiny_config, tmp_path, monkeypatch):
+    from lags_rl.monitor import RunLogger
+    from lags_rl.train import TrainingError
+
+    def broken(self, counters, agent):
+        raise FileNotFoundError("maps/gone.png")
+
+    monkeypatch.setattr(RunLogger, "log_evaluation", broken)
+    tiny_config.logger.eval_every, tiny_config.logger.checkpoint_every = 3, 2
+    with pytest.raises(TrainingError, match=r"the periodic evaluation \(logger.eval_maps\) failed at update 3: "
+                                            r"FileNotFoundError: maps/gone.png.*--resume"):
+        train(tiny_config, progress=False)
+    assert load_checkpoint(tmp_path / "runs" / "smoke" / "checkpoint.pt")["counters"]["updates"] == 3
