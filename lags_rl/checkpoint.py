@@ -3,7 +3,8 @@
 A checkpoint is a ``torch.save``'d dict: ``model`` (the agent's state dict), ``optimizer`` and
 ``scheduler`` (None in an exported, evaluation-only copy), ``counters`` (updates, frames,
 episodes), ``config`` (the run's :class:`~lags_rl.config.TrainConfig` as plain data),
-``config_version`` and ``torch_rng``. Checkpoints written before the config tree was unified
+``config_version`` and ``torch_rng``: tensors and plain data only, so :func:`load_checkpoint`
+reads it with ``torch.load(weights_only=True)`` and a file that holds code is refused. Checkpoints written before the config tree was unified
 (version 1) load too: :func:`lags_rl.config.config_from_dict` upgrades their config.
 """
 
@@ -52,7 +53,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        # weights_only: tensors and plain data only, so a checkpoint from a stranger cannot run code
+        state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict):

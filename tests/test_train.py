@@ -326,3 +326,26 @@ def test_a_failing_periodic_evaluation_saves_first_and_names_itself(tiny_config,
                                             r"FileNotFoundError: maps/gone.png.*--resume"):
         train(tiny_config, progress=False)
     assert load_checkpoint(tmp_path / "runs" / "smoke" / "checkpoint.pt")["counters"]["updates"] == 3
+
+
+class _Payload:
+    def __reduce__(self):  # what a malicious pickle does: call something on load
+        import os
+
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+def test_a_checkpoint_that_holds_code_is_refused(tmp_path):
+    bad = tmp_path / "evil.pt"
+    torch.save({"model": {}, "optimizer": None, "scheduler": None, "counters": {}, "config": {}, "x": _Payload()}, bad)
+    with pytest.raises(CheckpointError, match="evil.pt: not a readable checkpoint"):
+        load_checkpoint(bad)
+
+
+def test_a_full_training_checkpoint_loads_as_plain_data(tiny_config, tmp_path):
+    learner = build_learner(tiny_config)
+    batch = collect_batch(tiny_config, learner, steps=8)
+    update(learner, batch, max_grad_norm=40.0)  # the optimiser has state now
+    save_checkpoint(tmp_path / "c.pt", learner, tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    state = load_checkpoint(tmp_path / "c.pt")
+    assert state["optimizer"]["state"] and state["counters"]["updates"] == 1
