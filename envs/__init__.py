@@ -31,6 +31,7 @@ __all__ = [
     "FrontierSource",
     "GridMap",
     "MapError",
+    "MultiRobotExplorationEnv",
     "Robot",
     "TaskConfig",
     "find_maps",
@@ -42,7 +43,7 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    # the RL adapters import torch / gymnasium: load them only when asked for
+    # the RL adapters import torch / gymnasium / pettingzoo: load them only when asked for
     if name == "ExplorationEnv":
         from .torchrl_env import ExplorationEnv
 
@@ -51,4 +52,8 @@ def __getattr__(name: str):
         from .gym_env import ExplorationGymEnv
 
         return ExplorationGymEnv
+    if name == "MultiRobotExplorationEnv":
+        from .multi_robot import MultiRobotExplorationEnv
+
+        return MultiRobotExplorationEnv
     raise AttributeError(f"module 'envs' has no attribute {name!r}")

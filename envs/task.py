@@ -61,6 +61,8 @@ class TaskConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.robots, int) or not 1 <= self.robots <= MAX_ROBOTS:
             raise ValueError(f"robots: expected 1 to {MAX_ROBOTS}, got {self.robots!r}")
+        if self.start is not None and self.robots > 1:
+            raise ValueError(f"start: one start cell for {self.robots} robots; give every robot's in starts")
         if self.starts is not None:
             self.starts = [tuple(int(v) for v in cell) for cell in self.starts]
             if len(self.starts) != self.robots:
@@ -204,6 +206,7 @@ class ExplorationTask:
         self.world: ExplorationWorld | None = None
         self.team_candidates = [CandidateSet.empty() for _ in range(self.n_robots)]
         self.targets: list[Cell | None] = [None] * self.n_robots  # each robot's current target
+        self._near_teammate = [np.zeros(self.config.max_candidates, dtype=bool) for _ in range(self.n_robots)]
         self.stopped = [False] * self.n_robots
         self.steps = 0
         self.stop_reason = ""
@@ -279,8 +282,9 @@ class ExplorationTask:
                 self.stopped[i], self.targets[i] = True, None
             elif action == self.continue_action and self.targets[i] is not None:
                 paths[i] = world.path_to(self.targets[i], i)
-            elif action == self.continue_action or action >= len(self.team_candidates[i]):
-                rewards[i] = -cfg.invalid_action_penalty
+            elif (action == self.continue_action or action >= len(self.team_candidates[i])
+                  or (cfg.mask_teammate_targets and self._near_teammate[i][action])):
+                rewards[i] = -cfg.invalid_action_penalty  # an empty or masked slot: the robot stays
             else:
                 self.targets[i] = tuple(int(v) for v in self.team_candidates[i].points[action])
                 paths[i] = world.path_to(self.targets[i], i)
@@ -399,6 +403,7 @@ class ExplorationTask:
         if len(claimed):
             d2 = ((points[:, None, :] - claimed[None, :, :]) ** 2).sum(axis=-1)
             near = mask & (d2 <= self.config.teammate_radius**2).any(axis=1)
+        self._near_teammate[robot] = near
         valid = mask & ~near if self.config.mask_teammate_targets else mask
         keep_going = self.targets[robot] is not None and not self.stopped[robot]
         return {

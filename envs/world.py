@@ -148,6 +148,8 @@ class Robot:
     start: Cell
     path_length: float = 0.0
     targets: list[Cell] = field(default_factory=list)
+    # time already spent towards the next cell when a team move ended between cells (see advance)
+    underway: float = 0.0
     # the (K, 2) cells of each move after its first (the cell the move started from)
     segments: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
 
@@ -319,26 +321,35 @@ class ExplorationWorld:
         path = self.path_to(target, robot)
         bot = self.robots[robot]
         moved = path_length(path)
+        lead = self._lead(robot, path)  # 0 but after a team move that ended between cells
         if len(path) > 1:
             if self.trace_cells:
                 steps = np.cumsum(_step_lengths(path))
-                self._sense_traced(path[1:], self.path_length + steps, self.elapsed + steps)
+                self._sense_traced(path[1:], self.path_length + steps, self.elapsed + (steps - lead))
             else:
                 self.sense(path[1:])
         bot.position = target
         bot.path_length += moved
         bot.segments.append(path[1:])
         bot.targets.append(target)
-        self.elapsed += moved
+        bot.underway = 0.0
+        self.elapsed += moved - lead
         self._add_trace_point()
         return moved
+
+    def _lead(self, robot: int, path: np.ndarray) -> float:
+        """The time robot ``robot`` has already spent on the first step of ``path``."""
+        underway = self.robots[robot].underway
+        return min(underway, float(_step_lengths(path[:2])[0])) if underway and len(path) > 1 else 0.0
 
     def advance(self, paths: dict[int, np.ndarray]) -> dict[int, float]:
         """Move several robots at once, at the same speed (one cell per unit of time, a diagonal
         step its length), each along its (K, 2) cell path (from its cell to its target), until the
         first of them arrives; every robot scans at every cell it passes. A robot that arrives
         records its target. Returns the length each robot moved (``elapsed`` grows by the time
-        that passed: the shortest of the paths).
+        that passed: the shortest of the paths). Robots move cell by cell: one that is between two
+        cells when the first arrives stays on the last cell it reached and keeps the time it has
+        spent towards the next one (``Robot.underway``) for its next move, so no time is lost.
 
         One moving robot drives its whole path, as :meth:`move_to`.
         """
@@ -355,7 +366,8 @@ class ExplorationWorld:
             return {robot: self.move_to(tuple(path[-1]), robot)}
         if not moving:
             return {}
-        arrival = {robot: np.cumsum(_step_lengths(path)) for robot, path in moving.items()}
+        # a robot that stopped between two cells last time has already spent ``underway`` of the next step
+        arrival = {robot: np.cumsum(_step_lengths(path)) - self._lead(robot, path) for robot, path in moving.items()}
         horizon = min(float(t[-1]) for t in arrival.values())
         cells, costs, times, owners = [], [], [], []
         for robot, path in moving.items():
@@ -379,6 +391,8 @@ class ExplorationWorld:
                 bot.position = tuple(int(v) for v in cells[mine][-1])
                 bot.path_length += moved[robot]
                 bot.segments.append(cells[mine])
+            reached = float(times[mine][-1]) if mine.any() else -self._lead(robot, path)
+            bot.underway = max(horizon - reached, 0.0) if len(path) - 1 > int(mine.sum()) else 0.0
             if bot.position == tuple(int(v) for v in path[-1]):
                 bot.targets.append(bot.position)
         self.elapsed += horizon

@@ -4,14 +4,19 @@ Every adapter over :class:`envs.task.ExplorationTask` is one entry of :data:`ADA
 factory that builds the env on a small kit map and wraps it in an :class:`Adapter`, a uniform
 face of callables (seeded reset, step, a random valid action, the observation as numpy arrays,
 the spec check, the masks, the way on after an episode ended). Every check below is
-parametrised over that list, so the coming PettingZoo ``ParallelEnv`` (multi-robot) adapter is
-one more factory: its observation flattens to ``{"<agent>/<key>": array}``, ``masks`` returns
-one entry per robot, and ``group="multi-robot"`` keeps it out of the single-robot
-same-episode comparison.
+parametrised over that list.
 
-The adapters today: the Gymnasium env (``envs.gym_env``, through ``gymnasium.make``), the
-TorchRL env (``envs.torchrl_env``), and the LAGS-action TorchRL env (``lags_rl.lags_env``) bare
-and as built for training by ``make_env`` (with its transforms). Library-specific behaviour is
+The adapters: the Gymnasium env (``envs.gym_env``, through ``gymnasium.make``), the TorchRL env
+(``envs.torchrl_env``), and the LAGS-action TorchRL env (``lags_rl.lags_env``) bare and as built
+for training by ``make_env`` (with its transforms): ``group="single-robot"``; and the PettingZoo
+``ParallelEnv`` (``envs.multi_robot``, two robots) bare and through torchrl's
+``PettingZooWrapper`` (group ``"robot"``): ``group="multi-robot"``. A team adapter's observation
+flattens to ``{"<agent>/<key>": array}``, ``masks`` returns one entry per robot, its action is one
+per robot (``task_action`` a tuple), its reward the team's sum (``rewards``: one per robot), and
+the reference episode is the bare task driven through ``reset_team`` / ``step_team``; adapters
+only replay episodes of their own group. The mask contract is the task's for every kind: the
+filled candidate slots, stop, and with several robots "continue" while the robot has a target
+(int8 for PettingZoo, bool elsewhere). Library-specific behaviour is
 checked as each library documents it: ``check_env`` / ``check_env_specs``; after an episode
 ended a Gymnasium caller must call ``reset()``, while a TorchRL caller just goes on: ``rollout``
 (``step_and_maybe_reset``: ``step``, ``step_mdp``, ``maybe_reset``) resets where ``done`` is set.
@@ -20,7 +25,8 @@ The suite runs in a few seconds: a 12 x 30 map, frontier candidates, episodes of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -35,6 +41,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from envs.gym_env import ENV_ID, ExplorationGymEnv
 from envs.maps import GridMap
+from envs.multi_robot import INFO_KEYS, MultiRobotExplorationEnv
 from envs.task import ExplorationTask, TaskConfig
 from envs.torchrl_env import ExplorationEnv
 from lags_rl.config import TrainConfig
@@ -42,6 +49,7 @@ from lags_rl.lags_env import LagsEnv, make_env
 
 K = 5  # candidate slots: few, but the kit map still leaves some of them empty most of the time
 MAX_STEPS = 6  # short episodes: every run below ends by truncation at the latest
+TEAM = 2  # robots of the multi-robot adapters
 STOP_PROBABILITY = 0.1  # of a random valid action; the rest drive to a random valid candidate
 TASK_KEYS = frozenset({"image", "position", "candidate_points", "candidate_mi", "candidate_distance",
                        "candidate_clearance", "candidate_is_local", "candidate_mask", "action_mask",
@@ -49,9 +57,14 @@ TASK_KEYS = frozenset({"image", "position", "candidate_points", "candidate_mi", 
 
 
 def task_config() -> TaskConfig:
-    # image_size explicit: make_env takes the TaskConfig as given, the others would pad to the map
+    # image_size explicit: make_env takes the TaskConfig as given, the others would pad to the map;
+    # 20 rows (8 of padding below the 12-row map): TrainConfig takes no image under 20 x 20 (the network's)
     return TaskConfig(candidate_source="frontier", max_candidates=K, max_steps=MAX_STEPS,
-                      sensor_radius=4, sensor_beams=90, image_size=(12, 30))
+                      sensor_radius=4, sensor_beams=90, image_size=(20, 30))
+
+
+def team_config() -> TaskConfig:
+    return replace(task_config(), robots=TEAM)
 
 
 def task_map() -> GridMap:
@@ -65,11 +78,35 @@ class Step:
     reward: float
     terminated: bool
     truncated: bool
-    task_action: int  # the ExplorationTask action this step took (candidate index, K = stop)
+    # the ExplorationTask action this step took (candidate index, K = stop); a team adapter: a
+    # tuple, one per robot
+    task_action: int | tuple[int, ...]
+    rewards: tuple[float, ...] = ()  # one per robot (a team adapter's reward is their sum)
+
+    def __post_init__(self) -> None:
+        if not self.rewards:
+            self.rewards = (self.reward,)
 
     @property
     def done(self) -> bool:
         return self.terminated or self.truncated
+
+
+def as_team(task_action: int | tuple[int, ...]) -> tuple[int, ...]:
+    """The per-robot task actions of a step (one for a single-robot adapter)."""
+    return task_action if isinstance(task_action, tuple) else (task_action,)
+
+
+def single_robot(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The task's observations (one per robot) under a single-robot adapter's names."""
+    (obs,) = observations
+    return dict(obs)
+
+
+def team_names(agents: list[str]) -> Callable[[list[dict[str, np.ndarray]]], dict[str, np.ndarray]]:
+    """The task's observations under a team adapter's names, ``"<agent>/<key>"``."""
+    return lambda observations: {f"{agent}/{key}": value for agent, obs in zip(agents, observations)
+                                 for key, value in obs.items()}
 
 
 @dataclass
@@ -90,9 +127,15 @@ class Adapter:
     masks: Callable[[Any], list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
     next_episode: Callable[[], Any]  # after a done step: the library's documented way on -> first observation
     library_check: Callable[[], None]  # the library's own env checker
-    from_task_action: Callable[[int], Any] | None  # the action taking task action i; None: not drivable so
+    # the action taking task action i (a team adapter: a tuple, one per robot); None: not drivable so
+    from_task_action: Callable[[Any], Any] | None
     action_kind: str = "discrete"  # adapters of one kind (and group) can replay each other's actions
     group: str = "single-robot"  # adapters of one group must give the same episode for a seed
+    mask_dtype: Any = np.bool_  # of the action masks masks() returns
+    # False: the library overwrites the action masks of an episode's last step (torchrl's
+    # PettingZooWrapper marks every action valid once no agent is left to act)
+    done_masks: bool = True
+    flatten_task: Callable[[list[dict[str, np.ndarray]]], dict[str, np.ndarray]] = single_robot  # task obs -> arrays()
 
 
 def random_discrete(obs: dict[str, np.ndarray], rng: np.random.Generator) -> int:
@@ -101,6 +144,17 @@ def random_discrete(obs: dict[str, np.ndarray], rng: np.random.Generator) -> int
     if len(valid) == 0 or rng.random() < STOP_PROBABILITY:
         return K
     return int(rng.choice(valid))
+
+
+def random_team(masks: list[np.ndarray], rng: np.random.Generator) -> list[int]:
+    """Per robot: stop with STOP_PROBABILITY or when nothing else is valid (a stopped robot),
+    else a valid candidate or "continue"."""
+    actions = []
+    for mask in masks:
+        valid = np.flatnonzero(np.asarray(mask))
+        moves = valid[valid != K]
+        actions.append(K if len(moves) == 0 or rng.random() < STOP_PROBABILITY else int(rng.choice(moves)))
+    return actions
 
 
 # ------------------------------------------------------------------------------ the adapters
@@ -240,14 +294,187 @@ def torchrl_adapter(env: ExplorationEnv, name: str, *, lags_action: bool) -> Ada
     )
 
 
-# Every adapter, by name: a factory building a fresh env over task_map() / task_config().
-# (Next: "pettingzoo", the multi-robot ParallelEnv, with group="multi-robot".)
+def pettingzoo_adapter() -> Adapter:
+    """The multi-robot ParallelEnv with TEAM robots, through PettingZoo's own API."""
+    env = MultiRobotExplorationEnv(task_map(), team_config())
+    agents = env.possible_agents
+
+    def reset(seed):
+        observations, infos = env.reset(seed=seed)
+        assert env.agents == agents and set(infos) == set(agents)
+        assert all(tuple(info) == INFO_KEYS for info in infos.values())
+        return observations
+
+    def step(actions):
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+        assert set(observations) == set(rewards) == set(terminations) == set(truncations) == set(infos) == set(agents)
+        # a team episode: every robot is done together, then all leave at once
+        assert len(set(terminations.values())) == 1 and len(set(truncations.values())) == 1
+        done = terminations[agents[0]] or truncations[agents[0]]
+        assert env.agents == ([] if done else agents)
+        assert all(tuple(info) == INFO_KEYS for info in infos.values())  # the reset's keys, numeric
+        assert all(isinstance(r, float) for r in rewards.values())
+        team = tuple(rewards[a] for a in agents)
+        return Step(observations, sum(team), terminations[agents[0]], truncations[agents[0]],
+                    tuple(int(actions[a]) for a in agents), rewards=team)
+
+    def masks(observations):
+        return [(observations[a]["action_mask"], observations[a]["candidate_points"], env.task.team_candidates[i].points)
+                for i, a in enumerate(agents)]
+
+    def library_check():
+        from pettingzoo.test import parallel_api_test
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            parallel_api_test(env, num_cycles=4 * MAX_STEPS)
+        assert not [str(w.message) for w in caught if "pettingzoo" in w.filename]  # its findings are warnings
+
+    def next_episode():
+        assert env.agents == []  # pettingzoo: the episode is over for everybody; the caller resets
+        return env.reset()[0]
+
+    return Adapter(
+        name="pettingzoo",
+        env=env,
+        task=env.task,
+        reset=reset,
+        step=step,
+        random_valid_action=lambda obs, rng: dict(zip(agents, random_team([obs[a]["action_mask"] for a in agents], rng))),
+        action_in_space=lambda actions: set(actions) == set(agents) and all(
+            env.action_space(a).contains(actions[a]) for a in agents),
+        observation_keys=frozenset(f"{a}/{key}" for a in agents for key in env.observation_space(a).spaces),
+        arrays=lambda obs: {f"{a}/{key}": np.array(value) for a in agents for key, value in obs[a].items()},
+        in_spec=lambda obs: set(obs) == set(agents) and all(env.observation_space(a).contains(obs[a]) for a in agents),
+        masks=masks,
+        next_episode=next_episode,
+        library_check=library_check,
+        from_task_action=lambda actions: dict(zip(agents, actions)),
+        action_kind="team-discrete",
+        group="multi-robot",
+        mask_dtype=np.int8,
+        flatten_task=team_names(agents),
+    )
+
+
+def pettingzoo_torchrl_adapter() -> Adapter:
+    """The multi-robot ParallelEnv through torchrl's ``PettingZooWrapper``: one group "robot"
+    (tensors ``[TEAM, ...]``), the mask at ("robot", "action_mask"), the state at "state".
+    Seeding: ``reset(seed=s)`` reaches the ParallelEnv's ``reset(seed=s)`` (``set_seed(s)``
+    resets once itself, so the rollout after it starts the second episode of that seed)."""
+    from torchrl.envs import PettingZooWrapper
+
+    raw = MultiRobotExplorationEnv(task_map(), team_config())
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
+        env = PettingZooWrapper(env=raw, return_state=True)
+    agents = raw.possible_agents
+    assert env.group_map == {"robot": agents}
+    spec_keys = [key if isinstance(key, tuple) else (key,) for key in env.observation_spec.keys(True, True)]
+    state: dict[str, Any] = {"root": None, "pending": None}  # as in torchrl_adapter
+
+    def name(key: tuple, agent: str) -> str:
+        if key[0] != "robot":
+            return "/".join(key)  # "state": one for the team
+        inner = key[2:] if key[1] == "observation" else key[1:]  # ("robot", "observation", k) -> k
+        return "/".join((agent,) + inner)
+
+    def arrays(td):
+        out = {}
+        for key in spec_keys:
+            value = td.get(key).numpy()
+            if key[0] == "robot":
+                out.update({name(key, a): value[i].copy() for i, a in enumerate(agents)})
+            else:
+                out[name(key, agents[0])] = value.copy()
+        return out
+
+    def root():
+        if state["pending"] is not None:
+            state["root"], state["pending"] = env.maybe_reset(state["pending"]), None
+        return state["root"]
+
+    def reset(seed):
+        state["root"], state["pending"] = (env.reset() if seed is None else env.reset(seed=seed)), None
+        return state["root"]
+
+    def step(action):
+        td = root().clone()
+        td.set(("robot", "action"), action)
+        stepped = env.step(td)
+        state["pending"] = step_mdp(stepped)
+        nxt = stepped.get("next")
+        assert (nxt["robot", "done"] == nxt["done"]).all()  # the team is done together
+        team = tuple(float(r) for r in nxt["robot", "reward"].reshape(-1).tolist())
+        return Step(nxt, sum(team), bool(nxt["terminated"].item()), bool(nxt["truncated"].item()),
+                    tuple(int(a) for a in action.tolist()), rewards=team)
+
+    def in_spec(td):
+        ok = env.observation_spec.is_in(td.select(*spec_keys)) and env.full_done_spec.is_in(
+            td.select(*env.full_done_spec.keys(True, True)))
+        if ("robot", "reward") in td.keys(True, True):
+            ok = ok and env.full_reward_spec.is_in(td.select(*env.full_reward_spec.keys(True, True)))
+        return bool(ok)
+
+    def masks(td):
+        if td["done"].item():
+            return []  # torchrl marks every action valid once no agent acts (the episode's last step)
+        return [(td["robot", "action_mask"][i].numpy(), td["robot", "observation", "candidate_points"][i].numpy(),
+                 raw.task.team_candidates[i].points) for i in range(len(agents))]
+
+    def random_action(td, rng):
+        return torch.tensor(random_team(list(td["robot", "action_mask"].numpy()), rng), dtype=torch.int64)
+
+    def next_episode():
+        td = root()  # torchrl resets where "done" is set: the caller just goes on stepping
+        assert not td["done"].item()
+        return td
+
+    def library_check():
+        check_env_specs(env, seed=0)
+        env.set_seed(0)
+        # never stops: the first valid action of each robot (a candidate while it has one)
+        drive = lambda td: td.update({("robot", "action"): td["robot", "action_mask"].to(torch.int64).argmax(-1)})  # noqa: E731
+        rollout = env.rollout(2 * MAX_STEPS + 1, drive, break_when_any_done=False)
+        assert rollout["robot"].batch_size == (2 * MAX_STEPS + 1, TEAM)  # every robot at every step
+        done = rollout["next", "done"].reshape(-1)
+        assert done.any()
+        t = int(done.nonzero()[0])
+        assert (rollout[t]["next", "robot", "info", "path_length"] > 0).all()  # the ended episode drove
+        assert (rollout[t + 1]["robot", "info", "path_length"] == 0).all() and not rollout[t + 1]["done"].item()
+
+    return Adapter(
+        name="pettingzoo-torchrl",
+        env=env,
+        task=raw.task,
+        reset=reset,
+        step=step,
+        random_valid_action=random_action,
+        action_in_space=lambda action: bool(env.full_action_spec["robot", "action"].is_in(action)),
+        observation_keys=frozenset(name(key, a) for key in spec_keys for a in agents),
+        arrays=arrays,
+        in_spec=in_spec,
+        masks=masks,
+        next_episode=next_episode,
+        library_check=library_check,
+        from_task_action=lambda actions: torch.tensor(actions, dtype=torch.int64),
+        action_kind="team-discrete",
+        group="multi-robot",
+        flatten_task=team_names(agents),
+        done_masks=False,
+    )
+
+
+# Every adapter, by name: a factory building a fresh env over task_map() / task_config()
+# (team_config() for the multi-robot ones).
 ADAPTERS: dict[str, Callable[[], Adapter]] = {
     "gymnasium": gymnasium_adapter,
     "torchrl": lambda: torchrl_adapter(ExplorationEnv(task_map(), task_config()), "torchrl", lags_action=False),
     "lags": lambda: torchrl_adapter(LagsEnv(task_map(), task_config()), "lags", lags_action=True),
     "lags-make-env": lambda: torchrl_adapter(make_env(task_map(), TrainConfig(env=task_config())), "lags-make-env",
                                              lags_action=True),
+    "pettingzoo": pettingzoo_adapter,
+    "pettingzoo-torchrl": pettingzoo_torchrl_adapter,
 }
 
 
@@ -265,8 +492,13 @@ class Record:
     reward: float | None = None
     terminated: bool = False
     truncated: bool = False
-    task_action: int | None = None
+    task_action: int | tuple[int, ...] | None = None
     filled: tuple[int, ...] = ()  # candidate slots the task filled, per robot
+    rewards: tuple[float, ...] = ()  # per robot (empty for the reset)
+
+    def drove(self) -> bool:
+        """Some robot was sent to a candidate (not only stopped or kept its target)."""
+        return self.task_action is not None and min(as_team(self.task_action)) < K
 
 
 def filled_slots(adapter: Adapter, obs: Any) -> tuple[int, ...]:
@@ -274,14 +506,19 @@ def filled_slots(adapter: Adapter, obs: Any) -> tuple[int, ...]:
 
 
 def check_observation(adapter: Adapter, obs: Any) -> None:
-    """The per-step contract: declared keys, inside the spec, masks = filled slots + stop."""
+    """The per-step contract: declared keys (every robot's hold the task's), inside the spec,
+    masks = filled slots + stop (+ "continue" while the robot has a target, with several robots)."""
     assert set(adapter.arrays(obs)) == adapter.observation_keys
-    assert adapter.observation_keys >= TASK_KEYS or adapter.group != "single-robot"
+    assert {key.rpartition("/")[2] for key in adapter.observation_keys} >= TASK_KEYS
     assert adapter.in_spec(obs), f"{adapter.name}: observation outside the declared space/spec"
-    for action_mask, points, filled in adapter.masks(obs):
+    task = adapter.task
+    for robot, (action_mask, points, filled) in enumerate(adapter.masks(obs)):
         n = len(filled)
-        assert action_mask.dtype == bool and action_mask.shape == (K + 1,)
-        assert action_mask.tolist() == [True] * n + [False] * (K - n) + [True]  # stop always valid
+        keep_going = [] if task.continue_action is None else [task.targets[robot] is not None
+                                                               and not task.stopped[robot]]
+        assert action_mask.dtype == adapter.mask_dtype and action_mask.shape == (task.n_actions,)
+        # stop always valid
+        assert action_mask.tolist() == [True] * n + [False] * (K - n) + [True] + keep_going, robot
         np.testing.assert_array_equal(points[:n], filled)
         assert not points[n:].any()  # empty slots are zero
 
@@ -302,23 +539,28 @@ def run(adapter: Adapter, seed: int | None, actions: list | None = None,
         check_observation(adapter, step.obs)
         taken.append(action)
         records.append(Record(adapter.arrays(step.obs), step.reward, step.terminated, step.truncated,
-                              step.task_action, filled_slots(adapter, step.obs)))
+                              step.task_action, filled_slots(adapter, step.obs), step.rewards))
         obs = step.obs
         if step.done:
             break
     return records, taken
 
 
-def assert_same_run(a: list[Record], b: list[Record], keys=None, rel: float = 0.0) -> None:
+def assert_same_run(a: list[Record], b: list[Record], keys=None, rel: float = 0.0, done_masks: bool = True) -> None:
+    """Same observations (``keys``, default all), flags, actions and rewards; ``done_masks=False``
+    leaves out the action masks of a done step (see Adapter.done_masks)."""
     assert len(a) == len(b)
     for t, (ra, rb) in enumerate(zip(a, b)):
         for key in keys if keys is not None else ra.obs:
+            if not done_masks and (ra.terminated or ra.truncated) and key.endswith("action_mask"):
+                continue
             np.testing.assert_array_equal(ra.obs[key], rb.obs[key], err_msg=f"step {t}: {key}")
         assert (ra.terminated, ra.truncated, ra.task_action) == (rb.terminated, rb.truncated, rb.task_action), t
         if ra.reward is None:
             assert rb.reward is None
         else:
             assert ra.reward == pytest.approx(rb.reward, rel=rel, abs=rel * 0.1), t
+            assert ra.rewards == pytest.approx(rb.rewards, rel=rel, abs=rel * 0.1), t
 
 
 def same_obs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
@@ -348,7 +590,7 @@ def test_same_seed_and_actions_same_trajectory(make_adapter):
     adapter = make_adapter()
     records, actions = run(adapter, seed=3, action_seed=11)
     assert len(records) >= 3 and any(r.reward != 0 for r in records[1:])
-    assert any(r.task_action < K for r in records[1:])  # the robot drove somewhere
+    assert any(r.drove() for r in records[1:])  # a robot drove somewhere
     replay, _ = run(adapter, seed=3, actions=actions)
     assert_same_run(records, replay)
     other, _ = run(make_adapter(), seed=3, actions=actions)
@@ -364,14 +606,25 @@ def test_different_seeds_give_different_episodes(make_adapter):
 
 def test_observation_and_masks_conform_every_step(make_adapter):
     """run() checks keys, spec and masks at every observation; here over several episodes, so
-    that partly filled candidate lists (some slots valid, some not) are among them."""
+    that partly filled candidate lists (some slots valid, some not) are among them, and for a
+    team adapter a robot on its way ("continue" valid) and a stopped one (stop only)."""
     adapter = make_adapter()
-    filled = []
-    for seed in range(3):
+    task = adapter.task
+    filled, on_its_way, stopped = [], False, False
+    for seed in range(12):
         records, _ = run(adapter, seed, action_seed=seed)
         filled += [n for r in records for n in r.filled]
+        for r in records:
+            masks = [v for key, v in r.obs.items() if key.endswith("action_mask")]
+            if task.continue_action is not None and not (r.terminated or r.truncated):
+                on_its_way |= any(m[task.continue_action] for m in masks)
+                stopped |= any(m.tolist() == [0] * K + [1, 0] for m in masks)
+        if seed >= 2 and (task.continue_action is None or (on_its_way and stopped)):
+            break
     assert len(filled) >= 6
     assert any(0 < n < K for n in filled)  # the mask check saw valid and invalid candidate slots
+    if task.continue_action is not None:
+        assert on_its_way and stopped
 
 
 def test_after_the_episode_ended(make_adapter):
@@ -383,17 +636,19 @@ def test_after_the_episode_ended(make_adapter):
     check_observation(adapter, obs)
     task = adapter.task
     assert task.steps == 0 and task.stop_reason == "" and task.world.path_length == 0.0
-    fresh, arrays = task.observation(), adapter.arrays(obs)
-    for key in fresh.keys() & arrays.keys():
+    fresh, arrays = adapter.flatten_task(task.observations()), adapter.arrays(obs)
+    assert fresh.keys() <= arrays.keys()
+    for key in fresh:
         np.testing.assert_array_equal(arrays[key], fresh[key], err_msg=key)  # the new episode's start
     step = adapter.step(adapter.random_valid_action(obs, np.random.default_rng(0)))
     check_observation(adapter, step.obs)
-    assert task.steps == 1 and step.task_action in range(K + 1)
+    assert task.steps == 1 and all(a in range(task.n_actions) for a in as_team(step.task_action))
 
 
 def test_every_adapter_gives_the_same_episode(make_adapter):
     """The episode of one adapter (its random actions, seed 21) is the episode of the bare task
-    and of every other adapter of the group driven by the same task actions.
+    (``reset_team`` / ``step_team``, which with one robot are ``reset`` / ``step``) and of every
+    other adapter of the group driven by the same task actions.
 
     Seeding: ExplorationGymEnv draws from gymnasium's ``seeding.np_random(seed)`` and the TorchRL
     envs from ``np.random.default_rng(seed)`` (``set_seed``); both are PCG64(SeedSequence(seed)),
@@ -405,17 +660,21 @@ def test_every_adapter_gives_the_same_episode(make_adapter):
     leader = make_adapter()
     records, leader_actions = run(leader, seed, action_seed=4)
     task_actions = [r.task_action for r in records[1:]]
-    assert len(task_actions) >= 3 and any(a < K for a in task_actions)
+    assert len(task_actions) >= 3 and any(r.drove() for r in records[1:])
 
-    # the reference: the bare task with an explicit generator
-    task = ExplorationTask(task_map(), task_config())
+    # the reference: the bare task with an explicit generator, its observations under the
+    # adapter's names
+    task = ExplorationTask(task_map(), replace(task_config(), robots=leader.task.n_robots))
     rng = np.random.default_rng(seed)
-    reference = [Record(task.reset(rng))]
+    reference = [Record(leader.flatten_task(task.reset_team(rng)))]
     for action in task_actions:
-        obs, reward, terminated, truncated, _ = task.step(action, rng)
-        reference.append(Record(obs, reward, terminated, truncated, action))
+        observations, rewards, terminated, truncated, _ = task.step_team(list(as_team(action)), rng)
+        reference.append(Record(leader.flatten_task(observations), sum(rewards), terminated, truncated, action,
+                                rewards=tuple(rewards)))
+    keys = set(reference[0].obs)  # the task's observation (TASK_KEYS with one robot)
+    assert keys >= TASK_KEYS or leader.group == "multi-robot"
     # torchrl carries rewards as float32
-    assert_same_run(records, reference, keys=TASK_KEYS, rel=1e-6)
+    assert_same_run(records, reference, keys=keys, rel=1e-6, done_masks=leader.done_masks)
 
     compared = []
     for make in ADAPTERS.values():
@@ -430,6 +689,6 @@ def test_every_adapter_gives_the_same_episode(make_adapter):
             replay, _ = run(follower, seed, actions=leader_actions)
         else:
             continue
-        assert_same_run(records, replay, keys=TASK_KEYS, rel=1e-6)
+        assert_same_run(records, replay, keys=keys, rel=1e-6, done_masks=leader.done_masks and follower.done_masks)
         compared.append(follower.name)
     assert compared, f"no other adapter could replay the {leader.name} episode"

@@ -191,3 +191,37 @@ def test_bad_team_input_is_a_clear_error():
         task.step_team([0], np.random.default_rng(0))
     with pytest.raises(ValueError, match="use step_team"):
         task.step(0, np.random.default_rng(0))
+
+
+def test_a_robot_stopped_between_cells_loses_no_time():
+    """Same speed for all: the robot that is mid-step when the first arrives finishes that step
+    in the time it has left, so its arrival time is its path length."""
+    grid = two_rooms(14, 30, name="team")
+    world = ExplorationWorld(grid, starts=[(3, 3), (10, 3)], sensor=BeamSensor(6, 180))
+    straight = world.path_to((3, 6), 0)  # 3 steps: arrives at t = 3
+    diagonal = world.path_to((7, 6), 1)  # 3 diagonal steps: t = 3 sqrt(2)
+    assert len(diagonal) == 4 and np.abs(np.diff(diagonal, axis=0)).sum() == 6
+    world.advance({0: straight, 1: diagonal})
+    assert world.robots[1].position == (8, 5) and world.robots[1].underway == pytest.approx(3 - 2 * np.sqrt(2))
+    world.advance({1: world.path_to((7, 6), 1)})
+    assert world.elapsed == pytest.approx(3 * np.sqrt(2)) and world.robots[1].underway == 0.0
+    assert max(r.path_length for r in world.robots) <= world.elapsed + 1e-9
+
+
+def test_masked_teammate_targets_are_invalid_actions_and_a_single_start_is_refused_for_teams():
+    task = team_task(robots=2, starts=[(3, 3), (10, 3)], mask_teammate_targets=True, teammate_radius=30.0)
+    rng = np.random.default_rng(0)
+    observations = task.reset_team(rng)
+    far = [int(np.argmax(o["candidate_distance"] * o["candidate_mask"])) for o in observations]
+    observations, *_ = task.step_team(far, rng)
+    mover = next(i for i, t in enumerate(task.targets) if t is not None)  # on its way, its target claimed
+    other = 1 - mover
+    flagged = np.flatnonzero(observations[other]["candidate_near_teammate"])
+    assert len(flagged) and not observations[other]["action_mask"][flagged].any()
+    before = task.world.robots[other].position
+    actions = [task.continue_action] * 2
+    actions[other] = int(flagged[0])
+    _, rewards, *_ = task.step_team(actions, rng)
+    assert rewards[other] == -task.config.invalid_action_penalty and task.world.robots[other].position == before
+    with pytest.raises(ValueError, match="start: one start cell for 2 robots"):
+        TaskConfig(robots=2, start=(3, 3))
