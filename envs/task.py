@@ -173,7 +173,8 @@ class ExplorationTask:
     diagonal step costs its length), scanning at every cell into the one shared belief (perfect
     communication). At each decision every robot that has not stopped picks a target; then all
     advance along their shortest paths at once until the first one arrives; then every robot
-    decides again (a robot on its way may keep its target). A robot that stops stays where it
+    decides again (a robot on its way may keep its target, unless the team has meanwhile revealed
+    everything a scan there would see: then it must choose anew). A robot that stops stays where it
     is for the rest of the episode. With one robot this is the single-robot task: the robot drives
     all the way to its target.
 
@@ -295,6 +296,8 @@ class ExplorationTask:
             rewards[i] = reward - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
             if world.robots[i].position == self.targets[i]:
                 self.targets[i] = None  # arrived
+            elif world.mi_gain(np.array([self.targets[i]]))[0] == 0:
+                self.targets[i] = None  # teammates have revealed all it would see: decide anew
         if paths:
             self._refresh_candidates(rng)
         terminated = all(self.stopped)

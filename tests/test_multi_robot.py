@@ -112,9 +112,11 @@ def test_team_episode_semantics():
     """Every robot stays until the episode ends; a stopped robot gets 0, may only stop, and its
     action may be left out; all leave at once; terminations and truncations cover everybody."""
     env = make(3, max_steps=20)
-    observations, _ = env.reset(seed=4)
+    observations, _ = env.reset(seed=9)  # three frontiers in view: robot_1 and robot_2 take different ones
     stop, go = env.task.stop_action, env.task.continue_action
     moves = {a: int(np.flatnonzero(observations[a]["action_mask"][:stop])[0]) for a in env.agents}
+    far = observations["robot_2"]["candidate_distance"] * observations["robot_2"]["action_mask"][:stop]
+    moves["robot_2"] = int(np.argmax(far))  # farther than robot_1's target, and a different one
     observations, rewards, terminations, truncations, infos = env.step({**moves, "robot_0": stop})
     assert env.agents == env.possible_agents and not any(terminations.values()) and not any(truncations.values())
     assert rewards["robot_0"] == 0.0 and infos["robot_0"]["stopped"] and not infos["robot_1"]["stopped"]
@@ -304,7 +306,7 @@ def test_render_draws_the_belief_and_every_robot_in_its_colour():
 
 def test_state_is_the_belief_the_robots_and_their_targets():
     env = make(3)
-    observations, _ = env.reset(seed=2)
+    observations, _ = env.reset(seed=5)  # a seed where someone is still on its way after the first step
     state = env.state()
     assert env.state_space.contains(state) and state.dtype == np.float32
     np.testing.assert_array_equal(state[0], observations["robot_0"]["image"][0])

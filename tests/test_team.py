@@ -209,7 +209,7 @@ def test_a_robot_stopped_between_cells_loses_no_time():
 
 
 def test_masked_teammate_targets_are_invalid_actions_and_a_single_start_is_refused_for_teams():
-    task = team_task(robots=2, starts=[(3, 3), (10, 3)], mask_teammate_targets=True, teammate_radius=30.0)
+    task = team_task(robots=2, starts=[(3, 3), (10, 26)], mask_teammate_targets=True, teammate_radius=30.0)
     rng = np.random.default_rng(0)
     observations = task.reset_team(rng)
     far = [int(np.argmax(o["candidate_distance"] * o["candidate_mask"])) for o in observations]
@@ -225,3 +225,16 @@ def test_masked_teammate_targets_are_invalid_actions_and_a_single_start_is_refus
     assert rewards[other] == -task.config.invalid_action_penalty and task.world.robots[other].position == before
     with pytest.raises(ValueError, match="start: one start cell for 2 robots"):
         TaskConfig(robots=2, start=(3, 3))
+
+
+def test_a_target_the_team_has_already_seen_is_dropped():
+    """Two robots sent to the same frontier: the first to arrive reveals it, so the other's
+    target is useless and it must choose again ("continue" is no longer valid)."""
+    task = team_task(robots=2, starts=[(3, 3), (10, 3)])
+    rng = np.random.default_rng(0)
+    observations = task.reset_team(rng)
+    same = [0, 0]
+    assert (observations[0]["candidate_points"][0] == observations[1]["candidate_points"][0]).all()
+    observations, *_ = task.step_team(same, rng)
+    assert task.targets == [None, None]
+    assert not any(o["action_mask"][task.continue_action] for o in observations)
