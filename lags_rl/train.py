@@ -164,21 +164,31 @@ def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | None]], det
     return f"a collector worker died: {names or detail}; its traceback is printed above"
 
 
-def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) -> MultiAsyncCollector:
-    """One asynchronous worker per training map (or ``collector.workers`` over all maps)."""
+def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
+    """The workers: one asynchronous process per training map (or ``collector.workers`` over
+    all maps, ``MultiAsyncCollector``). With ``collector.workers=1`` the one worker runs in this
+    process, in step with the learner (``Collector``): such a run is reproducible bit for bit on
+    the CPU. Asynchronous runs are not (which batch arrives next, and with which weights it was
+    collected, depends on timing), though every worker's episodes are seeded."""
+    from torchrl.collectors import Collector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
     factories = [functools.partial(make_env, own, config, seed=config.seed * 1000 + i + frames_done)
                  for i, own in enumerate(worker_maps(config))]
-    return MultiAsyncCollector(
-        create_env_fn=factories,
+    common = dict(
         policy=learner.agent.get_policy_operator(),
         frames_per_batch=config.collector.frames_per_batch,
         total_frames=max(config.optim.total_frames - frames_done, config.collector.frames_per_batch),
         device=config.collector.device,
+    )
+    if len(factories) == 1:
+        return Collector(create_env_fn=factories[0], **common)
+    return MultiAsyncCollector(
+        create_env_fn=factories,
         weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
         auto_register_policy_transforms=False,
         num_sub_threads=1,
+        **common,
     )
 
 

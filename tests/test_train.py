@@ -349,3 +349,16 @@ def test_a_full_training_checkpoint_loads_as_plain_data(tiny_config, tmp_path):
     save_checkpoint(tmp_path / "c.pt", learner, tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
     state = load_checkpoint(tmp_path / "c.pt")
     assert state["optimizer"]["state"] and state["counters"]["updates"] == 1
+
+
+def test_single_worker_training_is_reproducible_bit_for_bit(tiny_config, tmp_path):
+    """collector.workers=1 runs in step with the learner: same seed, same weights; the seed matters."""
+    tiny_config.collector.workers = 1
+    weights = []
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        tiny_config.seed, tiny_config.logger.run_name = seed, name
+        result = train(tiny_config, progress=False)
+        weights.append(load_checkpoint(result["checkpoint"])["model"])
+        assert result["updates"] == 4
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
