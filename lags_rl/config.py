@@ -147,10 +147,6 @@ class TrainConfig:
     def __post_init__(self) -> None:
         _require(self.time_limit_minutes is None or self.time_limit_minutes > 0, "time_limit_minutes",
                  "must be > 0 or null", self.time_limit_minutes)
-        smallest = MIN_IMAGE_SIZE
-        if self.env.image_size is not None and min(self.env.image_size) < smallest:
-            raise ValueError(f"env.image_size: the network (Table 3) needs at least {smallest}x{smallest}, "
-                             f"got {list(self.env.image_size)}")
 
 
 def _require(ok: bool, name: str, rule: str, value: Any) -> None:
@@ -339,6 +335,9 @@ def resolve_paths(config: TrainConfig) -> TrainConfig:
         except MapError as exc:
             raise ConfigError(f"maps: {exc}") from None
         config.env.image_size = (max(h for h, _ in shapes), max(w for _, w in shapes))
+    if min(config.env.image_size) < MIN_IMAGE_SIZE:  # a training run builds the network from it
+        raise ConfigError(f"env.image_size: the network (Table 3) needs at least {MIN_IMAGE_SIZE}x{MIN_IMAGE_SIZE}, "
+                          f"got {list(config.env.image_size)}")
     config.logger.eval_maps = resolved("logger.eval_maps", config.logger.eval_maps) if config.logger.eval_every else \
         list(config.logger.eval_maps)
     return config

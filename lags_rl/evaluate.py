@@ -2,7 +2,7 @@
 
     python -m lags_rl.evaluate --methods nf,mi,ls,oracle --maps maps/test --episodes 50 \\
         --seed 0 --out runs/eval [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
-        [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR]
+        [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR] [--robots 1,2,4]
 
 A method may carry options, ``NAME:key=value[:key=value]``, e.g. ``--methods
 nf,lags-fixed:omega=0,lags-fixed:omega=0.5`` sweeps the fixed weight in one run; the whole spec
@@ -22,6 +22,20 @@ leaves nothing partial): ``episodes.jsonl`` (one object per episode), ``summary.
 per method and map, Table 4's columns plus path length to 95 % and its ratios to NF and to the
 oracle's 0.95 tour), ``summary_by_size.csv`` (the same per map size), ``coverage.png``
 (Figure 6), ``paths_<map>.png`` (Figure 7, the first episodes).
+
+Teams: ``--robots 1,2,4`` runs the team methods (``mr-nf``, ``mr-coordinated``, ``mr-assign``,
+``mr-lags``, ``mr-oracle``, :mod:`lags_rl.methods.team`) with each robot count. At robot count N
+every method gets the same start cells: robot 0 at the single-robot episode start above, its
+teammates drawn by :func:`envs.task.team_starts` (within ``TaskConfig.start_spread`` cells of
+robot 0) with ``default_rng([seed, crc32(map name), e, N])``; a team method's own draws add N to
+its key. Team methods listed without ``--robots`` run with one robot; a single-robot method in a
+run with N > 1 is an error (single-robot methods run as before when N = 1 is among the counts).
+Team episodes add to ``episodes.jsonl`` (robots, starts, makespan to 95 % / 99 % and at the end,
+total and per-robot path, stop reason) and write ``summary_team.csv`` (one row per method,
+robot count and map size, with the makespan-to-95 % ratio to the method's own 1-robot run and to
+``mr-nf`` with as many robots), ``scaling.png`` (makespan to 95 % against N) and
+``paths_<map>_<N>robots.png`` (one colour per robot); ``summary.csv``, ``summary_by_size.csv``,
+``coverage.png`` and ``paths_<map>.png`` hold the single-robot methods only, as without teams.
 """
 
 from __future__ import annotations
@@ -48,9 +62,10 @@ import numpy as np
 
 from envs import GridMap, MapError, find_maps, load_map
 from envs.resources import resolve_path
-from envs.task import EMBEDDED_MAPS
+from envs.task import EMBEDDED_MAPS, MAX_ROBOTS, TaskConfig, team_starts
 from lags_rl.config import ConfigError, check_type, parse_override
-from lags_rl.methods import METHODS, EpisodeSettings, make_method
+from lags_rl.episode import TEAM_METRICS
+from lags_rl.methods import METHODS, EpisodeSettings, is_team_method, make_method
 
 Cell = tuple[int, int]
 
@@ -70,6 +85,8 @@ class Job:
     start: Cell
     seed: int
     common_random_numbers: bool = False  # True: the method's draws do not depend on its label
+    robots: int = 0  # a team job's robot count (0: a single-robot method's job)
+    starts: tuple[Cell, ...] = ()  # a team job's start cells, robot 0's (= start) first
 
 
 def stable_id(text: str) -> int:
@@ -82,6 +99,45 @@ def episode_starts(grid_map: GridMap, episodes: int, seed: int, starts: Sequence
     if starts:
         return [grid_map.check_start(starts[e % len(starts)]) for e in range(episodes)]
     return [grid_map.random_start(np.random.default_rng([seed, stable_id(grid_map.name), e])) for e in range(episodes)]
+
+
+class _Anchored:
+    """A map whose random start is a given cell: ``team_starts`` then draws the teammates around
+    it (robot 0 keeps the single-robot episode start)."""
+
+    def __init__(self, grid_map: GridMap, first: Cell) -> None:
+        self._map, self._first = grid_map, first
+
+    def random_start(self, rng: np.random.Generator) -> Cell:
+        return self._first
+
+    def __getattr__(self, name: str):
+        return getattr(self._map, name)
+
+
+def team_episode_starts(grid_map: GridMap, robots: int, episodes: int, seed: int,
+                        starts: Sequence[Cell] | None) -> list[list[Cell]]:
+    """Each episode's start cells for a team of ``robots`` (shared by all team methods): robot 0
+    at :func:`episode_starts`' cell, the teammates from :func:`envs.task.team_starts` seeded by
+    (seed, map, episode, robots)."""
+    out = []
+    for e, first in enumerate(episode_starts(grid_map, episodes, seed, starts)):
+        rng = np.random.default_rng([seed, stable_id(grid_map.name), e, robots])
+        out.append(team_starts(_Anchored(grid_map, first), robots, rng, TaskConfig.start_spread))  # type: ignore[arg-type]
+    return out
+
+
+def parse_robots(text: str | None) -> list[int] | None:
+    """``"1,2,4"`` -> [1, 2, 4] (sorted, each once)."""
+    if text is None:
+        return None
+    try:
+        counts = sorted({int(part) for part in text.split(",") if part.strip()})
+    except ValueError:
+        raise EvaluationError(f"--robots: expected robot counts like '1,2,4', got {text!r}") from None
+    if not counts or not all(1 <= n <= MAX_ROBOTS for n in counts):
+        raise EvaluationError(f"--robots: expected robot counts from 1 to {MAX_ROBOTS} like '1,2,4', got {text!r}")
+    return counts
 
 
 def parse_starts(text: str | None) -> list[Cell] | None:
@@ -135,27 +191,34 @@ def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None
     _WORKER_STATE["settings"] = settings
 
 
-def method_rng(seed: int, map_name: str, episode: int, label: str, common_random_numbers: bool = False) -> np.random.Generator:
-    """The random numbers of one method in one episode (see the module docstring)."""
-    key = [seed, stable_id(map_name), episode]
+def method_rng(seed: int, map_name: str, episode: int, label: str, common_random_numbers: bool = False,
+               robots: int = 0) -> np.random.Generator:
+    """The random numbers of one method in one episode (see the module docstring); a team job
+    (``robots`` > 0) adds its robot count to the key."""
+    key = [seed, stable_id(map_name), episode] + ([robots] if robots else [])
     return np.random.default_rng(key if common_random_numbers else key + [stable_id(label)])
 
 
 def run_episode(method, job: Job, grid_map: GridMap, settings: EpisodeSettings) -> dict[str, Any]:
     """One episode of ``method`` as ``job`` describes it: the ``episodes.jsonl`` row, and the
     targets, trace and driven cells for the figures."""
-    rng = method_rng(job.seed, job.map_name, job.episode, job.method, job.common_random_numbers)
-    result = method.run(grid_map, job.start, settings, rng)
-    row = {
-        "method": job.method,
-        "map": job.map_name,
-        "episode": job.episode,
-        "start": list(job.start),
-        "seed": job.seed,
-        **result.metrics(),
-    }
-    return {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace,
-            "driven_cells": result.driven_cells.astype(np.int32)}
+    rng = method_rng(job.seed, job.map_name, job.episode, job.method, job.common_random_numbers, job.robots)
+    if job.robots:
+        result = method.run(grid_map, [tuple(s) for s in job.starts], settings, rng)
+        row = {"method": job.method, "map": job.map_name, "episode": job.episode, "robots": job.robots,
+               "start": list(job.start), "starts": [list(s) for s in job.starts], "seed": job.seed,
+               **result.metrics()}
+    else:  # the record of a run without teams, as it always was (no team keys)
+        result = method.run(grid_map, job.start, settings, rng)
+        row = {"method": job.method, "map": job.map_name, "episode": job.episode, "start": list(job.start),
+               "seed": job.seed, **{k: v for k, v in result.metrics().items() if k not in TEAM_METRICS}}
+    out = {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace,
+           "driven_cells": result.driven_cells.astype(np.int32)}
+    if job.robots:
+        out.update(robot_cells=[np.asarray(c).astype(np.int32) for c in result.robot_cells],
+                   robot_targets=[[list(t) for t in ts] for ts in result.robot_targets],
+                   time_trace=result.time_trace)
+    return out
 
 
 def _run_job(job: Job) -> dict[str, Any]:
@@ -171,14 +234,24 @@ def _run_job(job: Job) -> dict[str, Any]:
 
 
 def make_jobs(maps: Sequence[tuple[str, GridMap]], methods: Sequence[str], episodes: int, seed: int,
-              starts: Sequence[Cell] | None = None, common_random_numbers: bool = False) -> list[Job]:
-    """Every (map, method, episode) of an evaluation, all methods from the same start cells."""
+              starts: Sequence[Cell] | None = None, common_random_numbers: bool = False,
+              robots: Sequence[int] = (), team: Sequence[str] = ()) -> list[Job]:
+    """Every (map, method, episode) of an evaluation, all methods from the same start cells; the
+    ``team`` methods once per robot count in ``robots``, all of them from the same team starts."""
     jobs = []
     for path, grid_map in maps:
         cells = episode_starts(grid_map, episodes, seed, starts)
         for method in methods:
+            if method in team:
+                continue
             for e, start in enumerate(cells):
                 jobs.append(Job(method, str(path), grid_map.name, e, start, seed, common_random_numbers))
+        for n in robots if team else ():
+            team_cells = team_episode_starts(grid_map, n, episodes, seed, starts)
+            for method in team:
+                for e, cells_e in enumerate(team_cells):
+                    jobs.append(Job(method, str(path), grid_map.name, e, cells_e[0], seed, common_random_numbers,
+                                    robots=n, starts=tuple(cells_e)))
     return jobs
 
 
@@ -261,6 +334,53 @@ def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
     return out
 
 
+TEAM_SUMMARY_FIELDS = [
+    "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
+    "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_mr_nf_95", "decision_ms",
+]
+
+
+def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap]) -> list[dict[str, Any]]:
+    """One row per (method, robot count, map size) of team episodes: means over episodes (the
+    makespans over those that reached the rate), the share that reached 95 %, and the ratios of
+    makespan to 95 %: to the same method with one robot and to ``mr-nf`` with as many robots,
+    each over the episodes where both reached 95 % (sum of the method's / sum of the reference's).
+    """
+    size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        groups[(row["method"], row["robots"], size_of[row["map"]])].append(row)
+    reference = {(r["method"], r["robots"], r["map"], r["episode"]): r["makespan_to_95"] for r in rows}
+
+    def ratio(group: list[dict[str, Any]], method: str | None, robots: int | None) -> float | None:
+        pairs = [(r["makespan_to_95"], reference.get((method or r["method"], robots or r["robots"], r["map"], r["episode"])))
+                 for r in group]
+        pairs = [(a, b) for a, b in pairs if a is not None and b]
+        return sum(a for a, _ in pairs) / sum(b for _, b in pairs) if pairs else None
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    order = sorted(groups, key=lambda k: ([int(v) for v in k[2].split("x")], methods.index(k[0]), k[1]))
+    out = []
+    for method, robots, size in order:  # by size, then method (as listed), then robot count
+        group = groups[(method, robots, size)]
+        out.append({
+            "method": method,
+            "robots": robots,
+            "size": size,
+            "episodes": len(group),
+            "makespan_to_95": _mean(r["makespan_to_95"] for r in group),
+            "makespan_to_99": _mean(r["makespan_to_99"] for r in group),
+            "makespan": _mean(r["makespan"] for r in group),
+            "path_length": _mean(r["path_length"] for r in group),
+            "explored_rate": _mean(r["explored_rate"] for r in group),
+            "reached_95": sum(r["makespan_to_95"] is not None for r in group) / len(group),
+            "ratio_to_1_robot_95": ratio(group, None, 1),
+            "ratio_to_mr_nf_95": ratio(group, "mr-nf", None),
+            "decision_ms": _mean(r["decision_ms"] for r in group),
+        })
+    return out
+
+
 def csv_text(rows: list[dict[str, Any]], fields: list[str]) -> str:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
@@ -297,13 +417,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help="sensor range in cells, for every method")
     parser.add_argument("--sensor-beams", type=int, default=EpisodeSettings.sensor_beams, help="sensor beams")
     parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
+    parser.add_argument("--robots", help="robot counts of the team methods (mr-*), e.g. 1,2,4 (default 1); "
+                                         "single-robot methods only with 1")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="[METHOD=]PATH",
                         help="trained model for the learned methods (lags, gs; default: checkpoints/<method>.pt); "
                              "METHOD=PATH for one method and all its NAME:key=value variants, repeatable")
-    parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5)")
+    parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5) and mr-lags (default 0)")
     parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
     parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
-    parser.add_argument("--no-figures", action="store_true", help="skip coverage.png and paths_<map>.png")
+    parser.add_argument("--no-figures", action="store_true", help="skip coverage.png, paths_<map>.png and the team figures")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -364,9 +486,23 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
     return methods, map_paths, specs, parse_starts(args.starts)
 
 
+def resolve_team(args: argparse.Namespace, specs: MethodSpecs) -> tuple[list[int], list[str]]:
+    """The robot counts and the labels of the team methods; EvaluationError for a single-robot
+    method with more than one robot."""
+    robots = parse_robots(getattr(args, "robots", None))
+    team = [label for label, (name, _) in specs.items() if is_team_method(METHODS[name])]
+    if robots is not None and max(robots) > 1:
+        single = [label for label in specs if label not in team]
+        if single:
+            raise EvaluationError(f"--methods: {', '.join(single)}: single-robot method(s) cannot run with "
+                                  f"--robots {args.robots}; use the team methods (mr-nf, mr-coordinated, ...)")
+    return (robots or [1]) if team else [], team
+
+
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """Run the evaluation the arguments describe and write its outputs; returns the summary."""
     methods, map_paths, options, starts = resolve(args)
+    robots, team = resolve_team(args, options)
     try:
         maps = [load_map(p) for p in map_paths]
     except MapError as exc:
@@ -376,15 +512,18 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         raise EvaluationError("--maps: two maps have the same name; rename one (outputs are keyed by name)")
     try:
         jobs = make_jobs(list(zip(map_paths, maps)), methods, args.episodes, args.seed, starts,
-                         args.common_random_numbers)
+                         args.common_random_numbers, robots, team)
     except MapError as exc:
-        raise EvaluationError(f"--starts: {exc}") from None
+        raise EvaluationError(f"--starts: {exc}" if starts else f"--robots: {exc}") from None
     settings = EpisodeSettings(sensor_radius=args.sensor_radius, sensor_beams=args.sensor_beams,
                                max_steps=args.max_steps)
     results = run_jobs(jobs, options, settings, min(args.workers, len(jobs)), progress=not args.quiet)
     rows = [r["row"] for r in results]
-    by_map = summarise(rows, "map")
-    by_size = summarise(add_sizes(rows, maps), "size")
+    single_rows = [r["row"] for job, r in zip(jobs, results) if not job.robots]
+    team_rows = [r["row"] for job, r in zip(jobs, results) if job.robots]
+    by_map = summarise(single_rows, "map")
+    by_size = summarise(add_sizes(single_rows, maps), "size")
+    by_team = summarise_team(team_rows, maps)
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=args.out.parent, prefix=f".{args.out.name}."))
@@ -392,26 +531,37 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         with open(staging / "episodes.jsonl", "w") as fh:
             for row in rows:
                 fh.write(json.dumps(row) + "\n")
-        (staging / "summary.csv").write_text(csv_text(by_map, SUMMARY_FIELDS))
-        (staging / "summary_by_size.csv").write_text(csv_text(by_size, SUMMARY_FIELDS))
+        if single_rows:
+            (staging / "summary.csv").write_text(csv_text(by_map, SUMMARY_FIELDS))
+            (staging / "summary_by_size.csv").write_text(csv_text(by_size, SUMMARY_FIELDS))
+        if team_rows:
+            (staging / "summary_team.csv").write_text(csv_text(by_team, TEAM_SUMMARY_FIELDS))
         figures = {} if args.no_figures else write_figures(staging, maps, methods, jobs, results, args.figure_episodes)
+        if team_rows and not args.no_figures:
+            figures.update(write_team_figures(staging, maps, team, jobs, results, by_team, args.figure_episodes))
         args.out.mkdir(parents=True, exist_ok=True)
         for item in staging.iterdir():
             os.replace(item, args.out / item.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     if args.tensorboard is not None:
-        log_to_tensorboard(args.tensorboard, by_map, by_size, {k: args.out / v for k, v in figures.items()})
-    return {"by_map": by_map, "by_size": by_size}
+        log_to_tensorboard(args.tensorboard, by_map, by_size, {k: args.out / v for k, v in figures.items()}, by_team)
+    return {"by_map": by_map, "by_size": by_size, "team": by_team}
 
 
 def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:
-    """coverage.png and paths_<map>.png into ``folder``; returns {tag: file name}."""
+    """coverage.png and paths_<map>.png of the single-robot jobs into ``folder`` (nothing
+    without any); returns {tag: file name}."""
     from lags_rl.plots import coverage_figure, paths_figure, save_figure_atomic
 
     import matplotlib.pyplot as plt
 
-    written = {}
+    written: dict[str, str] = {}
+    kept = [(job, result) for job, result in zip(jobs, results) if not job.robots]
+    if not kept:
+        return written
+    jobs, results = [job for job, _ in kept], [result for _, result in kept]
+    methods = [m for m in methods if any(job.method == m for job in jobs)]
     traces: dict[tuple[str, str], list] = defaultdict(list)
     size_of = {m.name: f"{m.height}x{m.width}" for m in maps}
     for job, result in zip(jobs, results):
@@ -433,15 +583,46 @@ def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: i
     return written
 
 
-def log_to_tensorboard(folder: Path, by_map, by_size, figures: dict[str, Path]) -> None:
+def write_team_figures(folder: Path, maps, team: list[str], jobs, results, by_team, figure_episodes: int) -> dict[str, str]:
+    """scaling.png and paths_<map>_<N>robots.png of the team jobs into ``folder``."""
+    from lags_rl.plots import save_figure_atomic, scaling_figure, team_paths_figure
+
+    import matplotlib.pyplot as plt
+
+    fig = scaling_figure(by_team, team)
+    save_figure_atomic(fig, folder / "scaling.png")
+    plt.close(fig)
+    written = {"scaling": "scaling.png"}
+    for grid_map in maps:
+        for n in sorted({job.robots for job in jobs if job.robots}):
+            episodes: dict[str, list[dict[str, Any]]] = defaultdict(list)
+            for job, result in zip(jobs, results):
+                if job.robots == n and job.map_name == grid_map.name and job.episode < figure_episodes:
+                    episodes[job.method].append({"starts": job.starts, **result})
+            fig = team_paths_figure(grid_map, team, episodes, n)
+            name = f"paths_{grid_map.name}_{n}robots.png"
+            save_figure_atomic(fig, folder / name)
+            plt.close(fig)
+            written[f"paths/{grid_map.name}/{n}robots"] = name
+    return written
+
+
+def log_to_tensorboard(folder: Path, by_map, by_size, figures: dict[str, Path], by_team=()) -> None:
     """The summary tables as text, their numbers as scalars, the figures as images."""
     from PIL import Image
     from torchrl.record.loggers.tensorboard import TensorboardLogger
 
     logger = TensorboardLogger(exp_name="evaluation", log_dir=str(folder))
     writer = logger.experiment
-    writer.add_text("summary/by_map", markdown_table(by_map, SUMMARY_FIELDS))
-    writer.add_text("summary/by_size", markdown_table(by_size, SUMMARY_FIELDS))
+    if by_map:
+        writer.add_text("summary/by_map", markdown_table(by_map, SUMMARY_FIELDS))
+        writer.add_text("summary/by_size", markdown_table(by_size, SUMMARY_FIELDS))
+    if by_team:
+        writer.add_text("summary/team", markdown_table(by_team, TEAM_SUMMARY_FIELDS))
+    for row in by_team:
+        for field in ("makespan_to_95", "makespan", "path_length", "ratio_to_1_robot_95"):
+            if row[field] is not None:
+                writer.add_scalar(f"{row['size']}/{row['method']}/{row['robots']}robots/{field}", row[field], 0)
     for row in by_size:
         for field in ("path_length", "explored_rate", "efficiency", "path_length_to_95", "ratio_to_nf_95", "ratio_to_oracle_95"):
             if row[field] is not None:
@@ -460,8 +641,14 @@ def main(argv: list[str] | None = None) -> int:
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(markdown_table(summary["by_size"], SUMMARY_FIELDS))
-    print(f"wrote {args.out}/episodes.jsonl, summary.csv, summary_by_size.csv" + ("" if args.no_figures else ", figures"))
+    written = ["episodes.jsonl"]
+    if summary["by_size"]:
+        print(markdown_table(summary["by_size"], SUMMARY_FIELDS))
+        written += ["summary.csv", "summary_by_size.csv"]
+    if summary["team"]:
+        print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
+        written += ["summary_team.csv"]
+    print(f"wrote {args.out}/" + ", ".join(written) + ("" if args.no_figures else ", figures"))
     return 0
 
 

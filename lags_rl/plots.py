@@ -204,6 +204,110 @@ def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list
     return fig
 
 
+def scaling_figure(rows: list[dict], methods: list[str]):
+    """Makespan to 95 % explored against the number of robots, one panel per map size, one
+    line per method (its style from :func:`method_styles`), from the team summary rows
+    (``method``, ``robots``, ``size``, ``makespan_to_95``: mean over the episodes that reached
+    95 %, ``reached_95``). A thin dotted line of the same colour is perfect scaling from the
+    method's 1-robot value (``T_1 / N``); a point whose episodes did not all reach 95 % is hollow.
+    """
+    sizes = sorted({r["size"] for r in rows}, key=lambda s: [int(v) for v in s.split("x")]) or ["-"]
+    fig, axes = plt.subplots(1, len(sizes), figsize=(4.4 * len(sizes) + 2.4, 3.8), squeeze=False,
+                             layout="constrained")
+    styles = method_styles(methods)
+    counts = sorted({int(r["robots"]) for r in rows}) or [1]
+    for ax, size in zip(axes[0], sizes):
+        episodes = set()
+        for method in methods:
+            mine = sorted((r for r in rows if r["size"] == size and r["method"] == method and r["makespan_to_95"] is not None),
+                          key=lambda r: r["robots"])
+            if not mine:
+                continue
+            episodes.update(r["episodes"] for r in mine)
+            colour, style = styles[method]
+            n = np.array([r["robots"] for r in mine])
+            t = np.array([r["makespan_to_95"] for r in mine])
+            ax.plot(n, t, color=colour, linestyle=style, linewidth=1.5, label=method)
+            full = np.array([r["reached_95"] >= 1.0 for r in mine])
+            ax.plot(n[full], t[full], "o", color=colour, markersize=5)
+            ax.plot(n[~full], t[~full], "o", markerfacecolor="white", markeredgecolor=colour, markersize=5)
+            one = [r["makespan_to_95"] for r in mine if r["robots"] == 1]
+            if one and len(counts) > 1:
+                grid = np.linspace(1, max(counts), 50)
+                ax.plot(grid, one[0] / grid, color=colour, linestyle=":", linewidth=0.8, alpha=0.5)
+        each = f", {episodes.pop()} episodes per point" if len(episodes) == 1 else ""
+        ax.set_title(f"{size} maps{each}", fontsize=10)
+        ax.set_xticks(counts)
+        ax.set_xlabel("robots")
+        ax.set_ylabel("makespan to 95 % explored (cells of time)")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.25, linewidth=0.5)
+    handles = [plt.Line2D([], [], color=c, linestyle=ls, marker="o", markersize=4, linewidth=1.5) for c, ls in styles.values()]
+    handles.append(plt.Line2D([], [], color="grey", linestyle=":", linewidth=0.8))
+    fig.legend(handles, [wrap_label(m, 36) for m in methods] + ["T(1 robot) / N"], loc="outside right upper",
+               fontsize=8, handlelength=3.2, frameon=False)
+    return fig
+
+
+def robot_colours(n: int) -> list[tuple[float, ...]]:
+    """One colour per robot (tab10: blue, orange, green, red, purple, brown, pink, grey)."""
+    palette = plt.get_cmap("tab10").colors
+    return [palette[i % len(palette)] for i in range(n)]
+
+
+def team_paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]], robots: int):
+    """The paths of team episodes on the true map, one colour per robot (columns = methods, rows
+    = episodes). An episode is a dict with ``robot_cells`` (per robot (N, 2) cells, start first),
+    ``robot_targets`` and ``row`` (``makespan``, ``path_length``, ``explored_rate``). Circles:
+    starts; squares: ends; small dots: targets. Robot i is drawn shifted by a fraction of a cell
+    (0.3 * (i - (N - 1) / 2) down and right) so that robots driving the same cells stay visible."""
+    rows = max((len(v) for v in episodes.values()), default=1)
+    h, w = grid_map.shape
+    panel = 2.6
+    header_lines = max((wrap_label(m).count("\n") + 1 for m in methods), default=1)
+    height = (panel * h / w + 0.25) * rows + 0.13 * header_lines + 0.6
+    fig, axes = plt.subplots(rows, len(methods), figsize=(panel * len(methods), height), squeeze=False,
+                             layout="constrained")
+    picture = np.where(grid_map.occupied[..., None], BELIEF_COLOURS[1], BELIEF_COLOURS[0])
+    colours = robot_colours(robots)
+    for col, method in enumerate(methods):
+        for row in range(rows):
+            ax = axes[row, col]
+            ax.imshow(picture, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col == 0:
+                ax.set_ylabel(f"episode {row}", fontsize=8)
+            header = wrap_label(method) + "\n" if row == 0 else ""
+            if row >= len(episodes.get(method, [])):
+                ax.set_title(header, fontsize=7.5)
+                ax.axis("off")
+                continue
+            episode = episodes[method][row]
+            for i, (cells, targets) in enumerate(zip(episode["robot_cells"], episode["robot_targets"])):
+                shift = 0.3 * (i - (robots - 1) / 2)  # robots on one corridor stay side by side
+                cells = np.asarray(cells).reshape(-1, 2) + shift
+                targets = np.asarray(targets).reshape(-1, 2) + shift
+                colour = colours[i]
+                ax.plot(cells[:, 1], cells[:, 0], color=colour, linewidth=1.1, alpha=0.85, solid_joinstyle="round")
+                ax.plot(targets[:, 1], targets[:, 0], "o", color=colour, markersize=2.2, markeredgewidth=0)
+                ax.plot(cells[0, 1], cells[0, 0], "o", color=colour, markersize=5.5, markeredgecolor="black",
+                        markeredgewidth=0.7)
+                ax.plot(cells[-1, 1], cells[-1, 0], "s", color=colour, markersize=5, markeredgecolor="black",
+                        markeredgewidth=0.7)
+            stats = episode["row"]
+            ax.set_title(f"{header}makespan {stats['makespan']:.0f}, total {stats['path_length']:.0f}, "
+                         f"explored {stats['explored_rate']:.2f}", fontsize=7)
+    handles = [plt.Line2D([], [], color=c, linewidth=2) for c in colours]
+    handles += [plt.Line2D([], [], marker="o", color="white", markerfacecolor="lightgrey", markeredgecolor="black"),
+                plt.Line2D([], [], marker="s", color="white", markerfacecolor="lightgrey", markeredgecolor="black")]
+    fig.legend(handles, [f"robot {i}" for i in range(robots)] + ["start", "end"], loc="outside lower center",
+               ncol=robots + 2, fontsize=8, frameon=False)
+    fig.suptitle(f"{grid_map.name}: {robots} robot{'s' if robots > 1 else ''}, driven paths (one colour per robot), "
+                 "makespan and total path in cells", fontsize=10)
+    return fig
+
+
 def _cmd_candidates(args: argparse.Namespace) -> int:
     grid_map = load_map(args.map)
     world = ExplorationWorld(grid_map, sensor=BeamSensor(args.radius, args.beams), seed=args.seed)

@@ -49,7 +49,6 @@ def test_yaml_file_round_trip(tmp_path):
         ("optim.lr=0", "optim.lr: must be > 0"),
         ("collector.workers=-1", "collector.workers: must be >= 1, or null for one per map"),
         ("collector.workers=0", "collector.workers: must be >= 1, or null for one per map"),
-        ("env.image_size=[10,10]", "env.image_size: the network .Table 3. needs at least 20x20"),
         ("env.max_steps=0", "env.max_steps: must be >= 1"),
         ("env.candidate_source=foo", "env.candidate_source: expected one of bo, dense, frontier, got 'foo'"),
         ("env.candidate_options={nope: 1}", "env.candidate_options: frontier: .*unexpected keyword argument 'nope'"),
@@ -158,6 +157,8 @@ def test_load_train_config_resolves_paths_once_and_names_a_missing_one(tmp_path,
         load_train_config(None, ["maps=[maps/train, nope]"])
     sized = load_train_config(None, ["maps=[maps/train]"])  # image_size None: the largest training map
     assert sized.env.image_size == (60, 80)
+    with pytest.raises(ConfigError, match=r"env.image_size: the network \(Table 3\) needs at least 20x20, got \[10, 10\]"):
+        load_train_config(None, ["env.image_size=[10, 10]"])
 
 
 def test_a_version_1_checkpoint_config_upgrades_to_the_same_config():

@@ -6,6 +6,15 @@ from .ls import LocalStrategy
 from .mi import MaxMI
 from .nf import NearestFrontier, nearest_frontier
 from .oracle import Oracle, PlainOracle
+from .team import (
+    AssignedFrontiers,
+    CoordinatedFrontiers,
+    TeamExplorer,
+    TeamLags,
+    TeamNearestFrontier,
+    TeamOracle,
+    is_team_method,
+)
 
 __all__ = [
     "METHODS",
@@ -20,6 +29,13 @@ __all__ = [
     "NearestFrontier",
     "Oracle",
     "PlainOracle",
+    "AssignedFrontiers",
+    "CoordinatedFrontiers",
+    "TeamExplorer",
+    "TeamLags",
+    "TeamNearestFrontier",
+    "TeamOracle",
+    "is_team_method",
     "make_method",
     "nearest_frontier",
     "register_method",

@@ -1,0 +1,311 @@
+"""Team methods (mr-*): they explore, they coordinate as documented, their team metrics, and the
+team evaluation (``python -m lags_rl.evaluate --robots``) with its outputs and figures."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from envs.task import team_starts
+from kit import TEST_MAPS_DIR, room, two_rooms
+from lags_rl.episode import path_length_to
+from lags_rl.evaluate import episode_starts, main, team_episode_starts
+from lags_rl.methods import METHODS, EpisodeSettings, is_team_method, make_method
+from lags_rl.plots import scaling_figure
+
+TEAM = ["mr-nf", "mr-coordinated", "mr-assign", "mr-lags", "mr-oracle"]
+SMALL = EpisodeSettings(sensor_radius=6, sensor_beams=180)
+small_map = functools.partial(two_rooms, 14, 30, name="team")
+
+
+def starts_of(grid_map, n, seed=1):
+    return team_starts(grid_map, n, np.random.default_rng(seed))
+
+
+def test_team_methods_are_registered_and_marked():
+    for name in TEAM:
+        assert is_team_method(METHODS[name]), name
+    assert not any(is_team_method(METHODS[name]) for name in ("nf", "mi", "ls", "oracle", "lags-fixed"))
+
+
+@pytest.mark.parametrize("name", TEAM)
+@pytest.mark.parametrize("robots", [1, 3])
+def test_each_team_method_explores_the_small_map_fully(name, robots):
+    grid_map = small_map()
+    result = make_method(name).run(grid_map, starts_of(grid_map, robots), SMALL, np.random.default_rng(0))
+    assert result.explored_rate == pytest.approx(1.0)
+    assert result.stop_reason in ("no_candidates", "terminal")
+    assert result.robots == robots and len(result.robot_path_lengths) == robots == len(result.robot_cells)
+    assert result.steps <= SMALL.max_steps
+    for cells, start in zip(result.robot_cells, starts_of(grid_map, robots)):
+        assert tuple(cells[0]) == start
+        assert grid_map.free[cells[:, 0], cells[:, 1]].all()  # never through a wall
+        assert (np.abs(np.diff(cells, axis=0)).max(axis=1, initial=1) <= 1).all()  # 8-connected
+
+
+def assert_metrics_consistent(result, oracle=False):
+    assert max(result.robot_path_lengths) <= result.makespan + 1e-9  # a robot may wait, not hurry
+    assert result.makespan <= result.path_length + 1e-9
+    assert result.path_length == pytest.approx(sum(result.robot_path_lengths))
+    for rate, value in ((0.95, result.makespan_to_95), (0.99, result.makespan_to_99)):
+        if oracle:  # the tours planned for that coverage, or the reported 1.0 split's time trace
+            assert value <= path_length_to(result.time_trace, rate) + 1e-9
+        else:
+            assert value == path_length_to(result.time_trace, rate)
+    assert result.makespan_to_95 <= result.makespan_to_99 <= result.makespan + 1e-9
+    times = [t for t, _ in result.time_trace]
+    assert times == sorted(times) and times[-1] == pytest.approx(result.makespan)
+    metrics = result.metrics()
+    assert {k: metrics[k] for k in ("robots", "makespan", "makespan_to_95", "makespan_to_99")} == {
+        "robots": result.robots, "makespan": result.makespan, "makespan_to_95": result.makespan_to_95,
+        "makespan_to_99": result.makespan_to_99}
+    assert metrics["robot_path_lengths"] == result.robot_path_lengths
+    json.dumps(metrics)
+
+
+@pytest.mark.parametrize("name", TEAM)
+def test_makespan_is_at_most_the_total_path_and_comes_from_the_time_trace(name):
+    grid_map = small_map()
+    result = make_method(name).run(grid_map, starts_of(grid_map, 3, seed=2), SMALL, np.random.default_rng(0))
+    assert_metrics_consistent(result, oracle=name == "mr-oracle")
+    if name == "mr-oracle":  # robots at unit speed, no waiting: the makespan is the longest tour
+        assert result.makespan == pytest.approx(max(result.robot_path_lengths))
+
+
+def test_single_robot_results_fill_the_team_fields():
+    grid_map = small_map()
+    start = starts_of(grid_map, 1)[0]
+    result = make_method("nf").run(grid_map, start, SMALL, np.random.default_rng(0))
+    assert result.robots == 1 and result.makespan == result.path_length
+    assert result.makespan_to_95 == result.path_length_to_95
+    assert result.robot_path_lengths == [result.path_length]
+    assert np.array_equal(result.robot_cells[0], result.driven_cells)
+    oracle = make_method("oracle").run(grid_map, start, SMALL)
+    assert oracle.robots == 1 and oracle.makespan == oracle.path_length and len(oracle.robot_cells) == 1
+
+
+@pytest.mark.parametrize("grid_map, settings", [
+    (small_map(), SMALL),
+    (room(20, 26, name="open"), SMALL),
+    (None, EpisodeSettings()),  # a test map with the default sensor
+])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mr_nf_with_one_robot_is_nf(grid_map, settings, seed):
+    from envs import load_map
+
+    grid_map = grid_map if grid_map is not None else load_map(TEST_MAPS_DIR / "gen_60x80_s1_0.png")
+    start = grid_map.random_start(np.random.default_rng(seed))
+    alone = make_method("nf").run(grid_map, start, settings, np.random.default_rng(0))
+    team = make_method("mr-nf").run(grid_map, [start], settings, np.random.default_rng(0))
+    assert team.targets == alone.targets
+    assert np.array_equal(team.driven_cells, alone.driven_cells)
+    assert team.trace == alone.trace
+    assert (team.path_length, team.steps, team.stop_reason, team.explored_rate) == (
+        alone.path_length, alone.steps, alone.stop_reason, alone.explored_rate)
+    assert team.makespan == alone.makespan and team.makespan_to_95 == alone.makespan_to_95
+
+
+def test_mr_coordinated_with_one_robot_is_nearest_frontier():
+    grid_map = small_map()
+    start = starts_of(grid_map, 1)[0]
+    alone = make_method("nf").run(grid_map, start, SMALL, np.random.default_rng(0))
+    coordinated = make_method("mr-coordinated").run(grid_map, [start], SMALL, np.random.default_rng(0))
+    assert coordinated.path_length == pytest.approx(alone.path_length)
+    assert coordinated.explored_rate == alone.explored_rate
+
+
+def test_mr_oracle_with_one_robot_is_the_oracle():
+    grid_map = small_map()
+    start = starts_of(grid_map, 1)[0]
+    oracle = make_method("oracle").run(grid_map, start, SMALL)
+    team = make_method("mr-oracle").run(grid_map, [start], SMALL, np.random.default_rng(0))
+    assert team.path_length == pytest.approx(oracle.path_length)
+    assert team.targets == oracle.targets
+    assert team.makespan_to_95 <= oracle.path_length_to_95 + 1e-9  # its 0.95 tour (or a prefix of a longer one)
+
+
+def record_targets(method):
+    decisions = []
+    method.hook = lambda world, targets: decisions.append((list(targets), [r.position for r in world.robots]))
+    return decisions
+
+
+@pytest.mark.parametrize("name", ["mr-assign", "mr-coordinated"])
+@pytest.mark.parametrize("robots", [2, 4, 6])
+@pytest.mark.parametrize("grid_map", [small_map(), room(18, 18, name="open")], ids=["two_rooms", "open"])
+def test_two_robots_never_get_the_same_target(name, robots, grid_map):
+    method = make_method(name)
+    decisions = record_targets(method)
+    result = method.run(grid_map, starts_of(grid_map, robots), SMALL, np.random.default_rng(0))
+    assert result.explored_rate == pytest.approx(1.0)
+    assert len(decisions) == result.steps
+    for targets, positions in decisions:
+        given = [t for t in targets if t is not None]
+        assert len(given) == len(set(given)), targets
+        assert all(t != p for t, p in zip(targets, positions))  # a target is somewhere to go
+    if robots > 1:  # more robots than clusters happens (the start ring is one cluster): all got one
+        assert all(t is not None for t in decisions[0][0])
+
+
+def test_mr_assign_gives_every_robot_a_target_when_there_is_one_cluster():
+    grid_map = room(30, 30, name="open")
+    method = make_method("mr-assign")
+    decisions = record_targets(method)
+    method.run(grid_map, starts_of(grid_map, 4), SMALL, np.random.default_rng(0))
+    first = decisions[0][0]
+    assert len(set(first)) == 4  # the one ring of frontier around the start, four distinct cells
+    spread = max(np.hypot(a[0] - b[0], a[1] - b[1]) for a in first for b in first)
+    assert spread >= SMALL.sensor_radius  # second-best cells lie apart, not side by side
+
+
+@pytest.mark.parametrize("shape", [(30, 30), (40, 60)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_more_robots_finish_no_later_on_an_open_map(shape, seed):
+    grid_map = room(*shape, name="open")
+    makespans = []
+    for robots in (1, 2, 4):
+        result = make_method("mr-assign").run(grid_map, starts_of(grid_map, robots, seed), SMALL,
+                                              np.random.default_rng(0))
+        assert result.explored_rate == pytest.approx(1.0)
+        makespans.append(result.makespan)
+    assert makespans[0] >= makespans[1] >= makespans[2], makespans
+
+
+@pytest.mark.parametrize("source", ["bo", "frontier"])
+def test_mr_lags_keeps_robots_off_their_teammates_targets(source):
+    grid_map = room(30, 30, name="open")
+    method = make_method("mr-lags", source=source)
+    decisions = record_targets(method)
+    result = method.run(grid_map, starts_of(grid_map, 3), SMALL, np.random.default_rng(0))
+    assert result.explored_rate == pytest.approx(1.0)
+    for targets, _ in decisions:
+        given = [t for t in targets if t is not None]
+        assert len(given) == len(set(given)), targets
+    if source == "bo":  # 25 candidates each: all three go, and apart (the discount), not side by side
+        first = decisions[0][0]
+        assert all(t is not None for t in first)
+        assert min(np.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(first) for b in first[i + 1:]) >= 3
+
+
+def test_team_starts_share_robot_0_with_the_single_robot_episode():
+    grid_map = small_map()
+    single = episode_starts(grid_map, 4, seed=3, starts=None)
+    for n in (1, 2, 4):
+        team = team_episode_starts(grid_map, n, 4, seed=3, starts=None)
+        assert [cells[0] for cells in team] == single
+        assert all(len(set(cells)) == n for cells in team)
+        assert team == team_episode_starts(grid_map, n, 4, seed=3, starts=None)
+
+
+# ------------------------------------------------------------------------------- evaluation
+def tiny_maps(tmp_path):
+    folder = tmp_path / "maps"
+    folder.mkdir(exist_ok=True)
+    two_rooms(10, 14, name="rooms").to_png(folder / "rooms.png")
+    room(12, 16, name="hall").to_png(folder / "hall.png")
+    return folder
+
+
+def run_team_eval(tmp_path, *extra, methods=",".join(TEAM), robots="1,2,4", out="out"):
+    argv = ["--methods", methods, "--maps", str(tiny_maps(tmp_path)), "--episodes", "2", "--seed", "4",
+            "--out", str(tmp_path / out), "--workers", "1", "--quiet", "--sensor-radius", "5",
+            "--sensor-beams", "180", "--figure-episodes", "1"]
+    if robots is not None:
+        argv += ["--robots", robots]
+    assert main(argv + list(extra)) == 0
+    return tmp_path / out
+
+
+def test_evaluate_with_robots_writes_the_team_outputs(tmp_path):
+    out = run_team_eval(tmp_path)
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(rows) == 5 * 3 * 2 * 2  # methods x robot counts x maps x episodes
+    for row in rows:
+        assert {"robots", "starts", "makespan", "makespan_to_95", "makespan_to_99", "path_length",
+                "robot_path_lengths", "stop_reason"} <= set(row)
+        assert len(row["starts"]) == row["robots"] == len(row["robot_path_lengths"])
+        assert row["starts"][0] == row["start"]
+        assert row["makespan"] <= row["path_length"] + 1e-9
+    # the same starts for every method at a given N, robot 0 at the single-robot start
+    starts = {(r["map"], r["episode"], r["robots"]): r["starts"] for r in rows if r["method"] == "mr-nf"}
+    assert all(starts[(r["map"], r["episode"], r["robots"])] == r["starts"] for r in rows)
+    first = {(r["map"], r["episode"]): r["start"] for r in rows if r["robots"] == 1}
+    assert all(first[(r["map"], r["episode"])] == r["start"] for r in rows)
+    with open(out / "summary_team.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 5 * 3 * 2  # methods x robot counts x map sizes
+    for row in table:
+        if row["robots"] == "1":
+            assert float(row["ratio_to_1_robot_95"]) == pytest.approx(1.0)
+        if row["method"] == "mr-nf":
+            assert float(row["ratio_to_mr_nf_95"]) == pytest.approx(1.0)
+    nf_rooms = [r for r in rows if r["method"] == "mr-nf" and r["map"] == "rooms" and r["robots"] == 2]
+    row = next(r for r in table if r["method"] == "mr-nf" and r["size"] == "12x31" and r["robots"] == "2")
+    assert float(row["makespan_to_95"]) == pytest.approx(np.mean([r["makespan_to_95"] for r in nf_rooms]), abs=1e-3)
+    for name in ("scaling.png", "paths_rooms_1robots.png", "paths_rooms_4robots.png", "paths_hall_2robots.png"):
+        assert (out / name).stat().st_size > 0
+    for name in ("summary.csv", "summary_by_size.csv", "coverage.png", "paths_rooms.png"):
+        assert not (out / name).exists()  # no single-robot method in this run
+
+
+def test_team_records_do_not_depend_on_workers_or_method_order(tmp_path):
+    one = run_team_eval(tmp_path, methods="mr-nf,mr-assign", robots="2", out="one")
+    two = run_team_eval(tmp_path, "--workers", "2", methods="mr-assign,mr-nf", robots="2", out="two")
+    strip = lambda path: sorted(  # noqa: E731
+        (json.dumps({k: v for k, v in json.loads(line).items() if k != "decision_ms"}, sort_keys=True)
+         for line in (path / "episodes.jsonl").read_text().splitlines()))
+    assert strip(one) == strip(two)
+
+
+def test_single_robot_methods_beside_team_methods_with_one_robot(tmp_path):
+    out = run_team_eval(tmp_path, methods="nf,mr-nf", robots="1")
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    nf = {(r["map"], r["episode"]): r for r in rows if r["method"] == "nf"}
+    team = {(r["map"], r["episode"]): r for r in rows if r["method"] == "mr-nf"}
+    assert "robots" not in next(iter(nf.values()))  # a single-robot record as without teams
+    for key, row in nf.items():
+        assert team[key]["start"] == row["start"] and team[key]["path_length"] == row["path_length"]
+    assert (out / "summary.csv").exists() and (out / "summary_team.csv").exists()
+    assert (out / "coverage.png").exists() and (out / "scaling.png").exists()
+
+
+def test_team_methods_without_robots_run_one_robot(tmp_path):
+    out = run_team_eval(tmp_path, "--no-figures", methods="mr-assign", robots=None)
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert {r["robots"] for r in rows} == {1}
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--methods", "nf,mr-nf", "--robots", "1,2"], "nf: single-robot method(s) cannot run with --robots 1,2"),
+    (["--methods", "mr-nf", "--robots", "0,2"], "--robots: expected robot counts from 1 to 8"),
+    (["--methods", "mr-nf", "--robots", "two"], "--robots: expected robot counts"),
+    (["--methods", "mr-coordinated:beta=-1"], "beta must be >= 0"),
+])
+def test_bad_team_arguments_exit_with_one_line(tmp_path, capsys, argv, message):
+    args = ["--maps", str(tiny_maps(tmp_path)), "--episodes", "1", "--out", str(tmp_path / "out"), "--quiet",
+            "--workers", "1", *argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_scaling_figure_has_one_line_per_method_and_one_panel_per_size(tmp_path):
+    rows = [{"method": m, "robots": n, "size": size, "episodes": 3, "makespan_to_95": 100.0 / n * (1 + k / 10),
+             "reached_95": 1.0 if n < 4 else 2 / 3}
+            for k, m in enumerate(TEAM) for n in (1, 2, 4) for size in ("60x80", "95x95")]
+    fig = scaling_figure(rows, TEAM)
+    axes = [ax for ax in fig.axes if ax.get_title()]
+    assert [ax.get_title() for ax in axes] == ["60x80 maps, 3 episodes per point", "95x95 maps, 3 episodes per point"]
+    solid = [line for line in axes[0].get_lines() if line.get_label() in TEAM]
+    assert [line.get_label() for line in solid] == TEAM
+    assert list(solid[0].get_xdata()) == [1, 2, 4]
+    assert [t.get_text() for t in fig.legends[0].get_texts()][:5] == TEAM
+    fig.savefig(tmp_path / "scaling.png")
+    plt.close(fig)
+    assert (tmp_path / "scaling.png").stat().st_size > 0
