@@ -34,6 +34,7 @@ from envs.task import TaskConfig
 
 CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsScoring
 MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4, then 4/2)
+MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_agent, make_candidate_agent
 
 
 class ConfigError(ValueError):
@@ -55,10 +56,12 @@ class LagsScoring:
 class ModelConfig:
     """The network (Table 3)."""
 
-    hidden: int = 256  # FC and LSTM size (Table 3)
+    hidden: int = 256  # FC and LSTM size (Table 3); model.kind=candidate: the image embedding size
+    kind: str = "lags"  # "lags": the (omega, stop) network of Table 3 (one robot); "candidate": a shared-parameter policy that picks a candidate itself (teams: env.robots > 1)
 
     def __post_init__(self) -> None:
         _require(self.hidden >= 1, "hidden", "must be >= 1", self.hidden)
+        _require(self.kind in MODEL_KINDS, "kind", f"must be one of {', '.join(MODEL_KINDS)}", self.kind)
 
 
 @dataclass
@@ -147,6 +150,12 @@ class TrainConfig:
     def __post_init__(self) -> None:
         _require(self.time_limit_minutes is None or self.time_limit_minutes > 0, "time_limit_minutes",
                  "must be > 0 or null", self.time_limit_minutes)
+        if self.env.robots > 1 and self.model.kind != "candidate":
+            raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
+                             f"got {self.model.kind!r}")
+        if self.model.kind == "candidate" and self.logger.eval_every > 0:
+            raise ValueError(f"logger.eval_every: no periodic evaluation for model.kind=candidate yet (evaluate a "
+                             f"checkpoint with the mr-learned method); set logger.eval_every=0, got {self.logger.eval_every}")
 
 
 def _require(ok: bool, name: str, rule: str, value: Any) -> None:

@@ -12,6 +12,12 @@ finite log-probabilities at the ends) — and ``("action", "stop")``, a Bernoull
 passes omega through a sigmoid; a Beta is the natural distribution on (0, 1) for a policy
 gradient, has an analytic entropy and a mode for deterministic evaluation, and needs no
 change-of-variables term (a sigmoid-squashed Normal would).
+
+:func:`make_candidate_agent` is the other policy (``model.kind=candidate``): it picks a candidate
+slot itself (a pointer over the candidates, plus stop and, for a team, "continue"), through a
+``MaskedCategorical`` with the action mask. Its convolutions end in ``AdaptiveAvgPool2d``, so one
+set of weights runs on any map size; it has no LSTM. With the agent dimension of torchrl's
+PettingZoo group as a batch dimension it is the shared-parameter team policy of issue 10.
 """
 
 from __future__ import annotations
@@ -106,3 +112,122 @@ def make_agent(image_size: tuple[int, int], hidden: int = 256) -> tuple[ActorVal
     )
     critic = ValueOperator(nn.Linear(hidden, 1), in_keys=["features"])
     return ActorValueOperator(trunk, actor, critic), lstm
+
+
+# ------------------------------------------------------------------------------- candidate pointer
+CANDIDATE_FEATURES = 7  # MI / G_max, distance / R, clearance / R, is_local, near_teammate, offset / R (2)
+CANDIDATE_KEYS = ("position", "candidate_points", "candidate_mi", "candidate_distance", "candidate_clearance",
+                  "candidate_is_local")
+
+
+class PooledConvEncoder(nn.Module):
+    """image (C, H, W) -> Conv 16-8/4 -> Conv 32-4/2 -> Conv 32-3/1 same (ReLU after each) ->
+    AdaptiveAvgPool2d(pooled) -> FC ``hidden``: the same weights for any map size >= 20x20."""
+
+    def __init__(self, in_channels: int, hidden: int = 256, pooled: tuple[int, int] = (4, 4)) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(in_channels, 16, kernel_size=8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, kernel_size=4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, kernel_size=3, stride=1, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d(pooled),
+            nn.Flatten(),
+        )
+        self.fc = nn.Sequential(nn.Linear(32 * pooled[0] * pooled[1], hidden), nn.ReLU())
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        batch = image.shape[:-3]
+        out = self.fc(self.conv(image.reshape(-1, *image.shape[-3:])))
+        return out.reshape(*batch, -1)
+
+
+def candidate_features(position, points, mi, distance, clearance, is_local, near_teammate, max_gain: float,
+                       radius: float) -> torch.Tensor:
+    """(..., K, 7) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`)."""
+    offset = (points - position.unsqueeze(-2)).float() / radius
+    if near_teammate is None:
+        near_teammate = torch.zeros_like(mi)
+    scalars = torch.stack([mi.float() / max_gain, distance.float() / radius, clearance.float() / radius,
+                           is_local.float(), near_teammate.float()], dim=-1)
+    return torch.cat([scalars, offset], dim=-1)
+
+
+class CandidateHead(nn.Module):
+    """Image embedding + candidates -> logits of every action (K candidates, then ``n_extra``).
+
+    Candidate i's logit is ``score(phi(features_i), embedding)``: one MLP ``phi`` over each
+    candidate's normalised features, then an MLP over it concatenated with the image embedding,
+    so the same weights score any number of slots. The extra actions (stop, and with a team
+    "continue") get their logits from the embedding alone; stop starts at ``stop_bias`` (-3: a
+    fresh policy rarely stops), continue at 0.
+    """
+
+    def __init__(self, hidden: int, max_gain: float, radius: float, n_extra: int = 2, candidate_hidden: int = 64,
+                 stop_bias: float = -3.0) -> None:
+        super().__init__()
+        self.max_gain, self.radius = float(max_gain), float(radius)
+        self.phi = nn.Sequential(nn.Linear(CANDIDATE_FEATURES, candidate_hidden), nn.ReLU(),
+                                 nn.Linear(candidate_hidden, candidate_hidden), nn.ReLU())
+        self.score = nn.Sequential(nn.Linear(candidate_hidden + hidden, candidate_hidden), nn.ReLU(),
+                                   nn.Linear(candidate_hidden, 1))
+        self.extra = nn.Linear(hidden, n_extra)
+        with torch.no_grad():
+            self.extra.bias.zero_()
+            self.extra.bias[0].fill_(stop_bias)
+
+    def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None):
+        features = candidate_features(position, points, mi, distance, clearance, is_local, near_teammate,
+                                      self.max_gain, self.radius)
+        phi = self.phi(features)
+        context = embedding.unsqueeze(-2).expand(*phi.shape[:-1], embedding.shape[-1])
+        scores = self.score(torch.cat([phi, context], dim=-1)).squeeze(-1)
+        return torch.cat([scores, self.extra(embedding)], dim=-1)
+
+
+def make_candidate_agent(
+    in_channels: int,
+    hidden: int,
+    max_gain: float,
+    radius: float,
+    *,
+    group: str | None = "robot",
+    n_extra: int = 2,
+    teammates: bool = True,
+    candidate_hidden: int = 64,
+) -> ActorValueOperator:
+    """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
+
+    Keys: with ``group`` (the torchrl PettingZoo layout) observations are read from
+    ``(group, "observation", key)``, the mask from ``(group, "action_mask")`` and the action goes
+    to ``(group, "action")``; without (a single-robot env) all of them sit at the root. The agent
+    dimension of a group is a batch dimension: every robot runs the same weights (parameter
+    sharing). Trunk: :class:`PooledConvEncoder` -> ``embedding``; actor: :class:`CandidateHead`
+    -> ``logits`` -> ``MaskedCategorical`` (the mask as bool; stop is always valid); critic: a
+    linear value of the same embedding (decentralised: each robot's own observation, which already
+    holds the shared belief and every teammate's cell and target).
+    """
+    from torchrl.modules import MaskedCategorical
+
+    def key(*names):
+        return (group, *names) if group else (names if len(names) > 1 else names[0])
+
+    def obs(name):
+        return key("observation", name) if group else name
+
+    candidate_in = [obs(k) for k in CANDIDATE_KEYS] + ([obs("candidate_near_teammate")] if teammates else [])
+    encoder = TensorDictModule(PooledConvEncoder(in_channels, hidden), in_keys=[obs("image")],
+                               out_keys=[key("embedding")])
+    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden),
+                            in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
+    actor = ProbabilisticActor(
+        head,
+        in_keys={"logits": key("logits"), "mask": key("action_mask")},
+        out_keys=[key("action")],
+        distribution_class=MaskedCategorical,
+        return_log_prob=True,
+    )
+    critic = ValueOperator(nn.Linear(hidden, 1), in_keys=[key("embedding")], out_keys=[key("state_value")])
+    return ActorValueOperator(encoder, actor, critic)

@@ -10,6 +10,11 @@ with recurrent GAE advantages, Adam takes a step with polynomially decaying lear
 the new weights go back to the workers through shared memory (atomic) before they continue.
 This is the GA3C form of A3C: asynchronous actors, one learner.
 
+Team runs (``model.kind=candidate``, ``configs/multi_robot.yaml``): the same loop, collectors,
+checkpoints, signals and time limit, on the PettingZoo team env (:mod:`lags_rl.team_env`), with
+one candidate-pointer network shared by every robot (:func:`build_team_learner`) and the team's
+TensorBoard curves (:mod:`lags_rl.team_monitor`). A frame is then one team decision.
+
 TensorBoard logs go to ``<logger.log_dir>/<logger.run_name>/``; checkpoints (atomic, with the
 model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C saves and exits.
 A non-finite loss stops the run with a message and leaves the last good checkpoint in place.
@@ -45,6 +50,8 @@ from .config import ConfigError, TrainConfig, describe_config, dump_config, load
 from .lags_env import make_env
 from .models import make_agent
 from .monitor import RunLogger
+from .team_env import make_team_agent, make_team_env, team_key
+from .team_monitor import TeamRunLogger, team_episode_stats
 from .threads import single_threaded
 
 DEFAULT_CONFIG = data_path("configs", "lags.yaml")
@@ -110,8 +117,17 @@ class Learner:
     total_updates: int
 
 
+def is_team_run(config: TrainConfig) -> bool:
+    """Whether the run trains the candidate-pointer policy on the PettingZoo team env
+    (``model.kind=candidate``, required for ``env.robots > 1``)."""
+    return config.model.kind == "candidate"
+
+
 def build_learner(config: TrainConfig) -> Learner:
-    """Network (Table 3), A2C loss (eq. 16-19), recurrent GAE, Adam with polynomial decay."""
+    """Network (Table 3), A2C loss (eq. 16-19), recurrent GAE, Adam with polynomial decay.
+    With ``model.kind=candidate``: :func:`build_team_learner`."""
+    if is_team_run(config):
+        return build_team_learner(config)
     torch.manual_seed(config.seed)
     agent, _ = make_agent(tuple(config.env.image_size), config.model.hidden)
     loss = CompositeA2CLoss(
@@ -134,6 +150,49 @@ def build_learner(config: TrainConfig) -> Learner:
         return floor + (1.0 - floor) * (1.0 - progress) ** config.optim.decay_power
 
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial)
+    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
+
+
+def _polynomial_schedule(config: TrainConfig, optimizer: torch.optim.Optimizer):
+    total_updates = max(1, math.ceil(config.optim.total_frames / config.collector.frames_per_batch))
+    floor = config.optim.lr_end / config.optim.lr
+
+    def polynomial(update: int) -> float:
+        progress = min(update / total_updates, 1.0)
+        return floor + (1.0 - floor) * (1.0 - progress) ** config.optim.decay_power
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial), total_updates
+
+
+def build_team_learner(config: TrainConfig) -> Learner:
+    """The shared-parameter candidate pointer (:func:`lags_rl.models.make_candidate_agent`) on the
+    robot group of :mod:`lags_rl.team_env`: A2C (policy gradient, ``critic_coeff`` x l2 value loss,
+    ``entropy_coeff`` x the masked categorical's entropy), GAE per robot over the time dimension
+    (each robot's own reward and value, the team's done), Adam with the same polynomial decay.
+    The loss and the advantage read the group keys, as torchrl's multiagent ``mappo_ippo.py``."""
+    torch.manual_seed(config.seed)
+    agent = make_team_agent(config)
+    keys = dict(
+        reward=team_key("reward"),
+        done=team_key("done"),
+        terminated=team_key("terminated"),
+        value=team_key("state_value"),
+        advantage=team_key("advantage"),
+        value_target=team_key("value_target"),
+    )
+    loss = A2CLoss(
+        agent.get_policy_operator(),
+        agent.get_value_operator(),
+        entropy_coeff=config.loss.entropy_coeff,
+        critic_coeff=config.loss.critic_coeff,
+        loss_critic_type="l2",
+    )
+    loss.set_keys(action=team_key("action"), sample_log_prob=team_key("action_log_prob"), **keys)
+    advantage = GAE(gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(),
+                    average_gae=True)
+    advantage.set_keys(**keys)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
+    scheduler, total_updates = _polynomial_schedule(config, optimizer)
     return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
 
 
@@ -173,7 +232,8 @@ def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
     from torchrl.collectors import Collector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
-    factories = [functools.partial(make_env, own, config, seed=config.seed * 1000 + i + frames_done)
+    env_fn = make_team_env if is_team_run(config) else make_env
+    factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
                  for i, own in enumerate(worker_maps(config))]
     common = dict(
         policy=learner.agent.get_policy_operator(),
@@ -263,7 +323,10 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
         if "torch_rng" in state:
             torch.set_rng_state(state["torch_rng"])
     checkpoint = run_dir / "checkpoint.pt"
-    logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
+    team = is_team_run(config)
+    episode_stats = team_episode_stats if team else _episode_stats
+    logger = (TeamRunLogger if team else RunLogger)(
+        TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
     if counters["updates"] == 0:
         logger.log_config()
     collector = make_collector(config, learner, counters["frames"])
@@ -299,8 +362,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             frames = batch.numel()
             counters["updates"] += 1
             counters["frames"] += frames
-            episodes = _episode_stats(batch)
-            counters["episodes"] += len(episodes.get("return", ()))
+            episodes = episode_stats(batch)
+            counters["episodes"] += len(episodes.get("return", episodes.get("team_return", ())))
             elapsed = time.perf_counter() - started
             stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
             stats["learner_busy"] = learner_s / max(elapsed, 1e-9)  # << 1: the workers set the pace

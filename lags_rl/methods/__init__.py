@@ -15,6 +15,7 @@ from .team import (
     TeamOracle,
     is_team_method,
 )
+from .team_learned import TeamLearned
 
 __all__ = [
     "METHODS",

@@ -1,0 +1,117 @@
+"""``mr-learned``: a shared-parameter team policy trained by ``python -m lags_rl.train`` with
+``model.kind=candidate`` (``configs/multi_robot.yaml``), as a team evaluation method.
+
+Every robot runs the same network on its own observation of the team task
+(:mod:`envs.multi_robot`, through :func:`lags_rl.team_env.make_team_env`) and acts
+deterministically: the mode of its masked categorical (a candidate, stop, or keep its target).
+The task is the checkpoint's (candidates, reward settings), with the evaluation's sensor and
+decision cap (:class:`EpisodeSettings`), the given starts, and an image as large as the map (the
+network pools adaptively, so it runs on any map size). With one start the team policy runs the
+single-robot task: the teammate planes and flags are zero and "continue" is masked (a robot drives
+all the way to its target there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs.utils import step_mdp
+
+from envs import GridMap
+from envs.resources import data_path
+
+from ..checkpoint import CheckpointError, config_of, load_checkpoint
+from ..config import MIN_IMAGE_SIZE, TrainConfig
+from ..team_env import make_team_agent, make_team_env, team_key
+from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+
+SHIPPED = data_path("checkpoints")
+
+
+def load_team_agent(config: TrainConfig, state_dict: dict | None = None):
+    """The candidate-pointer actor-critic of a ``model.kind=candidate`` run (weights optional)."""
+    agent = make_team_agent(config)
+    if state_dict is not None:
+        agent.load_state_dict(state_dict)
+    agent.eval()
+    return agent
+
+
+@register_method("mr-learned")
+@dataclass
+class TeamLearned:
+    """A trained shared-parameter team policy (``--methods mr-learned:checkpoint=PATH``)."""
+
+    checkpoint: str = str(SHIPPED / "multi_robot.pt")
+    team = True
+    _policy: Any = field(default=None, init=False, repr=False)
+    _config: TrainConfig | None = field(default=None, init=False, repr=False)
+
+    @classmethod
+    def from_policy(cls, policy, config: TrainConfig) -> "TeamLearned":
+        """The method for a policy in memory (e.g. a periodic evaluation during training)."""
+        method = cls(checkpoint="")
+        method._policy, method._config = policy, config
+        return method
+
+    def load(self) -> None:
+        state = load_checkpoint(self.checkpoint)
+        config = config_of(state)
+        if config.model.kind != "candidate":
+            raise CheckpointError(f"{self.checkpoint}: mr-learned needs a model.kind=candidate checkpoint "
+                                  f"(configs/multi_robot.yaml), this one is model.kind={config.model.kind}")
+        self._config = config
+        self._policy = load_team_agent(config, state["model"]).get_policy_operator()
+
+    def task_config(self, grid_map: GridMap, starts: list[Cell], settings: EpisodeSettings) -> TrainConfig:
+        """The checkpoint's config with this episode's team, starts, sensor, cap and image size."""
+        env = dataclasses.replace(
+            self._config.env, robots=len(starts), starts=starts, start=None, max_steps=settings.max_steps,
+            sensor_radius=settings.sensor_radius, sensor_beams=settings.sensor_beams, rho=settings.rho,
+            image_size=(max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE)), trace_cells=True)
+        return dataclasses.replace(self._config, env=env)
+
+    def run(self, grid_map: GridMap, starts: Sequence[Cell], settings: EpisodeSettings,
+            rng: np.random.Generator) -> EpisodeResult:
+        if self._policy is None:
+            self.load()
+        starts = [(int(c[0]), int(c[1])) for c in starts]
+        env = make_team_env(grid_map, self.task_config(grid_map, starts, settings), seed=int(rng.integers(2**31)))
+        single = len(starts) == 1 and self._config.env.robots > 1  # a team policy on one robot
+        decide_s, steps = 0.0, 0
+        try:
+            with torch.no_grad(), set_interaction_type(InteractionType.MODE):
+                td = env.reset()
+                while True:
+                    tic = time.perf_counter()
+                    view = _as_team_view(td) if single else td.clone(False)
+                    td.set(team_key("action"), self._policy(view).get(team_key("action")))
+                    decide_s += time.perf_counter() - tic
+                    td = env.step(td)
+                    steps += 1
+                    if bool(td.get(("next", "done")).any()):
+                        break
+                    td = step_mdp(td)
+            task = env.base_env._env.task
+            return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
+        finally:
+            env.close()
+
+
+def _as_team_view(td):
+    """A one-robot observation as a team policy reads it: no teammates (two zero image planes, no
+    flags) and "continue" masked."""
+    view = td.clone(False)
+    image = view.get(team_key("observation", "image"))
+    view.set(team_key("observation", "image"), torch.cat([image, image.new_zeros(*image.shape[:-3], 2, *image.shape[-2:])], -3))
+    mi = view.get(team_key("observation", "candidate_mi"))
+    view.set(team_key("observation", "candidate_near_teammate"), torch.zeros(mi.shape, dtype=torch.int8))
+    mask = view.get(team_key("action_mask"))
+    view.set(team_key("action_mask"), torch.cat([mask, mask.new_zeros(*mask.shape[:-1], 1)], -1))
+    return view

@@ -1,0 +1,122 @@
+"""Shared-parameter team training (issue 10, section 4): the candidate-pointer policy on the
+PettingZoo team env through torchrl, a short run, and the mr-learned method."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs import GridMap, find_maps, load_map
+from lags_rl.checkpoint import load_checkpoint
+from lags_rl.config import ConfigError, load_config
+from lags_rl.methods import EpisodeSettings, make_method
+from lags_rl.team_env import make_team_env, team_key
+from lags_rl.train import build_learner, train, update
+
+
+def tiny_maps(tmp_path):
+    occ = np.ones((20, 30), dtype=bool)
+    occ[1:19, 1:14] = False
+    occ[1:19, 15:29] = False
+    occ[8:12, 14] = False
+    for name in ("a", "b"):
+        GridMap.from_array(occ, name=name).to_png(tmp_path / "maps" / f"{name}.png")
+    return tmp_path / "maps"
+
+
+@pytest.fixture()
+def team_config(tmp_path):
+    return load_config(None, [
+        f"maps=[{tiny_maps(tmp_path)}]", "env.robots=2", "env.image_size=[40, 40]", "env.max_steps=12",
+        "env.sensor_radius=6", "env.sensor_beams=120", "env.candidate_source=frontier", "env.max_candidates=6",
+        "model.kind=candidate", "model.hidden=32", "collector.frames_per_batch=8", "collector.workers=2",
+        "optim.total_frames=32", f"logger.log_dir={tmp_path / 'runs'}", "logger.run_name=team", "logger.eval_every=0",
+        "logger.image_every=2", "logger.checkpoint_every=2",
+    ])
+
+
+def rollout(config, learner, steps=24, seed=0):
+    env = make_team_env(config.maps[0], config, seed=seed)
+    with torch.no_grad():
+        return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
+
+
+def test_team_configs_need_the_candidate_model_and_no_periodic_evaluation(tmp_path):
+    with pytest.raises(ConfigError, match="model.kind"):
+        load_config(None, ["env.robots=2", "logger.eval_every=0"])
+    with pytest.raises(ConfigError, match="logger.eval_every"):
+        load_config(None, ["env.robots=2", "model.kind=candidate"])
+    config = load_config("configs/multi_robot.yaml")
+    assert config.env.robots == 2 and config.model.kind == "candidate" and config.logger.eval_every == 0
+
+
+def test_the_policy_never_takes_a_masked_action(team_config):
+    learner = build_learner(team_config)  # random weights
+    batch = rollout(team_config, learner, steps=40)
+    action, mask = batch.get(team_key("action")), batch.get(team_key("action_mask"))
+    assert action.shape == (40, 2) and mask.shape == (40, 2, 6 + 2)
+    assert mask.gather(-1, action.unsqueeze(-1)).all()
+    assert batch.get(("next", "done")).any()  # the rollout crossed an episode boundary (reset included)
+    assert torch.isfinite(batch.get(team_key("action_log_prob"))).all()
+
+
+def test_the_loss_decreases_on_a_fixed_batch(team_config):
+    team_config.optim.lr = 3e-3
+    team_config.optim.total_frames = 100_000
+    learner = build_learner(team_config)
+    batch = rollout(team_config, learner)
+    first = update(learner, batch.clone(), max_grad_norm=40.0)
+    # 20 steps, not more: on one fixed batch the policy-gradient term of a categorical is unbounded
+    # below (the log-probabilities of negative-advantage actions go to -inf), and after ~40 steps
+    # at this learning rate it drags the shared trunk, and the critic with it, away
+    for _ in range(20):
+        last = update(learner, batch.clone(), max_grad_norm=40.0)
+    assert last["loss_critic"] < 0.7 * first["loss_critic"]
+    assert last["loss_objective"] < first["loss_objective"]
+    assert np.isfinite(last["loss_objective"]) and last["grad_norm"] > 0 and last["entropy"] > 0
+
+
+def test_the_same_weights_run_on_two_image_sizes(team_config, tmp_path):
+    learner = build_learner(team_config)
+    policy = learner.agent.get_policy_operator()
+    for size in ([40, 40], [24, 64]):
+        team_config.env.image_size = tuple(size)
+        env = make_team_env(team_config.maps[0], team_config, seed=1)
+        with torch.no_grad():
+            td = policy(env.reset())
+        assert td.get(team_key("observation", "image")).shape[-2:] == tuple(size)
+        assert td.get(team_key("logits")).shape == (2, 8)
+        assert td.get(team_key("action_mask")).gather(-1, td.get(team_key("action")).unsqueeze(-1)).all()
+
+
+def test_team_training_writes_events_and_checkpoints_resumes_and_evaluates(team_config, tmp_path):
+    result = train(team_config, progress=False)
+    assert result["status"] == "finished" and result["frames"] >= 32 and result["updates"] >= 4
+    run_dir = tmp_path / "runs" / "team"
+    events = list(run_dir.rglob("events.out.tfevents*"))
+    assert events
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = EventAccumulator(str(events[0].parent)).Reload().Tags()["scalars"]
+    assert {"train/loss_objective", "train/loss_critic", "train/loss_entropy", "policy/stop_rate"} <= set(tags)
+    assert {"episode/team_return", "episode/makespan", "episode/total_path", "episode/explored_rate"} <= set(tags)
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    assert state["counters"] == {k: result[k] for k in ("updates", "frames", "episodes")}
+    assert state["config"]["model"]["kind"] == "candidate"
+    team_config.optim.total_frames = 64
+    resumed = train(team_config, resume=str(run_dir / "checkpoint.pt"), progress=False)
+    assert resumed["frames"] >= 64 and resumed["updates"] > result["updates"]
+
+    method = make_method("mr-learned", checkpoint=str(run_dir / "checkpoint.pt"))
+    assert method.team
+    grid_map = load_map(find_maps(team_config.maps)[0])
+    settings = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
+    result = method.run(grid_map, [(5, 5), (5, 20)], settings, np.random.default_rng(0))
+    assert result.robots == 2 and result.steps >= 1 and len(result.robot_path_lengths) == 2
+    assert result.stop_reason in ("terminal", "no_candidates", "max_steps")
+    assert result.makespan is not None and result.makespan <= result.path_length + 1e-9
+    again = method.run(grid_map, [(5, 5), (5, 20)], settings, np.random.default_rng(0))
+    assert again.path_length == result.path_length and again.steps == result.steps  # deterministic
+    single = method.run(grid_map, [(5, 5)], settings, np.random.default_rng(0))  # a team policy alone
+    assert single.robots == 1 and single.steps >= 1
