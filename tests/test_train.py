@@ -269,15 +269,21 @@ def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signam
     tiny_config.logger.checkpoint_every = 0  # only the final save writes a checkpoint
     config_file = tmp_path / "run.yaml"
     config_file.write_text(yaml.safe_dump(to_dict(tiny_config)))
+    # a job started in the background inherits SIGINT ignored (and Python then keeps ignoring it):
+    # give the run the default handlers a terminal's Ctrl-C meets
+    restore = lambda: [signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)]  # noqa: E731
     proc = subprocess.Popen([sys.executable, "-m", "lags_rl.train", "--config", str(config_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=restore)
     seen = b""
     while b"updates=2" not in seen:  # the progress bar shows the run is under way
         chunk = proc.stderr.read1(4096)
         assert chunk, f"training ended early: {seen.decode(errors='replace')[-2000:]}"
         seen += chunk
     proc.send_signal(getattr(signal, signame))
-    out, err = proc.communicate(timeout=120)
+    try:
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
     assert proc.returncode == code, err.decode(errors="replace")[-2000:]
     assert b"--resume" in err
     state = load_checkpoint(tmp_path / "runs" / "smoke" / "checkpoint.pt")
