@@ -161,22 +161,19 @@ def coverage_figure(traces: dict[tuple[str, str], list], methods: list[str]):
     return fig
 
 
-def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]]):
-    """Paper Fig. 7: the true map and the path each method drove (columns = methods, rows =
-    episodes). An episode is a dict with ``driven_cells`` ((N, 2) cells, start first),
-    ``targets`` and ``row`` (its ``path_length`` and ``explored_rate``).
-
-    Blue: the driven path through the centres of its cells (so it never crosses a wall); orange
-    dots: the targets; cyan: start; magenta: end. The top row's titles carry the method label.
-    """
+def _episode_panels(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]], panel: float,
+                    extra_height: float):
+    """The grid of a paths figure (columns = methods, rows = episodes) on the true map: the figure,
+    and for every panel that shows an episode ``(ax, episode, header)`` (``header``: the method's
+    label above the top row, else ""); panels without an episode are blanked."""
     rows = max((len(v) for v in episodes.values()), default=1)
     h, w = grid_map.shape
-    panel = 2.5  # inches per panel's width: a dozen methods stay ~300 px a panel at 120 dpi
     header_lines = max((wrap_label(m).count("\n") + 1 for m in methods), default=1)  # labels over the top row
-    height = (panel * h / w + 0.25) * rows + 0.13 * header_lines + 0.35
+    height = (panel * h / w + 0.25) * rows + 0.13 * header_lines + extra_height
     fig, axes = plt.subplots(rows, len(methods), figsize=(panel * len(methods), height), squeeze=False,
                              layout="constrained")
     picture = np.where(grid_map.occupied[..., None], BELIEF_COLOURS[1], BELIEF_COLOURS[0])
+    shown = []
     for col, method in enumerate(methods):
         for row in range(rows):
             ax = axes[row, col]
@@ -190,16 +187,30 @@ def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list
                 ax.set_title(header, fontsize=7.5)
                 ax.axis("off")
                 continue
-            episode = episodes[method][row]
-            cells = np.asarray(episode["driven_cells"]).reshape(-1, 2)
-            targets = np.asarray(episode["targets"]).reshape(-1, 2)
-            ax.plot(cells[:, 1], cells[:, 0], color="tab:blue", linewidth=1.0, alpha=0.8, solid_joinstyle="round")
-            ax.plot(targets[:, 1], targets[:, 0], "o", color="tab:orange", markersize=2.5, markeredgewidth=0)
-            ax.plot(cells[0, 1], cells[0, 0], "o", color="cyan", markersize=5, markeredgecolor="black")
-            ax.plot(cells[-1, 1], cells[-1, 0], "o", color="magenta", markersize=5, markeredgecolor="black")
-            stats = episode["row"]
-            ax.set_title(f"{header}{stats['path_length']:.0f} cells, explored {stats['explored_rate']:.2f}",
-                         fontsize=7.5)
+            shown.append((ax, episodes[method][row], header))
+    return fig, shown
+
+
+def paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]]):
+    """Paper Fig. 7: the true map and the path each method drove (columns = methods, rows =
+    episodes). An episode is a dict with ``driven_cells`` ((N, 2) cells, start first),
+    ``targets`` and ``row`` (its ``path_length`` and ``explored_rate``).
+
+    Blue: the driven path through the centres of its cells (so it never crosses a wall); orange
+    dots: the targets; cyan: start; magenta: end. The top row's titles carry the method label.
+    """
+    # 2.5 inches a panel: a dozen methods stay ~300 px a panel at 120 dpi
+    fig, panels = _episode_panels(grid_map, methods, episodes, panel=2.5, extra_height=0.35)
+    for ax, episode, header in panels:
+        cells = np.asarray(episode["driven_cells"]).reshape(-1, 2)
+        targets = np.asarray(episode["targets"]).reshape(-1, 2)
+        ax.plot(cells[:, 1], cells[:, 0], color="tab:blue", linewidth=1.0, alpha=0.8, solid_joinstyle="round")
+        ax.plot(targets[:, 1], targets[:, 0], "o", color="tab:orange", markersize=2.5, markeredgewidth=0)
+        ax.plot(cells[0, 1], cells[0, 0], "o", color="cyan", markersize=5, markeredgecolor="black")
+        ax.plot(cells[-1, 1], cells[-1, 0], "o", color="magenta", markersize=5, markeredgecolor="black")
+        stats = episode["row"]
+        ax.set_title(f"{header}{stats['path_length']:.0f} cells, explored {stats['explored_rate']:.2f}",
+                     fontsize=7.5)
     fig.suptitle(f"{grid_map.name}: driven paths (blue), targets (orange), start (cyan), end (magenta)", fontsize=10)
     return fig
 
@@ -261,43 +272,23 @@ def team_paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str,
     ``robot_targets`` and ``row`` (``makespan``, ``path_length``, ``explored_rate``). Circles:
     starts; squares: ends; small dots: targets. Robot i is drawn shifted by a fraction of a cell
     (0.3 * (i - (N - 1) / 2) down and right) so that robots driving the same cells stay visible."""
-    rows = max((len(v) for v in episodes.values()), default=1)
-    h, w = grid_map.shape
-    panel = 2.6
-    header_lines = max((wrap_label(m).count("\n") + 1 for m in methods), default=1)
-    height = (panel * h / w + 0.25) * rows + 0.13 * header_lines + 0.6
-    fig, axes = plt.subplots(rows, len(methods), figsize=(panel * len(methods), height), squeeze=False,
-                             layout="constrained")
-    picture = np.where(grid_map.occupied[..., None], BELIEF_COLOURS[1], BELIEF_COLOURS[0])
+    fig, panels = _episode_panels(grid_map, methods, episodes, panel=2.6, extra_height=0.6)
     colours = robot_colours(robots)
-    for col, method in enumerate(methods):
-        for row in range(rows):
-            ax = axes[row, col]
-            ax.imshow(picture, interpolation="nearest")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if col == 0:
-                ax.set_ylabel(f"episode {row}", fontsize=8)
-            header = wrap_label(method) + "\n" if row == 0 else ""
-            if row >= len(episodes.get(method, [])):
-                ax.set_title(header, fontsize=7.5)
-                ax.axis("off")
-                continue
-            episode = episodes[method][row]
-            for i, (cells, targets) in enumerate(zip(episode["robot_cells"], episode["robot_targets"])):
-                shift = 0.3 * (i - (robots - 1) / 2)  # robots on one corridor stay side by side
-                cells = np.asarray(cells).reshape(-1, 2) + shift
-                targets = np.asarray(targets).reshape(-1, 2) + shift
-                colour = colours[i]
-                ax.plot(cells[:, 1], cells[:, 0], color=colour, linewidth=1.1, alpha=0.85, solid_joinstyle="round")
-                ax.plot(targets[:, 1], targets[:, 0], "o", color=colour, markersize=2.2, markeredgewidth=0)
-                ax.plot(cells[0, 1], cells[0, 0], "o", color=colour, markersize=5.5, markeredgecolor="black",
-                        markeredgewidth=0.7)
-                ax.plot(cells[-1, 1], cells[-1, 0], "s", color=colour, markersize=5, markeredgecolor="black",
-                        markeredgewidth=0.7)
-            stats = episode["row"]
-            ax.set_title(f"{header}makespan {stats['makespan']:.0f}, total {stats['path_length']:.0f}, "
-                         f"explored {stats['explored_rate']:.2f}", fontsize=7)
+    for ax, episode, header in panels:
+        for i, (cells, targets) in enumerate(zip(episode["robot_cells"], episode["robot_targets"])):
+            shift = 0.3 * (i - (robots - 1) / 2)  # robots on one corridor stay side by side
+            cells = np.asarray(cells).reshape(-1, 2) + shift
+            targets = np.asarray(targets).reshape(-1, 2) + shift
+            colour = colours[i]
+            ax.plot(cells[:, 1], cells[:, 0], color=colour, linewidth=1.1, alpha=0.85, solid_joinstyle="round")
+            ax.plot(targets[:, 1], targets[:, 0], "o", color=colour, markersize=2.2, markeredgewidth=0)
+            ax.plot(cells[0, 1], cells[0, 0], "o", color=colour, markersize=5.5, markeredgecolor="black",
+                    markeredgewidth=0.7)
+            ax.plot(cells[-1, 1], cells[-1, 0], "s", color=colour, markersize=5, markeredgecolor="black",
+                    markeredgewidth=0.7)
+        stats = episode["row"]
+        ax.set_title(f"{header}makespan {stats['makespan']:.0f}, total {stats['path_length']:.0f}, "
+                     f"explored {stats['explored_rate']:.2f}", fontsize=7)
     handles = [plt.Line2D([], [], color=c, linewidth=2) for c in colours]
     handles += [plt.Line2D([], [], marker="o", color="white", markerfacecolor="lightgrey", markeredgecolor="black"),
                 plt.Line2D([], [], marker="s", color="white", markerfacecolor="lightgrey", markeredgecolor="black")]
