@@ -120,3 +120,26 @@ def test_team_training_writes_events_and_checkpoints_resumes_and_evaluates(team_
     assert again.path_length == result.path_length and again.steps == result.steps  # deterministic
     single = method.run(grid_map, [(5, 5)], settings, np.random.default_rng(0))  # a team policy alone
     assert single.robots == 1 and single.steps >= 1
+
+
+@pytest.mark.parametrize("learned_stop", [True, False])
+def test_mr_learned_can_ignore_the_learned_stop(team_config, tmp_path, learned_stop):
+    """A team policy that always stops ends at once; with learned_stop=false the robots explore on."""
+    from lags_rl.models import CandidateHead
+    from lags_rl.train import save
+
+    learner = build_learner(team_config)
+    scorer = next(m for m in learner.agent.modules() if isinstance(m, CandidateHead))
+    with torch.no_grad():
+        scorer.extra.weight.zero_()
+        scorer.extra.bias[0].fill_(50.0)  # stop outscores every candidate
+    path = tmp_path / "always_stop.pt"
+    save(path, learner, team_config, {"updates": 1, "frames": 8, "episodes": 0})
+    grid_map = load_map(find_maps(team_config.maps)[0])
+    settings = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
+    method = make_method("mr-learned", checkpoint=str(path), learned_stop=learned_stop)
+    result = method.run(grid_map, [(5, 5), (5, 20)], settings, np.random.default_rng(0))
+    if learned_stop:
+        assert result.stop_reason == "terminal" and result.steps == 1 and result.path_length == 0
+    else:
+        assert result.stop_reason != "terminal" and result.steps > 1 and result.explored_rate > 0.9

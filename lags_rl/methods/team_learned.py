@@ -46,9 +46,14 @@ def load_team_agent(config: TrainConfig, state_dict: dict | None = None):
 @register_method("mr-learned")
 @dataclass
 class TeamLearned:
-    """A trained shared-parameter team policy (``--methods mr-learned:checkpoint=PATH``)."""
+    """A trained shared-parameter team policy (``--methods mr-learned:checkpoint=PATH``).
+
+    ``learned_stop=False`` (``mr-learned:learned_stop=false``) keeps the learned choice of targets
+    but never lets a robot stop while it has anything else to do, as the baselines do.
+    """
 
     checkpoint: str = str(SHIPPED / "multi_robot.pt")
+    learned_stop: bool = True
     team = True
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
@@ -91,6 +96,8 @@ class TeamLearned:
                 while True:
                     tic = time.perf_counter()
                     view = _as_team_view(td) if single else td.clone(False)
+                    if not self.learned_stop:
+                        _forbid_stop_while_moving(view)
                     td.set(team_key("action"), self._policy(view).get(team_key("action")))
                     decide_s += time.perf_counter() - tic
                     td = env.step(td)
@@ -102,6 +109,16 @@ class TeamLearned:
             return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
         finally:
             env.close()
+
+
+def _forbid_stop_while_moving(view) -> None:
+    """Mask the stop action (the one before "continue") of every robot that has another valid one."""
+    mask = view.get(team_key("action_mask"))
+    valid = mask.bool()
+    others = valid.clone()
+    others[..., -2] = False
+    valid[..., -2] &= ~others.any(-1)
+    view.set(team_key("action_mask"), valid.to(mask.dtype))
 
 
 def _as_team_view(td):
