@@ -17,8 +17,11 @@ order or the process episodes run in, and ``--workers`` does not change them. Wi
 same random draws in an episode (e.g. the same BO Sobol points while their choices agree), which
 removes the sampling noise from comparisons between close variants.
 
-Outputs in ``--out`` (written to a temporary folder first, then moved in, so a failed run
-leaves nothing partial): ``episodes.jsonl`` (one object per episode), ``summary.csv`` (one row
+Outputs in ``--out`` (checked to be writable before the first episode; a folder that already
+holds results needs ``--resume``, which skips the episodes recorded there, or ``--overwrite``):
+``episodes.jsonl`` (one object per episode, written and flushed as each finishes, with the
+figures' data beside it in ``figure_data.jsonl``; a method that fails on a map is reported in one
+line and the rest goes on, the exit status is then 1), ``summary.csv`` (one row
 per method and map, Table 4's columns plus path length to 95 % and its ratios to NF and to the
 oracle's 0.95 tour), ``summary_by_size.csv`` (the same per map size), ``coverage.png``
 (Figure 6), ``paths_<map>.png`` (Figure 7, the first episodes).
@@ -47,20 +50,19 @@ import io
 import json
 import multiprocessing
 import os
-import shutil
 import statistics
 import sys
-import tempfile
 import typing
 import zlib
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from envs import GridMap, MapError, find_maps, load_map
+from envs.atomic import write_text_atomic
 from envs.resources import resolve_path
 from envs.task import EMBEDDED_MAPS, MAX_ROBOTS, TaskConfig, team_starts
 from lags_rl.config import ConfigError, check_type, parse_override
@@ -222,15 +224,30 @@ def run_episode(method, job: Job, grid_map: GridMap, settings: EpisodeSettings) 
 
 
 def _run_job(job: Job) -> dict[str, Any]:
-    """Run one episode (in a worker process or in this one)."""
-    grid_map = _MAP_CACHE.get(job.map_path)
-    if grid_map is None:
-        grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
-    method = _METHOD_CACHE.get(job.method)
-    if method is None:
-        name, options = _WORKER_STATE["options"][job.method]
-        method = _METHOD_CACHE[job.method] = make_method(name, **options)
-    return run_episode(method, job, grid_map, _WORKER_STATE["settings"])
+    """Run one episode (in a worker process or in this one). A method that fails gives
+    ``{"error": one line}`` instead of stopping the evaluation."""
+    try:
+        grid_map = _MAP_CACHE.get(job.map_path)
+        if grid_map is None:
+            grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
+        method = _METHOD_CACHE.get(job.method)
+        if method is None:
+            name, options = _WORKER_STATE["options"][job.method]
+            method = _METHOD_CACHE[job.method] = make_method(name, **options)
+        return run_episode(method, job, grid_map, _WORKER_STATE["settings"])
+    except Exception as exc:  # noqa: BLE001 - reported per method and map; the other episodes go on
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        team = f", {job.robots} robots" if job.robots else ""
+        return {"error": f"{job.method} on {job.map_name} (episode {job.episode}{team}): {type(exc).__name__}: {detail}"}
+
+
+def job_key(job: Job) -> tuple:
+    """What identifies an episode in ``episodes.jsonl`` (and so what ``--resume`` skips)."""
+    return (job.method, job.map_name, job.episode, job.robots or 0)
+
+
+def row_key(row: dict[str, Any]) -> tuple:
+    return (row["method"], row["map"], row["episode"], row.get("robots", 0))
 
 
 def make_jobs(maps: Sequence[tuple[str, GridMap]], methods: Sequence[str], episodes: int, seed: int,
@@ -267,25 +284,26 @@ def run_jobs(
     settings: EpisodeSettings,
     workers: int,
     progress: bool = True,
-) -> list[dict[str, Any]]:
-    """Run all episodes, in ``workers`` processes if > 1; results in job order."""
+) -> Iterator[tuple[Job, dict[str, Any]]]:
+    """Run the episodes, in ``workers`` processes if > 1, yielding ``(job, result)`` in job order
+    as they finish (a failed episode's result is ``{"error": ...}``)."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
-    results: list[dict[str, Any]] = [{} for _ in jobs]
-    if workers <= 1:
-        _init_worker(method_options, settings)
-        for i, job in enumerate(jobs):
-            results[i] = _run_job(job)
-            bar.update()
-    else:
-        context = multiprocessing.get_context("spawn")
-        with context.Pool(workers, initializer=_init_worker, initargs=(method_options, settings)) as pool:
-            for i, result in enumerate(pool.imap(_run_job, jobs, chunksize=1)):
-                results[i] = result
+    try:
+        if workers <= 1:
+            _init_worker(method_options, settings)
+            for job in jobs:
+                yield job, _run_job(job)
                 bar.update()
-    bar.close()
-    return results
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=(method_options, settings)) as pool:
+                for job, result in zip(jobs, pool.imap(_run_job, jobs, chunksize=1)):
+                    yield job, result
+                    bar.update()
+    finally:
+        bar.close()
 
 
 # ------------------------------------------------------------------------------- summaries
@@ -426,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
     parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
     parser.add_argument("--no-figures", action="store_true", help="skip coverage.png, paths_<map>.png and the team figures")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the results in --out: episodes already recorded there are skipped")
+    parser.add_argument("--overwrite", action="store_true", help="delete the results already in --out first")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -517,36 +538,103 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         raise EvaluationError(f"--starts: {exc}" if starts else f"--robots: {exc}") from None
     settings = EpisodeSettings(sensor_radius=args.sensor_radius, sensor_beams=args.sensor_beams,
                                max_steps=args.max_steps)
-    results = run_jobs(jobs, options, settings, min(args.workers, len(jobs)), progress=not args.quiet)
+    if args.resume and args.overwrite:
+        raise EvaluationError("--resume and --overwrite: choose one")
+    recorded = prepare_out(args.out, args.resume, args.overwrite, args.seed)
+    todo = [job for job in jobs if job_key(job) not in recorded]
+    failures: list[str] = []
+    with open(args.out / "episodes.jsonl", "a") as rows_fh, open(args.out / FIGURE_DATA, "a") as figures_fh:
+        for job, result in run_jobs(todo, options, settings, min(args.workers, max(len(todo), 1)),
+                                    progress=not args.quiet):
+            if "error" in result:
+                failures.append(result["error"])
+                print(f"error: {result['error']}", file=sys.stderr)
+                continue
+            rows_fh.write(json.dumps(result["row"]) + "\n")
+            rows_fh.flush()  # every finished episode is kept, whatever happens next
+            figures_fh.write(json.dumps(_figure_record(result)) + "\n")
+            figures_fh.flush()
+            recorded[job_key(job)] = result
+    done = [(job, recorded[job_key(job)]) for job in jobs if job_key(job) in recorded]
+    jobs, results = [j for j, _ in done], [r for _, r in done]
     rows = [r["row"] for r in results]
     single_rows = [r["row"] for job, r in zip(jobs, results) if not job.robots]
     team_rows = [r["row"] for job, r in zip(jobs, results) if job.robots]
     by_map = summarise(single_rows, "map")
     by_size = summarise(add_sizes(single_rows, maps), "size")
     by_team = summarise_team(team_rows, maps)
-
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=args.out.parent, prefix=f".{args.out.name}."))
-    try:
-        with open(staging / "episodes.jsonl", "w") as fh:
-            for row in rows:
-                fh.write(json.dumps(row) + "\n")
-        if single_rows:
-            (staging / "summary.csv").write_text(csv_text(by_map, SUMMARY_FIELDS))
-            (staging / "summary_by_size.csv").write_text(csv_text(by_size, SUMMARY_FIELDS))
-        if team_rows:
-            (staging / "summary_team.csv").write_text(csv_text(by_team, TEAM_SUMMARY_FIELDS))
-        figures = {} if args.no_figures else write_figures(staging, maps, methods, jobs, results, args.figure_episodes)
-        if team_rows and not args.no_figures:
-            figures.update(write_team_figures(staging, maps, team, jobs, results, by_team, args.figure_episodes))
-        args.out.mkdir(parents=True, exist_ok=True)
-        for item in staging.iterdir():
-            os.replace(item, args.out / item.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    if single_rows:
+        write_text_atomic(args.out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
+        write_text_atomic(args.out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))
+    if team_rows:
+        write_text_atomic(args.out / "summary_team.csv", csv_text(by_team, TEAM_SUMMARY_FIELDS))
+    figures = {} if args.no_figures or not rows else write_figures(args.out, maps, methods, jobs, results,
+                                                                 args.figure_episodes)
+    if team_rows and not args.no_figures:
+        figures.update(write_team_figures(args.out, maps, team, jobs, results, by_team, args.figure_episodes))
     if args.tensorboard is not None:
         log_to_tensorboard(args.tensorboard, by_map, by_size, {k: args.out / v for k, v in figures.items()}, by_team)
-    return {"by_map": by_map, "by_size": by_size, "team": by_team}
+    return {"by_map": by_map, "by_size": by_size, "team": by_team, "failures": failures}
+
+
+FIGURE_DATA = "figure_data.jsonl"  # per episode: what the figures draw (trace, targets, driven cells)
+OUTPUTS = ("episodes.jsonl", FIGURE_DATA, "summary.csv", "summary_by_size.csv", "summary_team.csv", "coverage.png",
+           "scaling.png", "paths_*.png")
+
+
+def _figure_record(result: dict[str, Any]) -> dict[str, Any]:
+    def plain(value):
+        if isinstance(value, np.ndarray):
+            return value.tolist()
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return value
+
+    return {"key": list(row_key(result["row"])), **{k: plain(v) for k, v in result.items() if k != "row"}}
+
+
+def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int) -> dict[tuple, dict[str, Any]]:
+    """Check ``--out`` before the first episode: it must be writable; results already there are
+    kept and skipped with ``--resume``, deleted with ``--overwrite``, else an error. Returns the
+    recorded episodes (``{key: result}``); stale summaries and figures are removed (they are
+    written anew from every episode at the end)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise EvaluationError(f"--out: cannot write to {out} ({type(exc).__name__}: {exc.strerror or exc})") from None
+    earlier = sorted({p for pattern in OUTPUTS for p in out.glob(pattern)})
+    if earlier and not (resume or overwrite):
+        raise EvaluationError(f"--out: {out} already holds results ({', '.join(p.name for p in earlier[:3])}"
+                              f"{', ...' if len(earlier) > 3 else ''}): --resume to continue them, --overwrite to "
+                              f"replace them, or choose another folder")
+    recorded: dict[tuple, dict[str, Any]] = {}
+    if resume and (out / "episodes.jsonl").exists():
+        figures = {}
+        if (out / FIGURE_DATA).exists():
+            for line in (out / FIGURE_DATA).read_text().splitlines():
+                if line.strip():
+                    record = json.loads(line)
+                    figures[tuple(record.pop("key"))] = record
+        for line in (out / "episodes.jsonl").read_text().splitlines():
+            if not line.strip():
+                continue
+            row = json.loads(line)
+            if row.get("seed") != seed:
+                raise EvaluationError(f"--resume: {out / 'episodes.jsonl'} was run with --seed {row.get('seed')}, "
+                                      f"not {seed}")
+            recorded[row_key(row)] = {"row": row, **figures.get(row_key(row), {"targets": [], "trace": [],
+                                                                                "driven_cells": []})}
+    keep = {"episodes.jsonl", FIGURE_DATA} if resume else set()
+    for path in earlier:
+        if path.name not in keep:
+            path.unlink()
+    if resume:  # rewrite both files from what was read (a line cut short by a kill is dropped)
+        write_text_atomic(out / "episodes.jsonl", "".join(json.dumps(r["row"]) + "\n" for r in recorded.values()))
+        write_text_atomic(out / FIGURE_DATA, "".join(json.dumps(_figure_record(r)) + "\n" for r in recorded.values()))
+    return recorded
 
 
 def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:
@@ -649,6 +737,10 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
         written += ["summary_team.csv"]
     print(f"wrote {args.out}/" + ", ".join(written) + ("" if args.no_figures else ", figures"))
+    if summary["failures"]:
+        print(f"error: {len(summary['failures'])} episode(s) failed (listed above); the others are in {args.out}",
+              file=sys.stderr)
+        return 1
     return 0
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from envs import GridMap
-from lags_rl.evaluate import build_parser, episode_starts, evaluate, main, resolve
+from lags_rl.evaluate import EvaluationError, build_parser, episode_starts, evaluate, main, resolve
 
 
 def small_maps(tmp_path):
@@ -186,3 +186,78 @@ def test_common_random_numbers_remove_the_label_from_the_seed(tmp_path):
     assert a != b  # by default each label draws its own BO points
     a, b = rows("--common-random-numbers", out="common")
     assert a == b
+
+
+# ------------------------------------------------------------------ nothing is lost (issue 11)
+from lags_rl.methods import METHODS, register_method  # noqa: E402
+from lags_rl.methods.nf import NearestFrontier  # noqa: E402
+
+
+@pytest.fixture()
+def fragile_method():
+    """``fragile``: nearest frontier that fails on the map "hall" (as a policy on a map it cannot
+    take would), or is interrupted at its episode ``interrupt_at``."""
+
+    @register_method("fragile")
+    class Fragile(NearestFrontier):
+        def __init__(self, interrupt_at: int = -1):
+            self.interrupt_at = interrupt_at
+            self.episodes = 0
+
+        def run(self, grid_map, start, settings, rng):
+            if grid_map.name == "hall":
+                raise RuntimeError("mat1 and mat2 shapes cannot be multiplied (1x640 and 288x256)")
+            if self.episodes == self.interrupt_at:
+                raise KeyboardInterrupt
+            self.episodes += 1
+            return super().run(grid_map, start, settings, rng)
+
+    yield "fragile"
+    METHODS.pop("fragile")
+
+
+def test_an_unwritable_out_fails_before_the_first_episode(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    assert main(["--methods", "nf", "--maps", str(small_maps(tmp_path)), "--episodes", "1", "--quiet",
+                 "--workers", "1", "--out", str(tmp_path / "file" / "out")]) == 2
+    assert "--out: cannot write to" in capsys.readouterr().err
+
+
+def test_a_failing_method_map_pair_is_one_line_and_the_rest_is_kept(tmp_path, capsys, fragile_method):
+    code = main(["--methods", f"nf,{fragile_method}", "--maps", str(small_maps(tmp_path)), "--episodes", "2",
+                 "--quiet", "--workers", "1", "--no-figures", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "error: fragile on hall (episode 0): RuntimeError: mat1 and mat2 shapes cannot be multiplied" in err
+    assert "2 episode(s) failed" in err
+    rows = read_rows(tmp_path / "out")
+    assert {(r["method"], r["map"]) for r in rows} == {("nf", "hall"), ("nf", "rooms"), ("fragile", "rooms")}
+    assert len(rows) == 6 and (tmp_path / "out" / "summary.csv").exists()
+
+
+def test_episodes_are_written_as_they_finish(tmp_path, fragile_method):
+    args = build_parser().parse_args(["--methods", "fragile:interrupt_at=2", "--maps",
+                                      str(small_maps(tmp_path) / "rooms.png"), "--episodes", "4", "--quiet",
+                                      "--workers", "1", "--out", str(tmp_path / "out")])
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(args)
+    assert [r["episode"] for r in read_rows(tmp_path / "out")] == [0, 1]  # kept, though the run died
+
+
+def test_rerunning_into_results_needs_resume_or_overwrite_and_resume_skips_what_is_there(tmp_path, capsys):
+    full, full_out = run_eval(tmp_path, out="full")
+    run_eval(tmp_path, "--episodes", "1", out="part")
+    with pytest.raises(EvaluationError, match="already holds results.*--resume.*--overwrite"):
+        run_eval(tmp_path, out="part")
+    (tmp_path / "part" / "paths_stale.png").write_bytes(b"old figure")
+    resumed, part_out = run_eval(tmp_path, "--resume", out="part")  # runs episodes 1 and 2 only
+    strip = lambda rows: sorted((json.dumps({k: v for k, v in r.items() if k != "decision_ms"}, sort_keys=True)
+                                 for r in rows))  # noqa: E731
+    assert strip(read_rows(part_out)) == strip(read_rows(full_out))
+    without_time = lambda path: [line.rsplit(",", 1)[0] for line in path.read_text().splitlines()]  # noqa: E731
+    assert without_time(part_out / "summary.csv") == without_time(full_out / "summary.csv")
+    assert not (part_out / "paths_stale.png").exists() and (part_out / "coverage.png").exists()
+    again, _ = run_eval(tmp_path, "--overwrite", "--episodes", "1", out="part")
+    assert len(read_rows(part_out)) == 4  # nf and ls on two maps, one episode each: the old ones are gone
+    with pytest.raises(EvaluationError, match="--seed 4, not 5"):
+        run_eval(tmp_path, "--resume", "--seed", "5", out="part")
