@@ -574,7 +574,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         figures.update(write_team_figures(args.out, maps, team, jobs, results, by_team, args.figure_episodes))
     if args.tensorboard is not None:
         log_to_tensorboard(args.tensorboard, by_map, by_size, {k: args.out / v for k, v in figures.items()}, by_team)
-    return {"by_map": by_map, "by_size": by_size, "team": by_team, "failures": failures}
+    capped = sorted({(r["method"], r["map"]) for r in rows if r["stop_reason"] == "max_steps"})
+    return {"by_map": by_map, "by_size": by_size, "team": by_team, "failures": failures, "capped": capped}
 
 
 FIGURE_DATA = "figure_data.jsonl"  # per episode: what the figures draw (trace, targets, driven cells)
@@ -737,6 +738,10 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
         written += ["summary_team.csv"]
     print(f"wrote {args.out}/" + ", ".join(written) + ("" if args.no_figures else ", figures"))
+    if summary["capped"]:
+        pairs = ", ".join(f"{m} on {name}" for m, name in summary["capped"][:4]) + (", ..." if len(summary["capped"]) > 4 else "")
+        print(f"warning: episodes of {pairs} ended at the decision cap (--max-steps {args.max_steps}), not because "
+              f"the method stopped: their explored rate and path are cut short", file=sys.stderr)
     if summary["failures"]:
         print(f"error: {len(summary['failures'])} episode(s) failed (listed above); the others are in {args.out}",
               file=sys.stderr)

@@ -261,3 +261,12 @@ def test_rerunning_into_results_needs_resume_or_overwrite_and_resume_skips_what_
     assert len(read_rows(part_out)) == 4  # nf and ls on two maps, one episode each: the old ones are gone
     with pytest.raises(EvaluationError, match="--seed 4, not 5"):
         run_eval(tmp_path, "--resume", "--seed", "5", out="part")
+
+
+def test_episodes_cut_off_at_the_decision_cap_are_warned_about(tmp_path, capsys):
+    assert main(["--methods", "nf", "--maps", str(small_maps(tmp_path) / "rooms.png"), "--episodes", "1",
+                 "--max-steps", "1", "--quiet", "--workers", "1", "--no-figures", "--out", str(tmp_path / "o")]) == 0
+    assert "warning: episodes of nf on rooms ended at the decision cap (--max-steps 1)" in capsys.readouterr().err
+    assert main(["--methods", "nf", "--maps", str(small_maps(tmp_path) / "rooms.png"), "--episodes", "1",
+                 "--quiet", "--workers", "1", "--no-figures", "--out", str(tmp_path / "p")]) == 0
+    assert "decision cap" not in capsys.readouterr().err
