@@ -143,3 +143,15 @@ def test_mr_learned_can_ignore_the_learned_stop(team_config, tmp_path, learned_s
         assert result.stop_reason == "terminal" and result.steps == 1 and result.path_length == 0
     else:
         assert result.stop_reason != "terminal" and result.steps > 1 and result.explored_rate > 0.9
+
+
+def test_the_shipped_team_checkpoint_loads_and_explores():
+    from kit import TEST_MAPS_DIR
+
+    method = make_method("mr-learned")  # checkpoints/multi_robot.pt
+    grid_map = load_map(TEST_MAPS_DIR / "gen_60x80_s1_0.png")
+    from envs.task import team_starts
+
+    starts = team_starts(grid_map, 2, np.random.default_rng(0))
+    result = method.run(grid_map, starts, EpisodeSettings(max_steps=6), np.random.default_rng(0))
+    assert result.robots == 2 and result.steps >= 1 and result.explored_rate > 0.1
