@@ -114,12 +114,14 @@ _BELIEF_TO_PROBABILITY[FREE] = 0.0
 _BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
 
 
-def team_starts(grid_map: GridMap, robots: int, rng: np.random.Generator, spread: float | None = 5.0) -> list[Cell]:
-    """Start cells for a team: robot 0 uniformly in the largest free component (the single-robot
-    draw, so one robot starts where it always did), each teammate at a distinct cell of that
-    component drawn uniformly within ``spread`` cells of robot 0 (everywhere if ``spread`` is
-    None or too few cells lie that close). MapError if the component has fewer cells than robots."""
-    first = grid_map.random_start(rng)
+def team_starts(grid_map: GridMap, robots: int, rng: np.random.Generator, spread: float | None = 5.0,
+                first: Cell | None = None) -> list[Cell]:
+    """Start cells for a team: robot 0 at ``first`` or else uniformly in the largest free component
+    (the single-robot draw, so one robot starts where it always did), each teammate at a distinct
+    cell of robot 0's component drawn uniformly within ``spread`` cells of it (everywhere if
+    ``spread`` is None or too few cells lie that close). MapError if the component has fewer
+    cells than robots."""
+    first = grid_map.check_start(first) if first is not None else grid_map.random_start(rng)
     if robots == 1:
         return [first]
     component = np.argwhere(grid_map.component_of(first))

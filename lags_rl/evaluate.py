@@ -103,20 +103,6 @@ def episode_starts(grid_map: GridMap, episodes: int, seed: int, starts: Sequence
     return [grid_map.random_start(np.random.default_rng([seed, stable_id(grid_map.name), e])) for e in range(episodes)]
 
 
-class _Anchored:
-    """A map whose random start is a given cell: ``team_starts`` then draws the teammates around
-    it (robot 0 keeps the single-robot episode start)."""
-
-    def __init__(self, grid_map: GridMap, first: Cell) -> None:
-        self._map, self._first = grid_map, first
-
-    def random_start(self, rng: np.random.Generator) -> Cell:
-        return self._first
-
-    def __getattr__(self, name: str):
-        return getattr(self._map, name)
-
-
 def team_episode_starts(grid_map: GridMap, robots: int, episodes: int, seed: int,
                         starts: Sequence[Cell] | None) -> list[list[Cell]]:
     """Each episode's start cells for a team of ``robots`` (shared by all team methods): robot 0
@@ -125,7 +111,7 @@ def team_episode_starts(grid_map: GridMap, robots: int, episodes: int, seed: int
     out = []
     for e, first in enumerate(episode_starts(grid_map, episodes, seed, starts)):
         rng = np.random.default_rng([seed, stable_id(grid_map.name), e, robots])
-        out.append(team_starts(_Anchored(grid_map, first), robots, rng, TaskConfig.start_spread))  # type: ignore[arg-type]
+        out.append(team_starts(grid_map, robots, rng, TaskConfig.start_spread, first=first))
     return out
 
 
@@ -318,6 +304,12 @@ def _mean(values: Iterable[float | None]) -> float | None:
     return float(statistics.fmean(kept)) if kept else None
 
 
+def ratio_of_sums(pairs: Iterable[tuple[float | None, float | None]]) -> float | None:
+    """sum(a) / sum(b) over the pairs where both reached the rate (a is not None, b > 0)."""
+    kept = [(a, b) for a, b in pairs if a is not None and b]
+    return sum(a for a, _ in kept) / sum(b for _, b in kept) if kept else None
+
+
 def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
     """One row per (method, ``row[key]``): means over episodes, and path-to-95 ratios.
 
@@ -330,9 +322,7 @@ def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
     reference = {(r["map"], r["episode"], r["method"]): r["path_length_to_95"] for r in rows}
 
     def ratio(group: list[dict[str, Any]], ref_method: str) -> float | None:
-        pairs = [(r["path_length_to_95"], reference.get((r["map"], r["episode"], ref_method))) for r in group]
-        pairs = [(a, b) for a, b in pairs if a is not None and b]
-        return sum(a for a, _ in pairs) / sum(b for _, b in pairs) if pairs else None
+        return ratio_of_sums((r["path_length_to_95"], reference.get((r["map"], r["episode"], ref_method))) for r in group)
 
     out = []
     for (method, name), group in groups.items():
@@ -371,10 +361,9 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap]) -> list[
     reference = {(r["method"], r["robots"], r["map"], r["episode"]): r["makespan_to_95"] for r in rows}
 
     def ratio(group: list[dict[str, Any]], method: str | None, robots: int | None) -> float | None:
-        pairs = [(r["makespan_to_95"], reference.get((method or r["method"], robots or r["robots"], r["map"], r["episode"])))
-                 for r in group]
-        pairs = [(a, b) for a, b in pairs if a is not None and b]
-        return sum(a for a, _ in pairs) / sum(b for _, b in pairs) if pairs else None
+        return ratio_of_sums((r["makespan_to_95"],
+                              reference.get((method or r["method"], robots or r["robots"], r["map"], r["episode"])))
+                             for r in group)
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
     order = sorted(groups, key=lambda k: ([int(v) for v in k[2].split("x")], methods.index(k[0]), k[1]))

@@ -30,7 +30,19 @@ from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, 
 RECURRENT_KEYS = ("recurrent_state_h", "recurrent_state_c")
 
 
-class ConvEncoder(nn.Module):
+class ImageEncoder(nn.Module):
+    """``conv`` then ``fc`` over the last three dimensions (C, H, W), any leading batch shape."""
+
+    conv: nn.Module
+    fc: nn.Module
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        batch = image.shape[:-3]
+        out = self.fc(self.conv(image.reshape(-1, *image.shape[-3:])))
+        return out.reshape(*batch, -1)
+
+
+class ConvEncoder(ImageEncoder):
     """The four convolutions of Table 3 and the FC layer."""
 
     def __init__(self, image_size: tuple[int, int], hidden: int = 256, in_channels: int = 3) -> None:
@@ -49,11 +61,6 @@ class ConvEncoder(nn.Module):
         with torch.no_grad():
             flat = self.conv(torch.zeros(1, in_channels, *image_size)).shape[-1]
         self.fc = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU())
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        batch = image.shape[:-3]
-        out = self.fc(self.conv(image.reshape(-1, *image.shape[-3:])))
-        return out.reshape(*batch, -1)
 
 
 class ActorHead(nn.Module):
@@ -120,7 +127,7 @@ CANDIDATE_KEYS = ("position", "candidate_points", "candidate_mi", "candidate_dis
                   "candidate_is_local")
 
 
-class PooledConvEncoder(nn.Module):
+class PooledConvEncoder(ImageEncoder):
     """image (C, H, W) -> Conv 16-8/4 -> Conv 32-4/2 -> Conv 32-3/1 same (ReLU after each) ->
     AdaptiveAvgPool2d(pooled) -> FC ``hidden``: the same weights for any map size >= 20x20."""
 
@@ -137,11 +144,6 @@ class PooledConvEncoder(nn.Module):
             nn.Flatten(),
         )
         self.fc = nn.Sequential(nn.Linear(32 * pooled[0] * pooled[1], hidden), nn.ReLU())
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        batch = image.shape[:-3]
-        out = self.fc(self.conv(image.reshape(-1, *image.shape[-3:])))
-        return out.reshape(*batch, -1)
 
 
 def candidate_features(position, points, mi, distance, clearance, is_local, near_teammate, max_gain: float,

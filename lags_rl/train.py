@@ -142,18 +142,13 @@ def build_learner(config: TrainConfig) -> Learner:
         gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(), average_gae=True
     )
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
-    total_updates = max(1, math.ceil(config.optim.total_frames / config.collector.frames_per_batch))
-    floor = config.optim.lr_end / config.optim.lr
-
-    def polynomial(update: int) -> float:
-        progress = min(update / total_updates, 1.0)
-        return floor + (1.0 - floor) * (1.0 - progress) ** config.optim.decay_power
-
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial)
+    scheduler, total_updates = _polynomial_schedule(config, optimizer)
     return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
 
 
 def _polynomial_schedule(config: TrainConfig, optimizer: torch.optim.Optimizer):
+    """The learning rate decays polynomially from ``optim.lr`` to ``optim.lr_end`` over the run's
+    updates; returns the scheduler and the number of updates."""
     total_updates = max(1, math.ceil(config.optim.total_frames / config.collector.frames_per_batch))
     floor = config.optim.lr_end / config.optim.lr
 
