@@ -78,62 +78,37 @@ class RunLogger:
         self.writer.add_histogram("policy/omega", omega, step)
         self.logger.log_scalar("policy/omega_mean", float(omega.mean()), step=step)
         self.logger.log_scalar("policy/stop_rate", float(stop.float().mean()), step=step)
+        self.log_progress(counters, episodes)
+
+    def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:
+        """The batch's last belief (free white, unknown grey, wall black) cropped to the map, the
+        last episode's driven path (red line, :func:`driven_path`) through its decision positions
+        (dark red cells), its start cyan, the robot magenta, the last candidates blue; upscaled by an
+        integer factor, nearest neighbour, to about ``size`` pixels."""
+        image = batch.get("image")
+        images = image.reshape(-1, *image.shape[-3:])
+        k = batch.get("candidate_mask").shape[-1]
+        rgb = belief_rgb(images[-1, 0].numpy())
+        stops = batch.get("position").reshape(-1, 2).numpy()[last_episode_start(batch):]
+        driven = driven_path(images[last_episode_start(batch):, 0].numpy(), stops)
+        mask = batch.get("candidate_mask").reshape(-1, k)[-1].numpy()
+        candidates = batch.get("candidate_points").reshape(-1, k, 2)[-1].numpy()[mask]
+        dark_red, cyan, magenta, blue = (130, 0, 0), (0, 200, 230), (230, 0, 230), (25, 75, 255)
+        rgb[stops[:, 0], stops[:, 1]] = dark_red
+        rgb[candidates[:, 0], candidates[:, 1]] = blue
+        rgb[stops[0, 0], stops[0, 1]] = cyan
+        rgb[stops[-1, 0], stops[-1, 1]] = magenta
+        picture = upscaled_with_paths(rgb, [(driven, (220, 30, 30))], size)
+        self.writer.add_image("rollout/belief_path_candidates", picture, counters["frames"], dataformats="HWC")
+
+    def log_progress(self, counters: dict[str, int], episodes: dict[str, torch.Tensor]) -> None:
+        """The counters, and every finished episode's values under ``episode/``."""
+        step = counters["frames"]
         self.logger.log_scalar("progress/updates", counters["updates"], step=step)
         self.logger.log_scalar("progress/episodes", counters["episodes"], step=step)
         for name, values in episodes.items():
             for value in values.tolist():
                 self.logger.log_scalar(f"episode/{name}", value, step=step)
-
-    def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:
-        """The batch's last belief (free white, unknown grey, wall black) cropped to the map, the
-        last episode's driven path (red line) through its decision positions (dark red cells), its
-        start cyan, the robot magenta, the last candidates blue; upscaled by an integer factor,
-        nearest neighbour, to about ``size`` pixels.
-
-        The path between two decision positions is the shortest path over the known-free cells of
-        the belief observed at the first of them, the path the robot drove (up to ties between
-        equally short paths); the batch holds no cells between decisions.
-        """
-        from PIL import Image, ImageDraw
-
-        from envs.planning import distance_field
-
-        image = batch.get("image")
-        images = image.reshape(-1, *image.shape[-3:])
-        k = batch.get("candidate_mask").shape[-1]
-        belief = images[-1, 0].numpy()
-        # padding (below and right of the map) is 1.0 = occupied: keep the cells that are not,
-        # plus one cell of frame so that a known outer wall of the map stays in the picture
-        inside = np.argwhere(belief < 1.0)
-        h, w = np.minimum(inside.max(axis=0) + 2, belief.shape) if len(inside) else belief.shape
-        rgb = np.repeat((255 * (1.0 - belief[:h, :w, None])).astype(np.uint8), 3, axis=2)
-        positions = batch.get("position").reshape(-1, 2).numpy()
-        done = batch.get(("next", "done")).reshape(-1).numpy()
-        last_start = int(np.flatnonzero(done[:-1])[-1] + 1) if done[:-1].any() else 0
-        stops = positions[last_start:]
-        legs = [stops[:1]]
-        known_free = images[last_start:, 0, :h, :w].numpy() == 0.0
-        for free, here, there in zip(known_free[:-1], stops[:-1].tolist(), stops[1:].tolist()):
-            if here != there:
-                try:
-                    legs.append(distance_field(free, tuple(here)).path_to(tuple(there))[1:])
-                except ValueError:  # not over known-free cells (cannot happen in the task): straight
-                    legs.append(np.array([there]))
-        driven = np.concatenate(legs)
-        mask = batch.get("candidate_mask").reshape(-1, k)[-1].numpy()
-        candidates = batch.get("candidate_points").reshape(-1, k, 2)[-1].numpy()[mask]
-        red, dark_red, cyan, magenta, blue = (220, 30, 30), (130, 0, 0), (0, 200, 230), (230, 0, 230), (25, 75, 255)
-        rgb[stops[:, 0], stops[:, 1]] = dark_red
-        rgb[candidates[:, 0], candidates[:, 1]] = blue
-        rgb[stops[0, 0], stops[0, 1]] = cyan
-        rgb[stops[-1, 0], stops[-1, 1]] = magenta
-        scale = max(1, round(size / max(h, w)))
-        picture = Image.fromarray(np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1))
-        if len(driven) > 1:
-            centres = driven[:, ::-1] * scale + scale // 2  # (x, y) pixel of each cell's centre
-            ImageDraw.Draw(picture).line(centres.ravel().tolist(), fill=red, width=max(1, scale // 3))
-        self.writer.add_image("rollout/belief_path_candidates", np.asarray(picture), counters["frames"],
-                              dataformats="HWC")
 
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
         """The deterministic policy on the evaluation maps, computed exactly as
@@ -167,3 +142,56 @@ class RunLogger:
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
+
+
+# ------------------------------------------------------------------------------- pictures
+def belief_rgb(belief: np.ndarray) -> np.ndarray:
+    """(h, w, 3) uint8 picture of an occupancy-probability plane (free white, unknown grey, wall
+    black), cropped to the map: the padding below and right of it is 1.0 (occupied), so keep the
+    cells that are not plus one cell of frame, so that a known outer wall stays in the picture."""
+    inside = np.argwhere(belief < 1.0)
+    h, w = np.minimum(inside.max(axis=0) + 2, belief.shape) if len(inside) else belief.shape
+    return np.repeat((255 * (1.0 - belief[:h, :w, None])).astype(np.uint8), 3, axis=2)
+
+
+def last_episode_start(batch: TensorDictBase) -> int:
+    """The index of the batch's first step of its last episode (a batch is ``[T]``)."""
+    done = batch.get(("next", "done")).reshape(-1).numpy()
+    return int(np.flatnonzero(done[:-1])[-1] + 1) if done[:-1].any() else 0
+
+
+def driven_path(beliefs: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """(N, 2) cells a robot drove through its (T, 2) decision positions ``stops``, given the
+    (T, H, W) occupancy planes it saw at them: between two decisions, the shortest path over the
+    cells known free at the first (the path the robot drove, up to ties between equally short
+    paths; a team robot stopped mid-way is on a prefix of one). The batch holds no cells between."""
+    from envs.planning import distance_field
+
+    legs = [stops[:1]]
+    for belief, here, there in zip(beliefs[:-1], stops[:-1].tolist(), stops[1:].tolist()):
+        if here != there:
+            try:
+                legs.append(distance_field(belief == 0.0, tuple(here)).path_to(tuple(there))[1:])
+            except ValueError:  # not over known-free cells (cannot happen in the task): straight
+                legs.append(np.array([there]))
+    return np.concatenate(legs)
+
+
+def upscaled_with_paths(rgb: np.ndarray, paths, size: int, boxes=()) -> np.ndarray:
+    """``rgb`` upscaled by an integer factor (nearest neighbour) to about ``size`` pixels, with
+    each ``(cells, colour)`` of ``paths`` drawn as a line through its cells' centres and each
+    ``(cell, colour)`` of ``boxes`` as a square outline around that cell."""
+    from PIL import Image, ImageDraw
+
+    h, w = rgb.shape[:2]
+    scale = max(1, round(size / max(h, w)))
+    picture = Image.fromarray(np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1))
+    draw = ImageDraw.Draw(picture)
+    for cells, colour in paths:
+        if len(cells) > 1:
+            centres = np.asarray(cells)[:, ::-1] * scale + scale // 2  # (x, y) pixel of each cell's centre
+            draw.line(centres.ravel().tolist(), fill=tuple(int(v) for v in colour), width=max(2, scale // 3))
+    for (r, c), colour in boxes:
+        draw.rectangle([c * scale - 1, r * scale - 1, (c + 1) * scale, (r + 1) * scale],
+                       outline=tuple(int(v) for v in colour), width=max(1, scale // 4))
+    return np.asarray(picture)

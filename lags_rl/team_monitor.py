@@ -5,18 +5,18 @@ frames/s (a frame is one team decision), and the share of robot decisions that c
 "continue" and a candidate. Every finished episode (``episode/...``): the team return (the sum of
 the robots' returns), the mean robot return, the makespan (the team's elapsed time, info
 ``elapsed``), the total path of all robots, the explored rate at the end, whether every robot
-stopped (``stopped``) and the team decisions (``steps``). Every ``image_every`` updates: the batch's last belief with every robot's cell and current target.
+stopped (``stopped``) and the team decisions (``steps``). Every ``image_every`` updates: the
+batch's last belief with every robot's driven path, cell and current target in its colour.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from envs.multi_robot import ROBOT_COLOURS
 
-from .monitor import RunLogger
+from .monitor import RunLogger, belief_rgb, driven_path, last_episode_start, upscaled_with_paths
 from .team_env import team_key
 
 TERMINAL = 1  # envs.task.STOP_REASONS.index("terminal")
@@ -58,28 +58,29 @@ class TeamRunLogger(RunLogger):
         self.logger.log_scalar("policy/stop_rate", float((action == k).float().mean()), step=step)
         self.logger.log_scalar("policy/continue_rate", float((action == k + 1).float().mean()), step=step)
         self.logger.log_scalar("policy/candidate_rate", float((action < k).float().mean()), step=step)
-        self.logger.log_scalar("progress/updates", counters["updates"], step=step)
-        self.logger.log_scalar("progress/episodes", counters["episodes"], step=step)
-        for name, values in episodes.items():
-            for value in values.tolist():
-                self.logger.log_scalar(f"episode/{name}", value, step=step)
+        self.log_progress(counters, episodes)
 
     def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:
         """The batch's last shared belief (free white, unknown grey, wall black) cropped to the map,
-        every robot's cell filled in its colour (:data:`envs.multi_robot.ROBOT_COLOURS`) and its
-        current target orange; upscaled by an integer factor to about ``size`` pixels."""
+        and in each robot's colour (:data:`envs.multi_robot.ROBOT_COLOURS`) the path it drove in
+        the last episode (:func:`lags_rl.monitor.driven_path`), its cell, and a square around its
+        current target; upscaled by an integer factor to about ``size`` pixels."""
         image = batch.get(team_key("observation", "image"))
-        last = image.reshape(-1, *image.shape[-4:])[-1]  # (N, C, H, W): every robot's view, same belief
-        belief = last[0, 0].numpy()
-        inside = np.argwhere(belief < 1.0)
-        h, w = np.minimum(inside.max(axis=0) + 2, belief.shape) if len(inside) else belief.shape
-        rgb = np.repeat((255 * (1.0 - belief[:h, :w, None])).astype(np.uint8), 3, axis=2)
-        positions = batch.get(team_key("observation", "position")).reshape(-1, last.shape[0], 2)[-1].numpy()
-        if last.shape[1] > 3:  # plane 4: the teammates' targets; over all robots, every robot's target
-            targets = np.argwhere(last[:, 4, :h, :w].amax(0).numpy() > 0)
-            rgb[targets[:, 0], targets[:, 1]] = (255, 200, 0)
-        for i, (r, c) in enumerate(positions):
-            rgb[r, c] = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
-        scale = max(1, round(size / max(h, w)))
-        picture = np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+        images = image.reshape(-1, *image.shape[-4:])  # (T, N, C, H, W): every robot sees the same belief
+        first = last_episode_start(batch)
+        rgb = belief_rgb(images[-1, 0, 0].numpy())
+        robots = images.shape[1]
+        positions = batch.get(team_key("observation", "position")).reshape(-1, robots, 2).numpy()[first:]
+        colours = [ROBOT_COLOURS[i % len(ROBOT_COLOURS)] for i in range(robots)]
+        paths = [(driven_path(images[first:, 0, 0].numpy(), positions[:, i]), colours[i]) for i in range(robots)]
+        boxes = []
+        if robots > 1:  # robot i's target is in a teammate's teammate_targets (robot 0's, or robot 1's for robot 0)
+            mates = batch.get(team_key("observation", "teammate_targets")).reshape(-1, robots, robots - 1, 2)[-1].numpy()
+            for i in range(robots):
+                target = mates[1, 0] if i == 0 else mates[0, i - 1]
+                if (target >= 0).all():
+                    boxes.append((tuple(target), colours[i]))
+        for (r, c), colour in zip(positions[-1], colours):
+            rgb[r, c] = colour
+        picture = upscaled_with_paths(rgb, paths, size, boxes)
         self.writer.add_image("rollout/team_belief_robots_targets", picture, counters["frames"], dataformats="HWC")
