@@ -261,9 +261,11 @@ def scaling_figure(rows: list[dict], methods: list[str]):
 
 
 def robot_colours(n: int) -> list[tuple[float, ...]]:
-    """One colour per robot (tab10: blue, orange, green, red, purple, brown, pink, grey)."""
-    palette = plt.get_cmap("tab10").colors
-    return [palette[i % len(palette)] for i in range(n)]
+    """One colour per robot, the palette of the env's render and the TensorBoard pictures
+    (:data:`envs.multi_robot.ROBOT_COLOURS`: red, blue, green, purple, orange, ...), for matplotlib."""
+    from envs.multi_robot import ROBOT_COLOURS
+
+    return [tuple(ROBOT_COLOURS[i % len(ROBOT_COLOURS)] / 255.0) for i in range(n)]
 
 
 def team_paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str, list[dict]], robots: int):
