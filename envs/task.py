@@ -25,6 +25,7 @@ Cell = tuple[int, int]
 STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
 MAX_ROBOTS = 8
 CANDIDATE_PLANES = ("binary", "gain")
+REWARDS = ("paper", "path")  # TaskConfig.reward: eq. 12's information reward, or the metric's path cost
 # "gain" plane: a candidate shows as GAIN_PLANE_FLOOR + (1 - floor) * min(MI / G_max, 1), so a
 # candidate is always visible and its brightness says how much one scan there would reveal
 GAIN_PLANE_FLOOR = 0.25
@@ -46,6 +47,8 @@ class TaskConfig:
     stop_success_reward: float = 1.0  # terminal reward for stopping above rho (eq. 12)
     stop_failure_reward: float = -0.2  # terminal reward for stopping below rho (eq. 12)
     path_weight: float = 0.1  # lambda of the path-length cost in the reward
+    reward: str = "paper"  # "paper": MI gain - path cost (eq. 12); "path": path cost + progress to rho (the metric; see ExplorationTask)
+    progress_weight: float = 1.0  # reward="path": reward for raising the explored rate from 0 to rho
     invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
@@ -71,6 +74,10 @@ class TaskConfig:
                 raise ValueError(f"starts: two robots share a start cell {self.starts} (allow_shared_starts=True allows it)")
         if self.candidate_plane not in CANDIDATE_PLANES:
             raise ValueError(f"candidate_plane: expected one of {', '.join(CANDIDATE_PLANES)}, got {self.candidate_plane!r}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward: expected one of {', '.join(REWARDS)}, got {self.reward!r}")
+        if self.progress_weight < 0:
+            raise ValueError(f"progress_weight: must be >= 0, got {self.progress_weight}")
         if self.max_candidates < 1:
             raise ValueError(f"max_candidates: must be >= 1, got {self.max_candidates}")
         if self.candidate_source not in CANDIDATE_SOURCES:
@@ -189,7 +196,18 @@ class ExplorationTask:
     radius, so both terms are about 1 for one full new scan / one sensor radius of driving. A
     robot that has stopped gets 0. When the last robot stops, the episode ends (terminated) and
     every robot gets the terminal reward of eq. 12: ``+1`` if the explored rate is above ``rho``
-    (0.95), else ``-0.2``. The episode also ends, terminated without a terminal reward, when no
+    (0.95), else ``-0.2`` (``stop_success_reward``, ``stop_failure_reward``).
+
+    ``reward="path"`` replaces the information term by the evaluation's own metric, the path
+    length until the explored rate reaches ``rho``: with ``e`` the explored rate (of the true map:
+    a privileged signal, for training only),
+
+        r_i = progress_weight * (min(e_t, rho) - min(e_{t-1}, rho)) / rho - path_weight * L_i / R
+
+    The progress term is a potential difference: over an episode that reaches ``rho`` it sums to
+    ``progress_weight`` whatever the route, so (undiscounted) the return ranks episodes by path
+    length alone, and after ``rho`` every cell driven only costs: the best stop is right after it.
+    ``stop_failure_reward`` must then outweigh the path a policy could save by stopping early. The episode also ends, terminated without a terminal reward, when no
     robot has a candidate or a target left, and is truncated after ``max_steps`` decisions.
     """
 
@@ -291,11 +309,14 @@ class ExplorationTask:
             else:
                 self.targets[i] = tuple(int(v) for v in self.team_candidates[i].points[action])
                 paths[i] = world.path_to(self.targets[i], i)
-        entropy_before = world.entropy
+        entropy_before, explored_before = world.entropy, world.explored_rate
         moved = world.advance(paths)
+        if cfg.reward == "path":  # progress towards rho (a potential difference), see the class docstring
+            gain = cfg.progress_weight * (min(world.explored_rate, cfg.rho) - min(explored_before, cfg.rho)) / cfg.rho
+        else:  # eq. 12: the entropy drop in units of the largest gain of one scan
+            gain = (entropy_before - world.entropy) / self.sensor.max_gain
         for i in paths:
-            reward = (entropy_before - world.entropy) / self.sensor.max_gain
-            rewards[i] = reward - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
+            rewards[i] = gain - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
             if world.robots[i].position == self.targets[i]:
                 self.targets[i] = None  # arrived
             elif world.mi_gain(np.array([self.targets[i]]))[0] == 0:

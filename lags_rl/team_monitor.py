@@ -54,7 +54,7 @@ class TeamRunLogger(RunLogger):
         for name, value in stats.items():
             self.logger.log_scalar(f"train/{name}", value, step=step)
         action = batch.get(team_key("action")).reshape(-1)
-        k = batch.get(team_key("action_mask")).shape[-1] - 2  # K candidates, then stop and continue
+        k = self.config.env.max_candidates  # K candidates, then stop and (teams) continue
         self.logger.log_scalar("policy/stop_rate", float((action == k).float().mean()), step=step)
         self.logger.log_scalar("policy/continue_rate", float((action == k + 1).float().mean()), step=step)
         self.logger.log_scalar("policy/candidate_rate", float((action < k).float().mean()), step=step)

@@ -289,6 +289,46 @@ def test_reward_matches_entropy_drop_and_path(grid_map, start):
     assert td["explored_rate"].item() == 1.0
 
 
+@pytest.mark.parametrize("grid_map,start", [(corridor(), (5, 2)), (two_rooms(), (5, 3))])
+def test_path_reward_is_progress_to_rho_minus_path_and_sums_to_the_progress_weight(grid_map, start):
+    """reward="path": r = w_p * (min(e', rho) - min(e, rho)) / rho - lambda * L / R per move; the
+    progress terms of an episode that passes rho add up to w_p (a potential difference), and a
+    stop above rho gets the success reward alone."""
+    config = small_config(start=start, reward="path", progress_weight=2.0, path_weight=0.3,
+                          stop_failure_reward=-3.0)
+    env = ExplorationEnv(grid_map, config, seed=0)
+    td = env.reset()
+    progress_sum, n_moves = 0.0, 0
+    while td["explored_rate"].item() <= config.rho:
+        valid = np.flatnonzero(td["candidate_mask"].numpy())
+        assert len(valid), "the map ran out of candidates before rho"
+        e_before, len_before = env.task.world.explored_rate, env.task.world.path_length
+        nxt = step_action(env, td, int(valid[n_moves % len(valid)]))
+        world = env.task.world
+        moved = world.path_length - len_before
+        progress = 2.0 * (min(world.explored_rate, 0.95) - min(e_before, 0.95)) / 0.95
+        assert nxt["reward"].item() == pytest.approx(progress - 0.3 * moved / 4, abs=1e-5)
+        assert progress >= 0 and moved > 0
+        progress_sum += progress
+        n_moves += 1
+        td = nxt
+    assert n_moves >= 2
+    assert progress_sum == pytest.approx(2.0 * (0.95 - min(env.task.world.trace[0][1], 0.95)) / 0.95, abs=1e-9)
+    if not td["done"].item():  # past rho: a stop is the success reward alone
+        nxt = step_action(env, td, K)
+        assert nxt["reward"].item() == pytest.approx(config.stop_success_reward)
+    early = ExplorationEnv(grid_map, config, seed=0)
+    nxt = step_action(early, early.reset(), K)  # stopping at once: the failure reward
+    assert nxt["reward"].item() == pytest.approx(-3.0)
+
+
+def test_reward_setting_is_checked():
+    with pytest.raises(ValueError, match="reward: expected one of paper, path"):
+        small_config(reward="metric")
+    with pytest.raises(ValueError, match="progress_weight"):
+        small_config(progress_weight=-1.0)
+
+
 def test_stop_before_explored_fails():
     env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
     td = env.reset()

@@ -15,7 +15,7 @@ from .team import (
     TeamOracle,
     is_team_method,
 )
-from .team_learned import TeamLearned
+from .team_learned import PointerMethod, TeamLearned
 
 __all__ = [
     "METHODS",

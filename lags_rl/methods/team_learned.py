@@ -111,6 +111,22 @@ class TeamLearned:
             env.close()
 
 
+@register_method("lags-pointer")
+@dataclass
+class PointerMethod(TeamLearned):
+    """The single-robot candidate-pointer policy (issue 12): the network scores every candidate
+    and stop itself (``--methods lags-pointer[:checkpoint=PATH]``, default the shipped
+    ``checkpoints/lags_pointer.pt``, trained by ``configs/lags_pointer.yaml``). A team checkpoint
+    (``model.kind=candidate``, ``env.robots > 1``) also runs, on one robot."""
+
+    checkpoint: str = str(SHIPPED / "lags_pointer.pt")
+    team = False
+
+    def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings,
+            rng: np.random.Generator) -> EpisodeResult:
+        return super().run(grid_map, [start], settings, rng)
+
+
 def _forbid_stop_while_moving(view) -> None:
     """Mask the stop action (the one before "continue") of every robot that has another valid one."""
     mask = view.get(team_key("action_mask"))
