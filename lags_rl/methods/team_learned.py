@@ -87,7 +87,11 @@ class TeamLearned:
         if self._policy is None:
             self.load()
         starts = [(int(c[0]), int(c[1])) for c in starts]
-        env = make_team_env(grid_map, self.task_config(grid_map, starts, settings), seed=int(rng.integers(2**31)))
+        config = self.task_config(grid_map, starts, settings)
+        solo = len(starts) > 1 and self._config.env.robots == 1  # a single-robot policy drives each robot
+        if solo:  # it cannot see teammates: candidates near a teammate's target are masked instead
+            config = dataclasses.replace(config, env=dataclasses.replace(config.env, mask_teammate_targets=True))
+        env = make_team_env(grid_map, config, seed=int(rng.integers(2**31)))
         single = len(starts) == 1 and self._config.env.robots > 1  # a team policy on one robot
         decide_s, steps = 0.0, 0
         try:
@@ -95,9 +99,9 @@ class TeamLearned:
                 td = env.reset()
                 while True:
                     tic = time.perf_counter()
-                    view = _as_team_view(td) if single else td.clone(False)
+                    view = _as_team_view(td) if single else _as_solo_view(td) if solo else td.clone(False)
                     if not self.learned_stop:
-                        _forbid_stop_while_moving(view)
+                        _forbid_stop_while_moving(view, self._config.env.max_candidates)
                     td.set(team_key("action"), self._policy(view).get(team_key("action")))
                     decide_s += time.perf_counter() - tic
                     td = env.step(td)
@@ -109,6 +113,17 @@ class TeamLearned:
             return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
         finally:
             env.close()
+
+
+@register_method("mr-pointer")
+@dataclass
+class TeamPointer(TeamLearned):
+    """The single-robot candidate-pointer policy (``lags-pointer``) driving every robot of a team
+    with shared parameters (``--methods mr-pointer``): each robot sees its own single-robot
+    observation of the shared belief, and candidates within ``teammate_radius`` of a teammate's
+    current target are masked (``mask_teammate_targets``), its only coordination."""
+
+    checkpoint: str = str(SHIPPED / "lags_pointer.pt")
 
 
 @register_method("lags-pointer")
@@ -127,13 +142,24 @@ class PointerMethod(TeamLearned):
         return super().run(grid_map, [start], settings, rng)
 
 
-def _forbid_stop_while_moving(view) -> None:
-    """Mask the stop action (the one before "continue") of every robot that has another valid one."""
+def _as_solo_view(td):
+    """A team observation as a single-robot policy reads it: the belief, own cell and candidate
+    planes only, and no "continue" (so each robot decides anew at every team decision)."""
+    view = td.clone(False)
+    image = view.get(team_key("observation", "image"))
+    view.set(team_key("observation", "image"), image[..., :3, :, :])
+    mask = view.get(team_key("action_mask"))
+    view.set(team_key("action_mask"), mask[..., :-1])
+    return view
+
+
+def _forbid_stop_while_moving(view, stop: int) -> None:
+    """Mask the stop action (index ``stop``, = K) of every robot that has another valid one."""
     mask = view.get(team_key("action_mask"))
     valid = mask.bool()
     others = valid.clone()
-    others[..., -2] = False
-    valid[..., -2] &= ~others.any(-1)
+    others[..., stop] = False
+    valid[..., stop] &= ~others.any(-1)
     view.set(team_key("action_mask"), valid.to(mask.dtype))
 
 

@@ -1,0 +1,126 @@
+"""The single-robot candidate-pointer policy (issue 12): training it on one robot with the
+metric's reward, the ``lags-pointer`` method (checked against a replay through the plain
+:class:`envs.task.ExplorationTask`), its ``learned_stop=false`` option, and ``mr-pointer``, the
+same weights driving every robot of a team."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs import GridMap, find_maps, load_map
+from envs.task import ExplorationTask
+from lags_rl.config import load_config
+from lags_rl.methods import EpisodeSettings, make_method
+from lags_rl.models import CandidateHead
+from lags_rl.train import build_learner, save, train
+
+SETTINGS = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
+
+
+@pytest.fixture()
+def pointer_config(tmp_path):
+    occ = np.ones((20, 30), dtype=bool)
+    occ[1:19, 1:14] = False
+    occ[1:19, 15:29] = False
+    occ[8:12, 14] = False
+    GridMap.from_array(occ, name="rooms").to_png(tmp_path / "maps" / "rooms.png")
+    return load_config(None, [
+        f"maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
+        "env.sensor_beams=120", "env.max_candidates=6", "env.reward=path", "env.path_weight=0.05",
+        "env.stop_failure_reward=-2.0", "model.kind=candidate", "model.hidden=32", "collector.frames_per_batch=16",
+        "collector.workers=1", "optim.total_frames=48", "loss.gamma=1.0", f"logger.log_dir={tmp_path / 'runs'}",
+        "logger.run_name=pointer", "logger.eval_every=0", "logger.image_every=2", "logger.checkpoint_every=2",
+    ])
+
+
+def trained(pointer_config, tmp_path):
+    result = train(pointer_config, progress=False)
+    assert result["status"] == "finished" and result["frames"] >= 48
+    return str(tmp_path / "runs" / "pointer" / "checkpoint.pt")
+
+
+def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings) -> tuple[float, int, str]:
+    """The episode of ``lags-pointer`` recomputed without torchrl's env: the plain task, the
+    network's logits, the best valid action at every decision."""
+    from lags_rl.checkpoint import config_of, load_checkpoint
+    from lags_rl.team_env import make_team_agent
+
+    state = load_checkpoint(checkpoint)
+    config = config_of(state)
+    agent = make_team_agent(config)
+    agent.load_state_dict(state["model"])
+    encoder = agent.get_policy_operator().module[0].module  # PooledConvEncoder
+    head = next(m for m in agent.modules() if isinstance(m, CandidateHead))
+    task = ExplorationTask([grid_map], config.env.__class__(
+        **{**config.env.__dict__, "start": start, "max_steps": settings.max_steps,
+           "sensor_radius": settings.sensor_radius, "sensor_beams": settings.sensor_beams,
+           "image_size": (max(grid_map.height, 20), max(grid_map.width, 20))}))
+    rng = np.random.default_rng(0)
+    obs = task.reset(rng)
+    steps = 0
+    with torch.no_grad():
+        while True:
+            t = {k: torch.as_tensor(v) for k, v in obs.items()}
+            embedding = encoder.fc(encoder.conv(t["image"].unsqueeze(0)))[0]
+            logits = head(embedding, t["position"], t["candidate_points"], t["candidate_mi"],
+                          t["candidate_distance"], t["candidate_clearance"], t["candidate_is_local"])
+            logits[~t["action_mask"]] = -torch.inf
+            obs, _, terminated, truncated, _ = task.step(int(torch.argmax(logits)), rng)
+            steps += 1
+            if terminated or truncated:
+                return task.world.path_length, steps, task.stop_reason
+
+
+def test_a_single_robot_run_trains_and_lags_pointer_replays_it_exactly(pointer_config, tmp_path):
+    checkpoint = trained(pointer_config, tmp_path)
+    grid_map = load_map(find_maps(pointer_config.maps)[0])
+    method = make_method("lags-pointer", checkpoint=checkpoint)
+    assert not method.team
+    result = method.run(grid_map, (5, 5), SETTINGS, np.random.default_rng(0))
+    assert result.robots in (None, 1) and result.steps >= 1
+    path, steps, reason = replay(checkpoint, grid_map, (5, 5), SETTINGS)
+    assert (result.path_length, result.steps, result.stop_reason) == pytest.approx((path, steps, reason))
+    again = make_method("lags-pointer", checkpoint=checkpoint).run(grid_map, (5, 5), SETTINGS, np.random.default_rng(1))
+    assert again.path_length == result.path_length  # deterministic: the mode of the masked categorical
+
+
+def always_stop_checkpoint(pointer_config, tmp_path) -> str:
+    learner = build_learner(pointer_config)
+    head = next(m for m in learner.agent.modules() if isinstance(m, CandidateHead))
+    with torch.no_grad():
+        head.extra.weight.zero_()
+        head.extra.bias[0].fill_(50.0)  # stop outscores every candidate
+    path = tmp_path / "always_stop.pt"
+    save(path, learner, pointer_config, {"updates": 1, "frames": 16, "episodes": 0})
+    return str(path)
+
+
+@pytest.mark.parametrize("learned_stop", [True, False])
+def test_lags_pointer_can_ignore_the_learned_stop(pointer_config, tmp_path, learned_stop):
+    """One robot has K + 1 actions (no continue): learned_stop=false masks the stop, index K."""
+    checkpoint = always_stop_checkpoint(pointer_config, tmp_path)
+    grid_map = load_map(find_maps(pointer_config.maps)[0])
+    method = make_method("lags-pointer", checkpoint=checkpoint, learned_stop=learned_stop)
+    result = method.run(grid_map, (5, 5), SETTINGS, np.random.default_rng(0))
+    if learned_stop:
+        assert result.stop_reason == "terminal" and result.steps == 1 and result.path_length == 0
+    else:
+        assert result.stop_reason != "terminal" and result.steps > 1 and result.explored_rate > 0.9
+
+
+def test_mr_pointer_drives_every_robot_with_the_single_robot_weights(pointer_config, tmp_path):
+    checkpoint = trained(pointer_config, tmp_path)
+    grid_map = load_map(find_maps(pointer_config.maps)[0])
+    method = make_method("mr-pointer", checkpoint=checkpoint, learned_stop=False)
+    assert method.team
+    starts = [(5, 5), (5, 20)]
+    result = method.run(grid_map, starts, SETTINGS, np.random.default_rng(0))
+    assert result.robots == 2 and len(result.robot_path_lengths) == 2 and result.explored_rate > 0.9
+    assert all(p > 0 for p in result.robot_path_lengths)  # both robots drove
+    again = method.run(grid_map, starts, SETTINGS, np.random.default_rng(0))
+    assert again.path_length == result.path_length and again.steps == result.steps
+    stop = make_method("mr-pointer", checkpoint=always_stop_checkpoint(pointer_config, tmp_path))
+    stopped = stop.run(grid_map, starts, SETTINGS, np.random.default_rng(0))
+    assert stopped.stop_reason == "terminal" and stopped.steps == 1 and stopped.path_length == 0
