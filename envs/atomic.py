@@ -24,7 +24,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     The parent folder is created if missing. The temporary file, ``.<name>.<random>.tmp`` in the
     same folder (so the final ``os.replace`` is an atomic rename on one file system), exists
     and is empty when the block starts (made by :func:`tempfile.mkstemp`, mode 0600); write it
-    by name. On any exception in the block, ``KeyboardInterrupt`` included, it is removed,
+    by name. Before the rename it gets the mode a plain ``open(path, "w")`` would have given
+    (0666 less the umask), so results and checkpoints are readable as any other file. On any exception in the block, ``KeyboardInterrupt`` included, it is removed,
     ``path`` is left untouched and the exception propagates.
 
     The suffix is ``.tmp``, so a writer that infers the format from the file name (e.g.
@@ -37,10 +38,18 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    """The process's umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:

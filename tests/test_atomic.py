@@ -102,3 +102,16 @@ def test_save_figure_atomic_takes_the_format_from_the_suffix(tmp_path):
     assert b"<svg" in (tmp_path / "figs" / "f.SVG").read_bytes()[:500]
     assert (tmp_path / "figs" / "f.pdf").read_bytes().startswith(b"%PDF")
     assert _leftovers(tmp_path / "figs") == []
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_the_written_file_has_the_mode_a_plain_open_gives(tmp_path, umask):
+    """mkstemp's temporary file is 0600; the result must not stay private to its writer."""
+    old = os.umask(umask)
+    try:
+        write_text_atomic(tmp_path / "atomic.txt", "x")
+        (tmp_path / "plain.txt").write_text("x")
+    finally:
+        os.umask(old)
+    mode = lambda name: (tmp_path / name).stat().st_mode & 0o777  # noqa: E731
+    assert mode("atomic.txt") == mode("plain.txt") == 0o666 & ~umask
