@@ -4,4 +4,4 @@
 # beta = 0.01, gamma = 0.99, rho = 0.95, eta = 0.75; one worker per training map (3, maps/train).
 env:
   candidate_source: bo  # GPR/BO candidates (section 4): nu = 2.5, kappa = 5
-  image_size: [96, 96]  # room for maps up to 96x96 (larger maps grow it at evaluation)
+  image_size: [96, 96]  # the network's image: smaller maps are padded, larger ones downsampled to fit

@@ -30,11 +30,12 @@ class ExplorationGymEnv(gym.Env):
     ) -> None:
         self.task = ExplorationTask(maps, config)
         k = self.task.config.max_candidates
-        h, w = self.task.image_size
+        image_h, image_w = self.task.image_size
+        h, w = self.task.grid_extent  # cells: a map larger than the image is downsampled into it
         longest = float(h * w) * np.sqrt(2.0)  # no path is longer than visiting every cell
         self.observation_space = spaces.Dict(
             {
-                "image": spaces.Box(0.0, 1.0, shape=(3, h, w), dtype=np.float32),
+                "image": spaces.Box(0.0, 1.0, shape=(3, image_h, image_w), dtype=np.float32),
                 "position": spaces.Box(0, max(h, w), shape=(2,), dtype=np.int64),
                 "candidate_points": spaces.Box(0, max(h, w), shape=(k, 2), dtype=np.int64),
                 "candidate_mi": spaces.Box(0.0, float(self.task.sensor.max_gain), shape=(k,), dtype=np.float32),

@@ -22,7 +22,9 @@ declares the spaces and draws the pictures.
 | State Shape          | (3, H, W) float32                                                  |
 | State Values         | [0, 1]                                                             |
 
-(H, W) is ``TaskConfig.image_size``, or the largest of the maps.
+(H, W) is ``TaskConfig.image_size``, or the largest of the maps; cells (positions, candidates,
+targets) are in map coordinates, bounded by the largest map where a map is larger than the image
+(it is then seen downsampled in the image and the state: ``envs.task.ExplorationTask``).
 
 ```python
 from envs import TaskConfig
@@ -121,8 +123,8 @@ cell, a plane with every robot's current target.
 
 ``render_mode="rgb_array"``: an ``(h * s, w * s, 3)`` uint8 image of the current map (``h x w``)
 upscaled ``s = render_scale`` times without smoothing (default: the smallest factor making the
-longer side of ``image_size`` at least 512 pixels). Free cells white, unknown grey, occupied
-black; each robot has a colour of :data:`ROBOT_COLOURS` (8, in robot order): the cells it drove
+longer side of ``image_size``, or of the largest map if that is larger, at least 512 pixels).
+Free cells white, unknown grey, occupied black; each robot has a colour of :data:`ROBOT_COLOURS` (8, in robot order): the cells it drove
 through in a light tint, its cell filled in full colour (with a black outline when ``s >= 3``),
 its current target as an outline in its colour (when ``s >= 3``).
 
@@ -189,11 +191,12 @@ def path_tint(colour: np.ndarray) -> np.ndarray:
 def robot_observation_space(task: ExplorationTask) -> spaces.Dict:
     """The space of one robot's observation of ``task`` (the keys of ``task.observation``)."""
     k, n = task.config.max_candidates, task.n_robots
-    h, w = task.image_size
+    image_h, image_w = task.image_size
+    h, w = task.grid_extent  # cells: a map larger than the image is downsampled into it
     last = np.array([h - 1, w - 1], dtype=np.int64)
     longest = float(h * w) * np.sqrt(2.0)  # no path is longer than visiting every cell
     entries: dict[str, spaces.Space] = {
-        "image": spaces.Box(0.0, 1.0, shape=(3 if n == 1 else 5, h, w), dtype=np.float32),
+        "image": spaces.Box(0.0, 1.0, shape=(3 if n == 1 else 5, image_h, image_w), dtype=np.float32),
         "position": spaces.Box(np.zeros(2, dtype=np.int64), last, dtype=np.int64),
         "candidate_points": spaces.Box(np.zeros((k, 2), dtype=np.int64), np.broadcast_to(last, (k, 2)).copy(),
                                        dtype=np.int64),
@@ -231,8 +234,8 @@ class MultiRobotExplorationEnv(ParallelEnv):
             raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.task = ExplorationTask(maps, config)
         h, w = self.task.image_size
-        if render_scale is None:
-            render_scale = max(1, -(-RENDER_SIDE // max(h, w)))
+        if render_scale is None:  # the render shows the map itself, which may be larger than the image
+            render_scale = max(1, -(-RENDER_SIDE // max(self.task.grid_extent)))
         if not isinstance(render_scale, (int, np.integer)) or render_scale < 1:
             raise ValueError(f"render_scale: expected an integer >= 1, got {render_scale!r}")
         self.render_mode = render_mode
@@ -334,11 +337,12 @@ class MultiRobotExplorationEnv(ParallelEnv):
         observations = self._require_episode()
         state = np.zeros(self.state_space.shape, dtype=np.float32)
         state[0] = observations[0]["image"][0]
+        f = self.task.image_factor  # cell (r, c) is pixel (r // f, c // f) of a downsampled map
         for robot in self.task.world.robots:
-            state[1][robot.position] = 1.0
+            state[1][robot.position[0] // f, robot.position[1] // f] = 1.0
         for target in self.task.targets:
             if target is not None:
-                state[2][target] = 1.0
+                state[2][target[0] // f, target[1] // f] = 1.0
         return state
 
     def render(self) -> np.ndarray | None:

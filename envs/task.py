@@ -51,7 +51,7 @@ class TaskConfig:
     progress_weight: float = 1.0  # reward="path": reward for raising the explored rate from 0 to rho
     invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
-    image_size: tuple[int, int] | None = None  # pad the image to this (H, W); None = largest map
+    image_size: tuple[int, int] | None = None  # the image (H, W): smaller maps padded, larger ones downsampled; None = largest map
     trace_cells: bool = False  # record the world's trace at every path cell (for evaluation)
     candidate_plane: str = "binary"  # image plane 3: "binary" (1 at each candidate) or "gain" (its MI gain)
     robots: int = 1  # robots sharing the map and its belief (1..8)
@@ -150,6 +150,33 @@ _BELIEF_TO_PROBABILITY[FREE] = 0.0
 _BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
 
 
+def image_factor(map_shape: tuple[int, int], image_size: tuple[int, int]) -> int:
+    """The one integer reduction that fits a ``map_shape`` map into an ``image_size`` image:
+    1 if it fits (the map is only padded), else ``ceil(max(H / h, W / w))``, the same on both
+    axes so the aspect ratio (and the shape of rooms) is kept."""
+    (height, width), (h, w) = map_shape, image_size
+    return max(1, -(-height // h), -(-width // w))
+
+
+def block_max(plane: np.ndarray, f: int) -> np.ndarray:
+    """(H, W) -> (ceil(H / f), ceil(W / f)): the maximum of every f x f block of ``plane``
+    (values >= 0; a block at the lower or right edge covers only the cells it holds). ``f = 1``
+    returns ``plane`` itself."""
+    if f == 1:
+        return plane
+    height, width = plane.shape
+    rows, cols = -(-height // f), -(-width // f)
+    padded = np.zeros((rows * f, cols * f), dtype=plane.dtype)  # 0 cannot win a max over values >= 0
+    padded[:height, :width] = plane
+    return padded.reshape(rows, f, cols, f).max(axis=(1, 3))
+
+
+def _mark(plane: np.ndarray, pixels: np.ndarray, values) -> None:
+    """``plane[pixel] = max(plane[pixel], value)`` for every (row, col) of ``pixels`` (several
+    cells may share a pixel of a downsampled image: the largest value shows)."""
+    np.maximum.at(plane, (pixels[:, 0], pixels[:, 1]), values)
+
+
 class ExplorationTask:
     """``robots`` robots (default one) exploring maps drawn at random with one shared belief; at
     every decision each robot picks one of its candidates, or stops.
@@ -162,6 +189,20 @@ class ExplorationTask:
       ``candidate_plane="gain"`` a candidate's pixel is ``0.25 + 0.75 * min(MI / G_max, 1)``
       instead of 1, so the network also sees what each candidate would reveal. With several
       robots two more planes: the teammates' cells, and their current targets.
+    * A map larger than ``image_size`` is seen as a *downsampled global view*: every plane is
+      reduced by one integer factor ``f = ceil(max(H / h, W / w))`` (:func:`image_factor`, the
+      same on both axes, so rooms keep their shape), taking the **maximum** over each f x f block
+      (:func:`block_max`), then padded as above. Cell ``(r, c)`` is pixel ``(r // f, c // f)``
+      (``position`` and ``candidate_points`` stay in map cells). Why the maximum: on the belief
+      it reads occupied > unknown > free, so a block with any wall shows as a wall (a one-cell
+      wall survives any f), a block with any unknown cell as unknown, and only a wholly known-free
+      block as free: the view never shows a wall or an unexplored area as free, and its pixels keep
+      the three values a network was trained on (a mean would give 0.25 or 0.5 for a free block
+      with a wall in it, which reads as unknown). On the robot and candidate planes it keeps the
+      robot and every candidate visible (several candidates in one block: the brightest). Why one
+      global view and not a crop: the fixed-size networks of Table 3 (``lags``, ``gs``) then run
+      on any map without retraining and still see the whole map, which the global score needs. A
+      map that fits (``f = 1``) is not resampled, so its image is exactly what it always was.
     * ``position`` (2,) int64: the robot's cell.
     * ``candidate_points`` (K, 2) int64, ``candidate_mi`` (K,) exact MI gain in cells,
       ``candidate_distance`` (K,) path length from this robot in cells, ``candidate_clearance``
@@ -220,9 +261,9 @@ class ExplorationTask:
             self.image_size = tuple(int(x) for x in self.config.image_size)
         else:
             self.image_size = (max(m.height for m in self.maps), max(m.width for m in self.maps))
-        for m in self.maps:
-            if m.height > self.image_size[0] or m.width > self.image_size[1]:
-                raise MapError(f"{m.source or m.name}: {m.height}x{m.width} map is larger than image_size {self.image_size}")
+        # a map larger than the image is downsampled into it (observation), so any size is accepted
+        self.grid_extent = (max(self.image_size[0], max(m.height for m in self.maps)),
+                            max(self.image_size[1], max(m.width for m in self.maps)))
         self.n_robots = self.config.robots
         self.world: ExplorationWorld | None = None
         self.team_candidates = [CandidateSet.empty() for _ in range(self.n_robots)]
@@ -245,6 +286,12 @@ class ExplorationTask:
     @property
     def continue_action(self) -> int | None:
         return self.config.max_candidates + 1 if self.n_robots > 1 else None
+
+    @property
+    def image_factor(self) -> int:
+        """The reduction ``f`` from the current map to the image (1 when the map fits): map cell
+        ``(r, c)`` is image pixel ``(r // f, c // f)``; see :func:`image_factor`."""
+        return image_factor(self._require_world().map.shape, self.image_size)
 
     @property
     def candidates(self) -> CandidateSet:
@@ -376,16 +423,18 @@ class ExplorationTask:
         cand = self.team_candidates[robot]
         n = len(cand)
         team = self.n_robots > 1
+        f = image_factor((h, w), self.image_size)  # 1: the map fits and is only padded
         image = np.zeros((5 if team else 3,) + self.image_size, dtype=np.float32)
         image[0].fill(1.0)
-        image[0, :h, :w] = _BELIEF_TO_PROBABILITY[world.belief.array]
+        belief = block_max(_BELIEF_TO_PROBABILITY[world.belief.array], f)
+        image[0, : belief.shape[0], : belief.shape[1]] = belief
         r, c = world.robots[robot].position
-        image[1, r, c] = 1.0
+        image[1, r // f, c // f] = 1.0
         if self.config.candidate_plane == "gain":
             share = np.minimum(cand.mi / self.sensor.max_gain, 1.0)
-            image[2, cand.points[:, 0], cand.points[:, 1]] = GAIN_PLANE_FLOOR + (1.0 - GAIN_PLANE_FLOOR) * share
+            _mark(image[2], cand.points // f, GAIN_PLANE_FLOOR + (1.0 - GAIN_PLANE_FLOOR) * share)
         else:
-            image[2, cand.points[:, 0], cand.points[:, 1]] = 1.0
+            _mark(image[2], cand.points // f, 1.0)
         points = np.zeros((k, 2), dtype=np.int64)
         points[:n] = cand.points
         mi = np.zeros(k, dtype=np.float32)
@@ -422,9 +471,10 @@ class ExplorationTask:
         mates = [j for j in range(self.n_robots) if j != robot]
         positions = np.array([world.robots[j].position for j in mates], dtype=np.int64)
         targets = np.array([self.targets[j] if self.targets[j] is not None else (-1, -1) for j in mates], dtype=np.int64)
-        image[3, positions[:, 0], positions[:, 1]] = 1.0
+        f = self.image_factor
+        _mark(image[3], positions // f, 1.0)
         claimed = targets[(targets >= 0).all(axis=1)]
-        image[4, claimed[:, 0], claimed[:, 1]] = 1.0
+        _mark(image[4], claimed // f, 1.0)
         near = np.zeros(len(points), dtype=bool)
         if len(claimed):
             d2 = ((points[:, None, :] - claimed[None, :, :]) ** 2).sum(axis=-1)

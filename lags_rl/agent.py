@@ -13,6 +13,9 @@ and the policy's outputs (the weight omega in (0, 1) and the stop flag), pick th
 ``stop`` ends the episode instead (the terminal action of section 5.1.2). The GS baseline uses
 the global score only (``use_local=False``). This is a deterministic step after the policy has
 sampled (omega, stop), so the log-probabilities a loss sees are those of omega and stop.
+
+Whether omega can change the choice at all (:func:`omega_changes_choice`) is exact: every fused
+score is linear in omega, so the pick depends on omega iff it differs between omega = 0 and 1.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from .config import LagsScoring
 
-__all__ = ["LagsScoring", "fused_scores", "global_score", "local_score", "select_action"]
+__all__ = ["LagsScoring", "fused_scores", "global_score", "local_score", "omega_changes_choice", "select_action"]
 
 
 def local_score(mi: np.ndarray, clearance: np.ndarray, max_gain: float, scoring: LagsScoring) -> np.ndarray:
@@ -75,3 +78,17 @@ def select_action(obs: dict[str, np.ndarray], omega: float, stop: bool, max_gain
         scoring,
     )
     return int(valid[int(np.argmax(scores))])
+
+
+def omega_changes_choice(obs: dict[str, np.ndarray], max_gain: float, scoring: LagsScoring) -> bool:
+    """Whether some omega in [0, 1] makes :func:`select_action` (without stop) pick another
+    candidate than another omega does: exactly when the picks at omega = 0 and omega = 1 differ.
+
+    Every fused score is linear in omega (eq. 13-14; g and d are normalised over the candidate set,
+    not over omega), so the best score ``f(omega) = max_i s_i(omega)`` is convex. If candidate i
+    wins at 0 and at 1, then ``f <= (1 - omega) f(0) + omega f(1) = s_i(omega)`` on [0, 1]: i is
+    best everywhere, and a lower index tied with it inside the interval would be the same line,
+    so tied at 0 too, and would have won there. So the pick is constant iff it is the same at both
+    ends; no crossing point needs checking. False with fewer than two valid candidates.
+    """
+    return select_action(obs, 0.0, False, max_gain, scoring) != select_action(obs, 1.0, False, max_gain, scoring)

@@ -268,6 +268,113 @@ def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+@benchmark("decision")
+def bench_decision(maps: list[GridMap], quick: bool) -> list[Record]:
+    """One decision of each learned method in its own loop (candidates, network, the drive and
+    its scans): whole episodes from seeded starts, wall time over decisions, median over the
+    episodes; beside them the fixed rule (``lags-fixed:omega=0``, BO candidates, no network) and NF."""
+    from lags_rl.methods import EpisodeSettings, make_method
+
+    settings = EpisodeSettings()
+    runs = 2 if quick else 5
+    methods = {"lags": {}, "lags-pointer": {}, "lags-fixed:omega=0": {"omega": 0.0}, "nf": {}}
+    out: list[Record] = []
+    for label, options in methods.items():
+        method = make_method(label.split(":")[0], **options)
+        for m in maps:
+            per_decision, steps = [], []
+            for k in range(runs + 1):
+                start_cell = m.random_start(np.random.default_rng(k))
+                tic = time.perf_counter()
+                result = method.run(m, start_cell, settings, np.random.default_rng(k))
+                if k:  # the first episode warms caches (network, ray table)
+                    per_decision.append((time.perf_counter() - tic) * 1e3 / max(result.steps, 1))
+                    steps.append(result.steps)
+            out.append({"name": f"decision_{label}", "map": m.name, "runs": runs,
+                        "median_ms": statistics.median(per_decision), "decisions": int(statistics.median(steps))})
+    return out
+
+
+def policy_and_batch_bytes(config) -> dict[str, int]:
+    """What the Ray backend moves for ``config``: one worker's batch (a real ``T``-step rollout's
+    TensorDict, ``TensorDict.bytes()``) and one weight sync (the policy's parameters and buffers,
+    what ``RayWeightSyncScheme`` sends)."""
+    import torch
+    from tensordict import TensorDict
+
+    from envs import find_maps
+    from lags_rl.lags_env import make_env
+    from lags_rl.team_env import make_team_env
+    from lags_rl.train import build_learner, is_team_run
+
+    learner = build_learner(config)
+    policy = learner.agent.get_policy_operator()
+    env = (make_team_env if is_team_run(config) else make_env)([str(find_maps(config.maps)[0])], config, seed=0)
+    with torch.no_grad():
+        batch = env.rollout(config.collector.frames_per_batch, policy, break_when_any_done=False)
+    env.close()
+    return {"bytes_per_batch": int(batch.bytes()), "bytes_per_weight_sync": int(TensorDict.from_module(policy).bytes())}
+
+
+def compare_backends(overrides: list[str], frames: int, workers: int = 2) -> list[Record]:
+    """One training run per backend (process, then ray on a local Ray with ``workers`` CPUs and no
+    dashboard), ``workers`` workers, ``frames`` frames, the default config plus ``overrides``:
+    frames/s after the workers are up, the learner's busy share, and the Ray overhead per batch:
+    how much longer one worker's batch takes end to end on Ray (``workers * T`` / frames/s of
+    each backend, the difference; negative: Ray is faster), beside the bytes each batch and
+    weight sync moves."""
+    import ray
+
+    from lags_rl.config import load_train_config
+    from lags_rl.train import DEFAULT_CONFIG, train
+
+    out: list[Record] = []
+    sizes: dict[str, int] = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for backend in ("process", "ray"):
+            config = load_train_config(DEFAULT_CONFIG, [
+                f"collector.workers={workers}", f"optim.total_frames={frames}", f"logger.log_dir={folder}",
+                f"logger.run_name=bench_{backend}", "logger.eval_every=0", "logger.image_every=0",
+                "logger.checkpoint_every=0", f"collector.backend={backend}", *overrides,
+            ])
+            sizes = sizes or policy_and_batch_bytes(config)
+            if backend == "ray":
+                ray.init(num_cpus=workers, include_dashboard=False, logging_level="warning")
+            start = time.perf_counter()
+            try:
+                result = train(config, progress=False)
+            finally:
+                if backend == "ray":
+                    ray.shutdown()
+            out.append({
+                "name": f"train_{backend}", "map": "maps/train", "runs": 1, "backend": backend, "workers": workers,
+                "median_ms": 1e3 / result["frames_per_s"], "frames_per_s": round(result["frames_per_s"], 2),
+                "learner_busy": round(result["learner_busy"], 3), "frames": result["frames"],
+                "batch_ms": round(1e3 * workers * config.collector.frames_per_batch / result["frames_per_s"], 1),
+                "wall_s": round(time.perf_counter() - start, 1), **sizes,
+            })
+    process, on_ray = out
+    on_ray["overhead_per_batch_ms"] = round(on_ray["batch_ms"] - process["batch_ms"], 1)
+    return out
+
+
+@benchmark("train_ray")
+def bench_train_ray(maps: list[GridMap], quick: bool) -> list[Record]:
+    """The Ray backend (``collector.backend=ray``) against the process backend in the same run:
+    2 workers, BO candidates on the embedded training maps, a local Ray with 2 CPUs. Per backend:
+    frames/s, the learner's busy share (``learner_busy``; on Ray the weight sync to the worker
+    that delivered happens in the next request, not in the learner's share), one worker's batch
+    time (``batch_ms``); on Ray also ``overhead_per_batch_ms``, and both carry the bytes of a
+    batch and of a weight sync (:func:`policy_and_batch_bytes`). Needs the ``distributed`` extra."""
+    from lags_rl.config import ray_missing
+
+    missing = ray_missing("the train_ray benchmark")
+    if missing:
+        print(f"train_ray: skipped: {missing}", file=sys.stderr)
+        return []
+    return compare_backends([], 150 if quick else 900)
+
+
 def machine_info() -> dict[str, object]:
     return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
 
@@ -296,6 +403,8 @@ def main(argv: list[str] | None = None) -> int:
             extra = f"  ({r['points_per_s']} points/s)" if "points_per_s" in r else ""
             if "frames_per_s" in r:
                 extra = f"  {r['frames_per_s']} frames/s, learner busy {r['learner_busy']:.0%}"
+            if "overhead_per_batch_ms" in r:
+                extra += f", overhead {r['overhead_per_batch_ms']} ms per batch"
             if "mi_recall" in r:
                 extra = f"  dense {r['dense_ms']} ms, recall {r['mi_recall']} (min {r['mi_recall_min']})"
             print(f"{group:10s} {r['name']:16s} {r['map']:18s} {r['median_ms']:9.3f} ms  x{r['runs']}{extra}")

@@ -10,6 +10,7 @@ reads it with ``torch.load(weights_only=True)`` and a file that holds code is re
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -56,13 +57,41 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         # weights_only: tensors and plain data only, so a checkpoint from a stranger cannot run code
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is reported the same way
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+        # one line: torch's first sentence (its weights_only report runs to a dozen lines)
+        detail = re.split(r"(?<=\.)\s", (str(exc).strip().splitlines() or [""])[0], maxsplit=1)[0]
+        if detail.startswith("Weights only load failed"):
+            detail = "not a torch.save file of tensors and plain data, refused by torch.load(weights_only=True)"
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {detail})") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: not a lags-rl checkpoint (a {type(state).__name__}, not a dict)")
     missing = set(REQUIRED_KEYS) - set(state)
     if missing:
         raise CheckpointError(f"{path}: not a lags-rl checkpoint (missing {', '.join(sorted(missing))})")
     return state
+
+
+def load_weights(module: torch.nn.Module, weights: Any, path: str | Path, network: str) -> None:
+    """``module.load_state_dict(weights)``, or one :class:`CheckpointError` line naming ``path``,
+    the ``network`` it was meant for and the first mismatch (a missing, extra or differently
+    shaped tensor) instead of torch's many-line report."""
+    if not isinstance(weights, dict):
+        raise CheckpointError(f"{path}: its model is a {type(weights).__name__}, not a state dict")
+    own = module.state_dict()
+    problems = [f"{key} is {_shape(weights[key])} in the file, {_shape(value)} in the network"
+                for key, value in own.items() if key in weights and _shape(weights[key]) != _shape(value)]
+    problems += [f"{key} is missing from the file" for key in own if key not in weights]
+    problems += [f"{key} is in the file, not in the network" for key in weights if key not in own]
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise CheckpointError(f"{path}: its weights do not fit {network}: {problems[0]}{more}")
+    try:
+        module.load_state_dict(weights)
+    except (RuntimeError, TypeError, ValueError) as exc:  # e.g. a value that is not a tensor
+        raise CheckpointError(f"{path}: its weights do not load into {network} ({str(exc).splitlines()[0]})") from None
+
+
+def _shape(value: Any) -> tuple[int, ...] | None:
+    return tuple(value.shape) if hasattr(value, "shape") else None
 
 
 def is_resumable(state: dict[str, Any]) -> bool:

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
 import inspect
 import io
+import os
 import re
 import types
 import typing
@@ -35,10 +37,23 @@ from envs.task import TaskConfig
 CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsScoring
 MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4, then 4/2)
 MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_agent, make_candidate_agent
+ADVANTAGE_NORMALISATIONS = ("batch", "none")  # LossConfig.normalize_advantage
+COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.train.make_collector
 
 
 class ConfigError(ValueError):
     """An unknown key, a wrong type, a missing path or an unreadable config file."""
+
+
+RAY_INSTALL = 'pip install -e ".[distributed]"'  # the optional extra that brings Ray (pyproject.toml)
+
+
+def ray_missing(what: str) -> str | None:
+    """The one-line error for ``what`` (e.g. ``"collector.backend=ray"``) when Ray is not
+    installed, else None."""
+    if importlib.util.find_spec("ray") is None:
+        return f"{what} needs Ray, which is not installed: {RAY_INSTALL}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -58,6 +73,7 @@ class ModelConfig:
 
     hidden: int = 256  # FC and LSTM size (Table 3); model.kind=candidate: the image embedding size
     kind: str = "lags"  # "lags": the (omega, stop) network of Table 3 (one robot); "candidate": a shared-parameter policy that picks a candidate itself (teams: env.robots > 1)
+    stop_bias: float = -3.0  # initial bias of the stop logit (only a fresh network; a loaded one keeps its weights): -3 (p = 0.047) stops within 30 decisions with p = 0.76, -5 (p = 0.0067) with 0.18
 
     def __post_init__(self) -> None:
         _require(self.hidden >= 1, "hidden", "must be >= 1", self.hidden)
@@ -73,6 +89,8 @@ class LossConfig:
     critic_coeff: float = 0.5  # alpha, weight of the value loss (Table 2)
     entropy_coeff: float = 0.01  # beta, weight of the entropy bonus (Table 2)
     max_grad_norm: float = 40.0  # gradients are clipped to this norm
+    normalize_advantage: str = "batch"  # "batch": standardise the advantages over each update's batch (one worker's T steps, or every worker's with collector.sync); "none": the raw GAE advantages
+    mask_omega: bool = False  # model.kind=lags: drop omega's log-probability where omega did not matter (a stop, or no omega in [0, 1] changes the chosen candidate); unbiased, less variance
 
     def __post_init__(self) -> None:
         _require(0.0 < self.gamma <= 1.0, "gamma", "must be in (0, 1]", self.gamma)
@@ -80,6 +98,8 @@ class LossConfig:
         _require(self.critic_coeff >= 0.0, "critic_coeff", "must be >= 0", self.critic_coeff)
         _require(self.entropy_coeff >= 0.0, "entropy_coeff", "must be >= 0", self.entropy_coeff)
         _require(self.max_grad_norm > 0.0, "max_grad_norm", "must be > 0", self.max_grad_norm)
+        _require(self.normalize_advantage in ADVANTAGE_NORMALISATIONS, "normalize_advantage",
+                 f"must be one of {', '.join(ADVANTAGE_NORMALISATIONS)}", self.normalize_advantage)
 
 
 @dataclass
@@ -88,7 +108,7 @@ class OptimConfig:
 
     lr: float = 1e-4  # initial learning rate (Table 2)
     lr_end: float = 1e-6  # the learning rate decays polynomially to this
-    decay_power: float = 1.0  # power of the decay (1 = linear)
+    decay_power: float = 1.0  # power of the decay (1 = linear; below 1 the rate stays up longer: 0.25 keeps 85 % of lr at half-way, 58 % at 90 % of the run)
     total_frames: int = 200_000  # decisions to train for, over all workers
 
     def __post_init__(self) -> None:
@@ -99,17 +119,39 @@ class OptimConfig:
 
 
 @dataclass
+class RayConfig:
+    """The Ray backend (``collector.backend=ray``): where Ray runs, what each worker reserves."""
+
+    address: str | None = None  # null: start a local Ray with this machine's cores; "auto" or "host:port": join that running cluster (ray start)
+    num_cpus: float = 1.0  # CPUs each collector worker reserves on its Ray node
+    max_restarts: int = 3  # worker losses survived (each restarts the workers from the learner's current weights); one more stops the run
+
+    def __post_init__(self) -> None:
+        _require(self.address is None or bool(self.address.strip()), "address",
+                 'must be null (a local Ray), "auto" or "host:port"', self.address)
+        _require(self.num_cpus > 0, "num_cpus", "must be > 0", self.num_cpus)
+        _require(self.max_restarts >= 0, "max_restarts", "must be >= 0", self.max_restarts)
+
+
+@dataclass
 class CollectorConfig:
-    """The asynchronous workers."""
+    """The workers (asynchronous unless ``sync``)."""
 
     frames_per_batch: int = 30  # T (Table 2): decisions per batch, per worker
     workers: int | None = None  # collector processes; None: one per training map
     device: str = "cpu"  # where the workers' policy runs
+    backend: str = "process"  # "process": worker processes on this machine (MultiAsyncCollector); "ray": torchrl's RayCollector on a local Ray or a cluster (collector.ray; needs pip install -e ".[distributed]")
+    ray: RayConfig = field(default_factory=RayConfig)  # the Ray backend's settings (read with backend=ray)
+    sync: bool = False  # False: every worker's T steps are one update as they arrive (MultiAsyncCollector); True: the workers collect in step and one update sees all of them, a [workers, T] batch (MultiSyncCollector), on-policy
 
     def __post_init__(self) -> None:
         _require(self.frames_per_batch >= 1, "frames_per_batch", "must be >= 1", self.frames_per_batch)
         _require(self.workers is None or self.workers >= 1, "workers", "must be >= 1, or null for one per map",
                  self.workers)
+        _require(self.backend in COLLECTOR_BACKENDS, "backend", f"must be one of {', '.join(COLLECTOR_BACKENDS)}",
+                 self.backend)
+        _require(not (self.sync and self.backend != "process"), "sync", "needs backend=process (the Ray backend "
+                 "is asynchronous)", self.sync)
 
 
 @dataclass
@@ -153,6 +195,9 @@ class TrainConfig:
         if self.env.robots > 1 and self.model.kind != "candidate":
             raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")
+        if self.model.kind != "lags" and self.loss.mask_omega:
+            raise ValueError(f"loss.mask_omega: only model.kind=lags has an omega head, "
+                             f"got model.kind={self.model.kind!r}")
         if self.model.kind == "candidate" and self.logger.eval_every > 0:
             raise ValueError(f"logger.eval_every: no periodic evaluation for model.kind=candidate yet (evaluate a "
                              f"checkpoint with the mr-learned method); set logger.eval_every=0, got {self.logger.eval_every}")
@@ -357,7 +402,25 @@ def load_train_config(path: str | Path | None, overrides: Sequence[str] = (),
     """The config of a training run: ``path`` (or a checkpoint's ``stored`` config) plus the
     overrides, with every path resolved (the one place paths are looked up)."""
     config = config_from_dict(stored, overrides) if stored is not None else load_config(path, overrides)
-    return resolve_paths(config)
+    missing = ray_missing("collector.backend=ray") if config.collector.backend == "ray" else None
+    if missing:  # here, not in CollectorConfig: a checkpoint trained on Ray still loads for evaluation without it
+        raise ConfigError(missing)
+    config = resolve_paths(config)
+    if config.collector.backend == "ray" and config.collector.ray.address is None:
+        check_local_ray_cpus(config)
+    return config
+
+
+def check_local_ray_cpus(config: TrainConfig) -> None:
+    """ConfigError unless a local Ray (``collector.ray.address`` null: this machine's cores) can
+    place every worker: Ray would wait forever for the missing CPUs. (On a cluster the trainer
+    checks the cluster's CPUs when it connects.)"""
+    workers = config.collector.workers or len(find_maps(config.maps))
+    need, cores = workers * config.collector.ray.num_cpus, os.cpu_count() or 1
+    if need > cores:
+        raise ConfigError(f"collector.ray.num_cpus: {workers} workers x {config.collector.ray.num_cpus:g} CPUs need "
+                          f"{need:g}, this machine (a local Ray) has {cores}: lower collector.ray.num_cpus or "
+                          f"collector.workers, or join a cluster (collector.ray.address)")
 
 
 # ------------------------------------------------------------------------------- writing

@@ -17,6 +17,13 @@ order or the process episodes run in, and ``--workers`` does not change them. Wi
 same random draws in an episode (e.g. the same BO Sobol points while their choices agree), which
 removes the sampling noise from comparisons between close variants.
 
+``--backend ray`` runs every episode as a Ray task (the same per-episode function as the process
+pool, the maps sent as data) on a local Ray with ``--workers`` CPUs, or with ``--ray-address
+auto`` on a running cluster: the results are the same as with the process backend (only timing
+fields such as ``decision_ms`` differ), written in the same order, each as soon as it and the
+ones before it have finished. Needs ``pip install -e ".[distributed]"``; a checkpoint must be at
+its (absolute) path on every node.
+
 Outputs in ``--out`` (checked to be writable before the first episode; a folder that already
 holds results needs ``--resume``, which skips the episodes recorded there, or ``--overwrite``):
 ``episodes.jsonl`` (one object per episode, written and flushed as each finishes, with the
@@ -65,7 +72,8 @@ from envs import GridMap, MapError, find_maps, load_map
 from envs.atomic import write_text_atomic
 from envs.resources import resolve_path
 from envs.task import EMBEDDED_MAPS, MAX_ROBOTS, TaskConfig, team_starts
-from lags_rl.config import ConfigError, check_type, parse_override
+from lags_rl.checkpoint import CheckpointError
+from lags_rl.config import ConfigError, check_type, parse_override, ray_missing
 from lags_rl.episode import TEAM_METRICS
 from lags_rl.methods import METHODS, EpisodeSettings, is_team_method, make_method
 
@@ -175,6 +183,8 @@ def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None
     from lags_rl.threads import single_threaded
 
     single_threaded()  # one process per core: more threads only fight each other
+    _METHOD_CACHE.clear()  # a process that ran another evaluation before (in-process, a Ray worker)
+    _MAP_CACHE.clear()
     _WORKER_STATE["options"] = method_options
     _WORKER_STATE["settings"] = settings
 
@@ -227,6 +237,48 @@ def _run_job(job: Job) -> dict[str, Any]:
         return {"error": f"{job.method} on {job.map_name} (episode {job.episode}{team}): {type(exc).__name__}: {detail}"}
 
 
+def _run_ray_job(evaluation: str, job: Job, method_options: MethodSpecs, settings: EpisodeSettings,
+                 grid_map: GridMap) -> dict[str, Any]:
+    """:func:`_run_job` as a Ray task: the worker state a pool process gets from its initializer
+    (set again when the task belongs to another ``evaluation``), the map sent as data."""
+    if _WORKER_STATE.get("evaluation") != evaluation:
+        _init_worker(method_options, settings)
+        _WORKER_STATE["evaluation"] = evaluation
+    _MAP_CACHE.setdefault(job.map_path, grid_map)
+    return _run_job(job)
+
+
+def _ray_results(jobs: list[Job], method_options: MethodSpecs, settings: EpisodeSettings, workers: int,
+                 maps: dict[str, GridMap], ray_address: str | None) -> Iterator[dict[str, Any]]:
+    """Every job as a Ray task of :func:`_run_ray_job` (one CPU each; a local Ray gets ``workers``
+    CPUs), the results in job order as they finish. A task whose worker process died is retried
+    by Ray; if it still fails, its result is ``{"error": ...}``."""
+    import uuid
+
+    import ray
+
+    from lags_rl.distributed import init_ray
+
+    owns_ray = init_ray(ray_address, num_cpus=workers)
+    try:
+        task = ray.remote(num_cpus=1)(_run_ray_job)
+        options_ref, settings_ref = ray.put(method_options), ray.put(settings)
+        map_refs = {path: ray.put(grid_map) for path, grid_map in maps.items()}
+        evaluation = uuid.uuid4().hex
+        refs = [task.remote(evaluation, job, options_ref, settings_ref, map_refs[job.map_path]) for job in jobs]
+        for job, ref in zip(jobs, refs):
+            try:
+                yield ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                detail = str(exc).strip().splitlines()
+                team = f", {job.robots} robots" if job.robots else ""
+                yield {"error": f"{job.method} on {job.map_name} (episode {job.episode}{team}): the Ray task failed: "
+                                f"{type(exc).__name__}: {detail[0] if detail else ''}"}
+    finally:
+        if owns_ray:
+            ray.shutdown()
+
+
 def job_key(job: Job) -> tuple:
     """What identifies an episode in ``episodes.jsonl`` (and so what ``--resume`` skips)."""
     return (job.method, job.map_name, job.episode, job.robots or 0)
@@ -270,14 +322,25 @@ def run_jobs(
     settings: EpisodeSettings,
     workers: int,
     progress: bool = True,
+    backend: str = "process",
+    maps: dict[str, GridMap] | None = None,
+    ray_address: str | None = None,
 ) -> Iterator[tuple[Job, dict[str, Any]]]:
     """Run the episodes, in ``workers`` processes if > 1, yielding ``(job, result)`` in job order
-    as they finish (a failed episode's result is ``{"error": ...}``)."""
+    as they finish (a failed episode's result is ``{"error": ...}``). ``backend="ray"``: as Ray
+    tasks (:func:`_ray_results`) on a local Ray with ``workers`` CPUs, or on the cluster at
+    ``ray_address``; ``maps`` (``job.map_path`` -> map) are sent to the tasks as data."""
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
     try:
-        if workers <= 1:
+        if backend == "ray":
+            if maps is None:
+                maps = {path: load_map(path) for path in dict.fromkeys(job.map_path for job in jobs)}
+            for job, result in zip(jobs, _ray_results(jobs, method_options, settings, workers, maps, ray_address)):
+                yield job, result
+                bar.update()
+        elif workers <= 1:
             _init_worker(method_options, settings)
             for job in jobs:
                 yield job, _run_job(job)
@@ -295,7 +358,8 @@ def run_jobs(
 # ------------------------------------------------------------------------------- summaries
 SUMMARY_FIELDS = [
     "method", "map", "episodes", "path_length", "explored_rate", "efficiency",
-    "path_length_to_95", "reached_95", "ratio_to_nf_95", "ratio_to_oracle_95", "decision_ms",
+    "path_length_to_95", "reached_95", "ratio_to_nf_95", "ratio_to_oracle_95", "ratio_to_reference_95",
+    "end_over_95", "decision_ms",
 ]
 
 
@@ -310,11 +374,14 @@ def ratio_of_sums(pairs: Iterable[tuple[float | None, float | None]]) -> float |
     return sum(a for a, _ in kept) / sum(b for _, b in kept) if kept else None
 
 
-def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None = None) -> list[dict[str, Any]]:
     """One row per (method, ``row[key]``): means over episodes, and path-to-95 ratios.
 
-    The ratios are over the episodes where both the method and the reference (nf, or the
-    oracle's 0.95 tour) reached 95 %: mean path of the method / mean path of the reference.
+    The ratios are over the episodes where both the method and the reference (nf, the oracle's
+    0.95 tour, or ``reference_method``: ``--reference``) reached 95 %: mean path of the method
+    / mean path of the reference. ``end_over_95``: over the method's episodes that reached 95 %
+    after driving, the path at its end (where it stopped) over its path to 95 %, a ratio of sums;
+    1.0 is a stop right at 95 %.
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
@@ -337,6 +404,8 @@ def summarise(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
             "reached_95": sum(r["path_length_to_95"] is not None for r in group) / len(group),
             "ratio_to_nf_95": ratio(group, "nf"),
             "ratio_to_oracle_95": ratio(group, "oracle"),
+            "ratio_to_reference_95": ratio(group, reference_method) if reference_method else None,
+            "end_over_95": ratio_of_sums((r["path_length"], r["path_length_to_95"]) for r in group),
             "decision_ms": _mean(r["decision_ms"] for r in group),
         })
     return out
@@ -417,8 +486,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--common-random-numbers", action="store_true",
                         help="seed each method's draws by map and episode only, not by its label, so close "
                              "variants are compared on the same random numbers")
+    parser.add_argument("--reference", metavar="METHOD",
+                        help="a method label of --methods: the summaries' ratio_to_reference_95 is each method's "
+                             "path to 95 %% over this one's, episode by episode (e.g. lags-fixed:omega=0)")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="worker processes (default: cores); with --backend ray and no --ray-address, the CPUs "
+                             "of the local Ray")
+    parser.add_argument("--backend", choices=("process", "ray"), default="process",
+                        help="process: a pool of worker processes on this machine; ray: every episode as a Ray task "
+                             "(same results; needs pip install -e \".[distributed]\")")
+    parser.add_argument("--ray-address", metavar="ADDRESS",
+                        help="with --backend ray: 'auto' or host:port joins a running Ray cluster (default: start a "
+                             "local Ray)")
     parser.add_argument("--max-steps", type=int, default=EpisodeSettings.max_steps, help="decisions per episode")
     parser.add_argument("--sensor-radius", type=float, default=EpisodeSettings.sensor_radius,
                         help="sensor range in cells, for every method")
@@ -448,6 +528,9 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
     specs: MethodSpecs = {label: parse_method_spec(label) for label in methods}
     if len(set(methods)) != len(methods):
         raise EvaluationError("--methods: a method is listed twice")
+    reference = getattr(args, "reference", None)
+    if reference is not None and reference not in methods:
+        raise EvaluationError(f"--reference: {reference!r} is not among --methods ({', '.join(methods)})")
     if args.episodes < 1:
         raise EvaluationError(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_steps < 1:
@@ -457,6 +540,11 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
                               f"{args.sensor_beams}")
     if args.workers < 1:
         raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
+    missing = ray_missing("--backend ray") if getattr(args, "backend", "process") == "ray" else None
+    if missing:
+        raise EvaluationError(missing)
+    if getattr(args, "ray_address", None) is not None and getattr(args, "backend", "process") != "ray":
+        raise EvaluationError("--ray-address needs --backend ray")
     checkpoints: dict[str | None, Path] = {}
     for item in args.checkpoint:
         name, _, path = item.rpartition("=") if "=" in item else (None, "", item)
@@ -489,9 +577,11 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
             options["checkpoint"] = str(path)
         if "omega" in params and args.omega is not None:
             options.setdefault("omega", args.omega)
-        try:  # a bad option value fails here, before any episode runs
-            make_method(name, **options)
-        except (TypeError, ValueError) as exc:
+        try:  # a bad option value, or a checkpoint the method cannot use, fails here, before any episode runs
+            method = make_method(name, **options)
+            if "checkpoint" in options and hasattr(method, "load"):
+                method.load()
+        except (TypeError, ValueError, CheckpointError) as exc:
             raise EvaluationError(f"--methods: {label}: {exc}") from None
     return methods, map_paths, specs, parse_starts(args.starts)
 
@@ -534,7 +624,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     failures: list[str] = []
     with open(args.out / "episodes.jsonl", "a") as rows_fh, open(args.out / FIGURE_DATA, "a") as figures_fh:
         for job, result in run_jobs(todo, options, settings, min(args.workers, max(len(todo), 1)),
-                                    progress=not args.quiet):
+                                    progress=not args.quiet, backend=getattr(args, "backend", "process"),
+                                    maps={str(p): m for p, m in zip(map_paths, maps)},
+                                    ray_address=getattr(args, "ray_address", None)):
             if "error" in result:
                 failures.append(result["error"])
                 print(f"error: {result['error']}", file=sys.stderr)
@@ -549,8 +641,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     rows = [r["row"] for r in results]
     single_rows = [r["row"] for job, r in zip(jobs, results) if not job.robots]
     team_rows = [r["row"] for job, r in zip(jobs, results) if job.robots]
-    by_map = summarise(single_rows, "map")
-    by_size = summarise(add_sizes(single_rows, maps), "size")
+    by_map = summarise(single_rows, "map", getattr(args, "reference", None))
+    by_size = summarise(add_sizes(single_rows, maps), "size", getattr(args, "reference", None))
     by_team = summarise_team(team_rows, maps)
     if single_rows:
         write_text_atomic(args.out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))

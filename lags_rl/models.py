@@ -3,15 +3,21 @@
 image (3, H, W) -> Conv 16-8/4 valid -> Conv 32-4/2 valid -> Conv 32-3/2 same -> Conv 32-3/2 same
 (ReLU after each) -> FC 256 -> LSTM 256 -> actor head and critic head.
 
-All maps are padded to one image size by the environment (``env.image_size``, default 96x96,
-padding reads as occupied), so one network serves every map up to that size.
+All maps are brought to one image size by the environment (``env.image_size``, 96x96 for the
+shipped policies): a smaller map is padded (padding reads as occupied), a larger one is seen
+downsampled to fit (one integer factor, the maximum over each block: :class:`envs.task.ExplorationTask`),
+so one network serves every map size without retraining.
 
 The actor outputs a distribution over the composite action ``("action", "omega")`` — the weight
 of eq. 13, a Beta distribution on (0, 1) with concentrations ``1 + softplus(x)`` (> 1: unimodal,
 finite log-probabilities at the ends) — and ``("action", "stop")``, a Bernoulli. The paper
 passes omega through a sigmoid; a Beta is the natural distribution on (0, 1) for a policy
-gradient, has an analytic entropy and a mode for deterministic evaluation, and needs no
-change-of-variables term (a sigmoid-squashed Normal would).
+gradient, has an analytic entropy, and needs no change-of-variables term (a sigmoid-squashed
+Normal would). Deterministic evaluation (``ExplorationType.DETERMINISTIC``, :mod:`lags_rl.rollout`)
+takes omega = the Beta's *mean* ``c1 / (c1 + c0)`` and stop = the Bernoulli's mode (stop iff
+p > 0.5): tensordict's ``CompositeDistribution.deterministic_sample`` gives each head's mean,
+or its mode where the support is enumerable, and a Beta has no ``deterministic_sample`` of its
+own. The Beta's mode ``(c1 - 1) / (c1 + c0 - 2)`` is not used.
 
 :func:`make_candidate_agent` is the other policy (``model.kind=candidate``): it picks a candidate
 slot itself (a pointer over the candidates, plus stop and, for a team, "continue"), through a
@@ -66,8 +72,9 @@ class ConvEncoder(ImageEncoder):
 class ActorHead(nn.Module):
     """LSTM features -> Beta concentrations of omega and the stop logit.
 
-    The stop logit starts at ``stop_bias`` (-3: p = 0.05), so a fresh policy explores rather
-    than stopping at random; when to stop is learnt.
+    The stop logit starts at ``stop_bias`` (``model.stop_bias``; -3: p = 0.047 a decision, so a
+    fresh policy stops within 30 decisions with p = 0.76; -5: p = 0.0067, within 30 with 0.18),
+    so a fresh policy explores rather than stopping at random; when to stop is learnt.
     """
 
     def __init__(self, hidden: int = 256, stop_bias: float = -3.0) -> None:
@@ -90,8 +97,10 @@ def bernoulli_distribution(logits: torch.Tensor) -> torch.distributions.Bernoull
     return torch.distributions.Bernoulli(logits=logits)
 
 
-def make_agent(image_size: tuple[int, int], hidden: int = 256) -> tuple[ActorValueOperator, LSTMModule]:
-    """The actor-critic with a shared trunk (conv + FC + LSTM); returns it and its LSTM."""
+def make_agent(image_size: tuple[int, int], hidden: int = 256,
+               stop_bias: float = -3.0) -> tuple[ActorValueOperator, LSTMModule]:
+    """The actor-critic with a shared trunk (conv + FC + LSTM); returns it and its LSTM.
+    ``stop_bias``: the initial bias of the stop logit (:class:`ActorHead`)."""
     encoder = TensorDictModule(ConvEncoder(image_size, hidden), in_keys=["image"], out_keys=["embedding"])
     lstm = LSTMModule(
         input_size=hidden,
@@ -101,7 +110,7 @@ def make_agent(image_size: tuple[int, int], hidden: int = 256) -> tuple[ActorVal
     )
     trunk = TensorDictSequential(encoder, lstm)
     head = TensorDictModule(
-        ActorHead(hidden),
+        ActorHead(hidden, stop_bias),
         in_keys=["features"],
         out_keys=[("params", "omega", "concentration1"), ("params", "omega", "concentration0"),
                   ("params", "stop", "logits")],
@@ -199,6 +208,7 @@ def make_candidate_agent(
     n_extra: int = 2,
     teammates: bool = True,
     candidate_hidden: int = 64,
+    stop_bias: float = -3.0,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -222,7 +232,7 @@ def make_candidate_agent(
     candidate_in = [obs(k) for k in CANDIDATE_KEYS] + ([obs("candidate_near_teammate")] if teammates else [])
     encoder = TensorDictModule(PooledConvEncoder(in_channels, hidden), in_keys=[obs("image")],
                                out_keys=[key("embedding")])
-    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden),
+    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias),
                             in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
     actor = ProbabilisticActor(
         head,

@@ -1,7 +1,11 @@
 """What a training run writes to TensorBoard (``runs/<name>/``).
 
-Every update: each loss term, the total, the entropy, the learning rate, the gradient norm,
-frames/s, the omega distribution and the stop rate of the batch. Every finished episode: its
+Every update (``train/...``): each loss term, the total, the entropy and each head's
+(``entropy_omega``, ``entropy_stop``; the candidate pointer has one head, ``entropy``), the policy
+lag ``log_ratio`` (mean of log pi_current(a) - the stored log-prob, before the step), the learning
+rate, the gradient norm, frames/s; and (``policy/...``) the omega distribution, the stop rate and
+the share of steps where omega mattered (``omega_matters_rate``, the steps whose omega term
+``loss.mask_omega`` keeps). Every finished episode: its
 return, path length, explored rate, efficiency, steps and whether it ended by the stop action.
 Every ``image_every`` updates: a picture of the batch's last belief with the robot's path and the
 candidates. Every ``eval_every`` updates: the deterministic policy on the evaluation maps,
@@ -78,6 +82,9 @@ class RunLogger:
         self.writer.add_histogram("policy/omega", omega, step)
         self.logger.log_scalar("policy/omega_mean", float(omega.mean()), step=step)
         self.logger.log_scalar("policy/stop_rate", float(stop.float().mean()), step=step)
+        matters = batch.get(("next", "omega_matters"), None)
+        if matters is not None:
+            self.logger.log_scalar("policy/omega_matters_rate", float(matters.float().mean()), step=step)
         self.log_progress(counters, episodes)
 
     def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:

@@ -3,8 +3,10 @@ periodic in-training evaluation both run.
 
 The episode's task is the policy's training task (``config.env``: candidates, image plane,
 reward) with the evaluation's sensor, step limit and success rate (``settings``), the given
-start, and the image grown to the map where the map is larger than the training image. The
-config passed in is not changed.
+start, and the policy's own image size (``config.env.image_size``, which its network was built
+for): a map larger than it is seen downsampled to fit (:class:`envs.task.ExplorationTask`), so a
+trained policy runs on any map size. Without an image size (a policy stand-in that reads no
+image) the image is the map's size. The config passed in is not changed.
 """
 
 from __future__ import annotations
@@ -25,14 +27,14 @@ from .episode import Cell, EpisodeResult, EpisodeSettings
 
 def episode_config(config: TrainConfig, grid_map: GridMap, start: Cell, settings: EpisodeSettings) -> TrainConfig:
     """A copy of ``config`` whose task runs one evaluation episode on ``grid_map``."""
-    h, w = config.env.image_size or (grid_map.height, grid_map.width)
+    image_size = tuple(config.env.image_size or (grid_map.height, grid_map.width))
     task = dataclasses.replace(
         config.env,
         max_steps=settings.max_steps,
         sensor_radius=settings.sensor_radius,
         sensor_beams=settings.sensor_beams,
         rho=settings.rho,
-        image_size=(max(h, grid_map.height), max(w, grid_map.width)),
+        image_size=image_size,  # the network's: a larger map is downsampled, not the image grown
         start=tuple(start),
         trace_cells=True,
     )
@@ -48,7 +50,8 @@ def run_policy_episode(
     rng: np.random.Generator,
     learned_stop: bool = True,
 ) -> EpisodeResult:
-    """One deterministic episode of ``policy`` (omega: the Beta's mode, stop: the Bernoulli's).
+    """One deterministic episode of ``policy`` (omega: the Beta's mean, stop: the Bernoulli's mode;
+    see :mod:`lags_rl.models`).
 
     ``learned_stop=False`` ignores the policy's stop action: the episode then ends when no
     candidate is left (or at the step limit), as for the baselines.

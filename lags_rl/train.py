@@ -15,6 +15,11 @@ checkpoints, signals and time limit, on the PettingZoo team env (:mod:`lags_rl.t
 one candidate-pointer network shared by every robot (:func:`build_team_learner`) and the team's
 TensorBoard curves (:mod:`lags_rl.team_monitor`). A frame is then one team decision.
 
+``collector.backend=ray`` (:func:`make_ray_collector`, :mod:`lags_rl.distributed`): the workers are
+torchrl's ``RayCollector`` on a local Ray or a cluster (``collector.ray``); the loop is the same,
+and a worker that dies is restarted from the learner's weights up to ``collector.ray.max_restarts``
+times (``train/worker_restarts`` in TensorBoard) before the run stops as it does with processes.
+
 TensorBoard logs go to ``<logger.log_dir>/<logger.run_name>/``; checkpoints (atomic, with the
 model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C saves and exits.
 A non-finite loss stops the run with a message and leaves the last good checkpoint in place.
@@ -36,17 +41,18 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import CompositeDistribution
-from torchrl.collectors import MultiAsyncCollector
+from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
 from torchrl.modules import set_recurrent_mode
 from torchrl.modules.distributions.utils import composite_entropy
 from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
 
-from envs import find_maps
+from envs import find_maps, load_map
 from envs.resources import data_path
 
 from .checkpoint import CheckpointError, export_checkpoint, is_resumable, load_checkpoint, save_checkpoint
-from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config
+from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config, ray_missing
+from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
 from .lags_env import make_env
 from .models import make_agent
 from .monitor import RunLogger
@@ -88,21 +94,73 @@ def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
         path.unlink()
 
 
-class CompositeA2CLoss(A2CLoss):
-    """A2CLoss for the composite (omega, stop) action: the entropy is analytic per head.
+class DiagnosedA2CLoss(A2CLoss):
+    """torchrl's A2CLoss that also returns, detached and for logging only, ``log_ratio``: the
+    mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
+    for a batch collected with the current weights, negative for an asynchronous worker's batch
+    collected with older ones). It comes from the objective's own forward pass, so before the
+    optimiser step. The loss terms are torchrl's, unchanged."""
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._diagnostics: dict[str, torch.Tensor] = {}
+        out = super().forward(tensordict)
+        for name, value in self._diagnostics.items():
+            out.set(name, value)
+        return out
+
+    def _log_probs(self, tensordict: TensorDictBase):
+        log_prob, dist = super()._log_probs(tensordict)  # the joint log-prob of the stored action, [*batch, 1]
+        keys = self.tensor_keys.sample_log_prob
+        keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)  # one key, or one per head
+        stored = sum(tensordict.get(key).reshape(log_prob.shape) for key in keys)
+        self._diagnostics["log_ratio"] = (log_prob.detach() - stored).mean()
+        return log_prob, dist
+
+
+class CompositeA2CLoss(DiagnosedA2CLoss):
+    """A2CLoss for the composite (omega, stop) action: the entropy is analytic per head, and
+    omega's log-probability can be masked where omega did not matter.
 
     The stock Monte-Carlo entropy needs ``rsample``, which a Bernoulli does not have (torchrl
     0.15); PPOLoss uses ``composite_entropy`` for this, and so do we: H = H(Beta) + H(Bernoulli).
+    Each head's entropy is also returned (``entropy_omega``, ``entropy_stop``, for logging).
+
+    With ``omega_matters_key`` (``loss.mask_omega``) the policy-gradient term is
+    ``-A (log p(stop) + m log p(omega))`` with ``m`` the boolean the env recorded
+    (:class:`lags_rl.lags_env.LagsEnv`: not a stop, and some omega in [0, 1] picks another
+    candidate). Where m = 0 the candidate, hence everything that follows, does not depend on
+    omega, and omega is sampled independently of stop given the state, so that step's
+    ``A grad log p(omega)`` has expectation zero: dropping it keeps the gradient unbiased and
+    removes its variance. Without the key: torchrl's joint log-prob, unchanged.
     """
+
+    OMEGA, STOP = ("action", "omega"), ("action", "stop")
+
+    def __init__(self, *args, omega_matters_key: tuple[str, ...] | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.omega_matters_key = omega_matters_key
+        self._diagnostics = {}
 
     def get_entropy_bonus(self, dist: torch.distributions.Distribution) -> torch.Tensor:
         if not isinstance(dist, CompositeDistribution):
             return super().get_entropy_bonus(dist)
         entropy = composite_entropy(dist)
         if isinstance(entropy, TensorDictBase):
-            leaves = [v.reshape(*dist.batch_shape, -1).sum(-1) for v in entropy.values(True, True)]
-            entropy = torch.stack(leaves, -1).sum(-1)
+            leaves = {key: v.reshape(*dist.batch_shape, -1).sum(-1) for key, v in entropy.items(True, True)}
+            for key, value in leaves.items():  # ("action", "omega_entropy") -> entropy_omega
+                name = (key[-1] if isinstance(key, tuple) else key).removesuffix("_entropy")
+                self._diagnostics[f"entropy_{name}"] = value.detach().mean()
+            entropy = torch.stack(list(leaves.values()), -1).sum(-1)
         return entropy.unsqueeze(-1)
+
+    def _log_probs(self, tensordict: TensorDictBase):
+        joint, dist = super()._log_probs(tensordict)  # also records the log-ratio of the joint action
+        if self.omega_matters_key is None or not isinstance(dist, CompositeDistribution):
+            return joint, dist
+        omega = dist.dists[self.OMEGA].log_prob(tensordict.get(self.OMEGA))
+        stop = dist.dists[self.STOP].log_prob(tensordict.get(self.STOP))
+        matters = tensordict.get(self.omega_matters_key).reshape(omega.shape)
+        return stop + torch.where(matters, omega, torch.zeros_like(omega)), dist  # [*batch, 1], as the joint
 
 
 @dataclass
@@ -110,7 +168,7 @@ class Learner:
     """The model and everything that updates it."""
 
     agent: Any
-    loss: CompositeA2CLoss
+    loss: DiagnosedA2CLoss
     advantage: GAE
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
@@ -125,31 +183,46 @@ def is_team_run(config: TrainConfig) -> bool:
 
 def build_learner(config: TrainConfig) -> Learner:
     """Network (Table 3), A2C loss (eq. 16-19), recurrent GAE, Adam with polynomial decay.
-    With ``model.kind=candidate``: :func:`build_team_learner`."""
+    With ``model.kind=candidate``: :func:`build_team_learner`.
+
+    The advantages are standardised over each update's batch with ``loss.normalize_advantage=batch``
+    (torchrl's ``average_gae``: over one worker's ``[T]`` batch, or the ``[workers, T]`` batch of
+    ``collector.sync``), left raw with ``none``; ``loss.mask_omega`` masks omega's log-probability
+    where omega did not matter (:class:`CompositeA2CLoss`)."""
     if is_team_run(config):
         return build_team_learner(config)
     torch.manual_seed(config.seed)
-    agent, _ = make_agent(tuple(config.env.image_size), config.model.hidden)
+    agent, _ = make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)
     loss = CompositeA2CLoss(
         agent.get_policy_operator(),
         agent.get_value_operator(),
         entropy_coeff=config.loss.entropy_coeff,
         critic_coeff=config.loss.critic_coeff,
         loss_critic_type="l2",
+        omega_matters_key=("next", "omega_matters") if config.loss.mask_omega else None,  # the step's own record
     )
     loss.set_keys(action="action")  # the composite action lives at the root key
     advantage = GAE.for_recurrent(
-        gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(), average_gae=True
+        gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(),
+        average_gae=config.loss.normalize_advantage == "batch",
     )
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config, optimizer)
     return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
 
 
+def frames_per_update(config: TrainConfig) -> int:
+    """Decisions in one update's batch: T (``collector.frames_per_batch``), or with
+    ``collector.sync`` T x the number of workers (one ``[workers, T]`` batch)."""
+    if config.collector.sync:
+        return config.collector.frames_per_batch * len(worker_maps(config))
+    return config.collector.frames_per_batch
+
+
 def _polynomial_schedule(config: TrainConfig, optimizer: torch.optim.Optimizer):
     """The learning rate decays polynomially from ``optim.lr`` to ``optim.lr_end`` over the run's
     updates; returns the scheduler and the number of updates."""
-    total_updates = max(1, math.ceil(config.optim.total_frames / config.collector.frames_per_batch))
+    total_updates = max(1, math.ceil(config.optim.total_frames / frames_per_update(config)))
     floor = config.optim.lr_end / config.optim.lr
 
     def polynomial(update: int) -> float:
@@ -164,7 +237,8 @@ def build_team_learner(config: TrainConfig) -> Learner:
     robot group of :mod:`lags_rl.team_env`: A2C (policy gradient, ``critic_coeff`` x l2 value loss,
     ``entropy_coeff`` x the masked categorical's entropy), GAE per robot over the time dimension
     (each robot's own reward and value, the team's done), Adam with the same polynomial decay.
-    The loss and the advantage read the group keys, as torchrl's multiagent ``mappo_ippo.py``."""
+    The loss and the advantage read the group keys, as torchrl's multiagent ``mappo_ippo.py``;
+    ``loss.normalize_advantage`` and ``collector.sync`` act as for :func:`build_learner`."""
     torch.manual_seed(config.seed)
     agent = make_team_agent(config)
     keys = dict(
@@ -175,7 +249,7 @@ def build_team_learner(config: TrainConfig) -> Learner:
         advantage=team_key("advantage"),
         value_target=team_key("value_target"),
     )
-    loss = A2CLoss(
+    loss = DiagnosedA2CLoss(
         agent.get_policy_operator(),
         agent.get_value_operator(),
         entropy_coeff=config.loss.entropy_coeff,
@@ -184,7 +258,7 @@ def build_team_learner(config: TrainConfig) -> Learner:
     )
     loss.set_keys(action=team_key("action"), sample_log_prob=team_key("action_log_prob"), **keys)
     advantage = GAE(gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(),
-                    average_gae=True)
+                    average_gae=config.loss.normalize_advantage == "batch")
     advantage.set_keys(**keys)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config, optimizer)
@@ -205,17 +279,32 @@ def worker_maps(config: TrainConfig) -> list[list[str]]:
     return [maps[i::workers] for i in range(workers)]
 
 
-def _dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | None]]:
-    """(index, exit code) of the collector's worker processes that are no longer running."""
+def _dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | str | None]]:
+    """(index, exit code) of the collector's worker processes that are no longer running; with
+    ``backend=ray``, (index, what happened) of the worker that stopped the run."""
+    if hasattr(collector, "dead_workers"):
+        return collector.dead_workers()
     return [(i, p.exitcode) for i, p in enumerate(getattr(collector, "procs", ()))
             if not getattr(p, "_closed", False) and not p.is_alive()]
 
 
-def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | None]], detail: str) -> str:
-    maps = worker_maps(config)
-    names = "; ".join(f"worker {i} on {', '.join(Path(m).name for m in maps[i]) if i < len(maps) else '?'} "
-                      f"(exit code {code})" for i, code in dead)
+def _worker_labels(config: TrainConfig) -> list[str]:
+    """Each worker's maps, for messages: ``"a.png, b.png"``."""
+    return [", ".join(Path(m).name for m in own) for own in worker_maps(config)]
+
+
+def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
+    labels = _worker_labels(config)
+    names = "; ".join(f"worker {i} on {labels[i] if 0 <= i < len(labels) else '?'} "
+                      f"({code if isinstance(code, str) else f'exit code {code}'})" for i, code in dead)
     return f"a collector worker died: {names or detail}; its traceback is printed above"
+
+
+def _torch_seeded(factory, seed: int):
+    """``factory()`` after seeding this process's torch generator: run in a collector worker, it
+    makes the worker's action sampling reproducible (its episodes are seeded by ``factory``)."""
+    torch.manual_seed(seed)
+    return factory()
 
 
 def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
@@ -223,28 +312,92 @@ def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
     all maps, ``MultiAsyncCollector``). With ``collector.workers=1`` the one worker runs in this
     process, in step with the learner (``Collector``): such a run is reproducible bit for bit on
     the CPU. Asynchronous runs are not (which batch arrives next, and with which weights it was
-    collected, depends on timing), though every worker's episodes are seeded."""
+    collected, depends on timing), though every worker's episodes are seeded.
+
+    ``collector.sync``: the workers collect in step (``MultiSyncCollector``, results stacked): each
+    batch is ``[workers, T]``, worker i's T steps in row i, all collected with the weights of the
+    last update (no worker steps between a batch and the next request). Each worker's torch
+    generator (the policy's sampling) is seeded like its episodes (:func:`_torch_seeded`), so such
+    a run is reproducible bit for bit on the CPU too.
+
+    ``collector.backend=ray``: the same workers as remote collectors on Ray
+    (:func:`make_ray_collector`), asynchronous, restarted when one dies."""
     from torchrl.collectors import Collector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
+    if config.collector.backend == "ray":
+        return make_ray_collector(config, learner, frames_done)
     env_fn = make_team_env if is_team_run(config) else make_env
     factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
                  for i, own in enumerate(worker_maps(config))]
+    if config.collector.sync and len(factories) > 1:
+        factories = [functools.partial(_torch_seeded, factory, factory.keywords["seed"]) for factory in factories]
+    per_update = frames_per_update(config)  # MultiSyncCollector counts frames_per_batch over all workers
     common = dict(
         policy=learner.agent.get_policy_operator(),
-        frames_per_batch=config.collector.frames_per_batch,
-        total_frames=max(config.optim.total_frames - frames_done, config.collector.frames_per_batch),
+        frames_per_batch=per_update,
+        total_frames=max(config.optim.total_frames - frames_done, per_update),
         device=config.collector.device,
     )
     if len(factories) == 1:
         return Collector(create_env_fn=factories[0], **common)
-    return MultiAsyncCollector(
+    if config.collector.sync:
+        common["cat_results"] = "stack"  # [workers, T], time last (the recurrent GAE and LSTM need it)
+    return (MultiSyncCollector if config.collector.sync else MultiAsyncCollector)(
         create_env_fn=factories,
         weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
         auto_register_policy_transforms=False,
         num_sub_threads=1,
         **common,
     )
+
+
+def make_ray_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) -> RestartingRayCollector:
+    """``collector.backend=ray``: torchrl's ``RayCollector`` with one remote ``Collector`` per
+    entry of :func:`worker_maps` (each reserving ``collector.ray.num_cpus``), on the Ray that
+    ``collector.ray.address`` names. The maps are loaded here and sent as data (a worker on
+    another node needs no map files); the env factories are ``functools.partial`` of
+    :func:`make_env` / :func:`make_team_env`, seeded as with the process backend. A worker that
+    dies is restarted with the learner's current weights (:class:`RestartingRayCollector`)."""
+    missing = ray_missing("collector.backend=ray")
+    if missing:
+        raise ConfigError(missing)
+    from torchrl.collectors.distributed import RayCollector
+
+    settings = config.collector.ray
+    groups = [[load_map(path) for path in own] for own in worker_maps(config)]
+    env_fn = make_team_env if is_team_run(config) else make_env
+    owns_ray = init_ray(settings.address)
+
+    def build(frames: int) -> RayCollector:
+        need, have = len(groups) * settings.num_cpus, cluster_cpus()
+        if need > have:  # Ray would wait for the missing CPUs forever
+            raise ConfigError(f"collector.ray.num_cpus: {len(groups)} workers x {settings.num_cpus:g} CPUs need {need:g}, "
+                              f"the Ray cluster has {have:g}: lower collector.ray.num_cpus or collector.workers, "
+                              f"or add nodes")
+        done = frames_done + frames
+        seeds = [config.seed * 1000 + i + done for i in range(len(groups))]
+        return RayCollector(
+            [functools.partial(env_fn, maps, config, seed=seed) for maps, seed in zip(groups, seeds)],
+            policy=learner.agent.get_policy_operator(),
+            frames_per_batch=config.collector.frames_per_batch,
+            total_frames=max(config.optim.total_frames - done, config.collector.frames_per_batch),
+            device=config.collector.device,
+            collector_class=RayWorkerCollector,
+            collector_kwargs=[{"auto_register_policy_transforms": False,  # as the process backend: the env has them
+                               "torch_seed": seed} for seed in seeds],  # each worker's sampling, seeded as its env
+            remote_configs={"num_cpus": settings.num_cpus},
+            update_after_each_batch=True,  # the worker that delivered gets the new weights before its next batch
+        )
+
+    try:
+        return RestartingRayCollector(build, _worker_labels(config), settings.max_restarts, owns_ray=owns_ray)
+    except BaseException:
+        if owns_ray:
+            import ray
+
+            ray.shutdown()
+        raise
 
 
 def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
@@ -270,7 +423,10 @@ def _episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
 
 
 def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dict[str, float]:
-    """One A2C step on one worker's batch; raises TrainingError on a non-finite loss."""
+    """One A2C step on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``);
+    raises TrainingError on a non-finite loss. Returns every loss term, the total, the entropy
+    (with a composite action also per head: ``entropy_omega``, ``entropy_stop``), ``log_ratio``
+    (the policy lag, :class:`DiagnosedA2CLoss`, before the step), the gradient norm and the rate."""
     with torch.no_grad(), set_recurrent_mode(True):
         learner.advantage(batch)
     losses = learner.loss(batch)
@@ -289,6 +445,7 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dic
     out = {k: float(v.detach()) for k, v in terms.items()}
     entropy = losses.get("entropy", torch.tensor(float("nan")))
     out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
+    out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio"))})
     out["lr"] = learner.optimizer.param_groups[0]["lr"]
     return out
 
@@ -348,6 +505,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                 raise TrainingError(
                     f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"
                 ) from None
+            if isinstance(collector, RestartingRayCollector):
+                stats["worker_restarts"] = collector.restarts  # TensorBoard train/worker_restarts
             dead = _dead_workers(collector)
             if dead:  # checked first: sending weights to a dead worker waits for its acknowledgement
                 failure = _worker_failure(config, dead, "")
@@ -366,7 +525,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             if failure is not None:
                 break
             if config.logger.image_every and counters["updates"] % config.logger.image_every == 0:
-                logger.log_rollout_image(counters, batch)
+                logger.log_rollout_image(counters, batch if batch.ndim == 1 else batch[-1])  # one worker's steps
             if config.logger.checkpoint_every and counters["updates"] % config.logger.checkpoint_every == 0:
                 save(checkpoint, learner, config, counters)
             if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:

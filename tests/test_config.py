@@ -54,6 +54,11 @@ def test_yaml_file_round_trip(tmp_path):
         ("env.candidate_options={nope: 1}", "env.candidate_options: frontier: .*unexpected keyword argument 'nope'"),
         ("logger.run_name=a/b", "logger.run_name: must be a folder name"),
         ("loss.gamma=1.5", "loss.gamma: must be in"),
+        ("collector.backend=mpi", "collector.backend: must be one of process, ray, got 'mpi'"),
+        ("collector.ray.num_cpus=0", "collector.ray.num_cpus: must be > 0, got 0"),
+        ("collector.ray.max_restarts=-1", "collector.ray.max_restarts: must be >= 0, got -1"),
+        ("collector.ray.address=' '", "collector.ray.address: must be null"),
+        ("collector.ray.port=1", "unknown config key 'collector.ray.port'"),
     ],
 )
 def test_bad_keys_and_values_name_the_key(override, message):
@@ -132,7 +137,7 @@ def test_every_config_field_is_documented():
         docs = field_docs(cls)
         missing += [f"{cls.__name__}.{f.name}" for f in dataclasses.fields(cls) if f.name not in docs]
         stack += [t for t in typing.get_type_hints(cls).values() if dataclasses.is_dataclass(t) and t not in seen]
-    assert len(seen) == 8  # TrainConfig and its seven sections
+    assert len(seen) == 9  # TrainConfig, its seven sections and collector.ray
     assert not missing, f"fields without documentation: {missing}"
 
 
@@ -161,6 +166,20 @@ def test_load_train_config_resolves_paths_once_and_names_a_missing_one(tmp_path,
         load_train_config(None, ["env.image_size=[10, 10]"])
 
 
+def test_the_ray_backend_without_ray_is_one_line_naming_the_extra(monkeypatch):
+    """collector.backend=ray fails when a training config is loaded if Ray is missing; the
+    config itself (e.g. a checkpoint's, for evaluation) still loads."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
+    with pytest.raises(ConfigError) as info:
+        load_train_config(None, ["collector.backend=ray"])
+    assert str(info.value) == 'collector.backend=ray needs Ray, which is not installed: pip install -e ".[distributed]"'
+    assert load_config(None, ["collector.backend=ray"]).collector.backend == "ray"
+    assert load_train_config(None, []).collector.backend == "process"  # the default is unchanged
+
+
 def test_a_version_1_checkpoint_config_upgrades_to_the_same_config():
     """The layout stored by checkpoints before the unified tree (env/sampler/model mirrors)."""
     from lags_rl.config import config_from_dict
@@ -174,5 +193,6 @@ def test_a_version_1_checkpoint_config_upgrades_to_the_same_config():
     }
     config = config_from_dict(old)
     assert config.maps == ["maps/train"] and config.env.candidate_source == "bo"
+    assert config.collector.backend == "process" and config.collector.ray.address is None  # stored before issue 13
     assert config.env.image_size == (96, 96) and config.env.candidate_plane == "gain"
     assert config.scoring.use_local is False and config.model.hidden == 256

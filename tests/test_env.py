@@ -103,9 +103,12 @@ def test_check_env_specs_folder_of_maps_pads_image():
     assert seen == {(60, 80), (77, 93), (95, 95)}  # every map was drawn, so every padding checked
 
 
-def test_image_size_too_small_raises():
-    with pytest.raises(MapError, match="larger than image_size"):
-        ExplorationEnv(str(TEST_MAPS), small_config(image_size=(80, 80)))
+def test_a_map_larger_than_image_size_is_downsampled_into_it():
+    """No MapError any more: the 95x95 map is seen at factor 2 (48x48) in the 80x80 image, the
+    60x80 one unchanged (tests/test_any_size.py checks the view itself)."""
+    env = ExplorationEnv(str(TEST_MAPS), small_config(image_size=(80, 80), max_steps=5), seed=0)
+    assert env.observation_spec["image"].shape == (3, 80, 80)
+    check_env_specs(env, seed=0)
 
 
 # ------------------------------------------------------------------ 2. batched and transformed

@@ -64,6 +64,32 @@ def test_outputs_and_their_contents(tmp_path):
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".out.")]  # staging removed
 
 
+def test_reference_ratio_and_end_over_95_are_ratios_of_sums(tmp_path):
+    """--reference ls: each method's path to 95 % over ls's, summed over the episodes both reached
+    it; end_over_95: the method's path at its end over its path to 95 %."""
+    summary, out = run_eval(tmp_path, "--reference", "ls")
+    rows = read_rows(out)
+    with open(out / "summary.csv") as fh:
+        table = {(r["method"], r["map"]): r for r in csv.DictReader(fh)}
+    for name in ("rooms", "hall"):
+        mine = {r["episode"]: r for r in rows if r["method"] == "nf" and r["map"] == name}
+        ref = {r["episode"]: r for r in rows if r["method"] == "ls" and r["map"] == name}
+        both = [e for e in mine if mine[e]["path_length_to_95"] is not None and ref[e]["path_length_to_95"]]
+        assert both
+        expected = sum(mine[e]["path_length_to_95"] for e in both) / sum(ref[e]["path_length_to_95"] for e in both)
+        row = table[("nf", name)]
+        assert float(row["ratio_to_reference_95"]) == pytest.approx(expected, abs=1e-4)
+        assert float(table[("ls", name)]["ratio_to_reference_95"]) == pytest.approx(1.0)
+        reached = [r for r in mine.values() if r["path_length_to_95"]]  # 0: the first scan saw 95 %
+        end = sum(r["path_length"] for r in reached) / sum(r["path_length_to_95"] for r in reached)
+        assert float(row["end_over_95"]) == pytest.approx(end, abs=1e-4) and end >= 1.0
+    _, plain = run_eval(tmp_path, out="plain")
+    with open(plain / "summary.csv") as fh:
+        assert all(r["ratio_to_reference_95"] == "" for r in csv.DictReader(fh))
+    with pytest.raises(EvaluationError, match="--reference: 'mi' is not among --methods"):
+        run_eval(tmp_path, "--reference", "mi", out="bad")
+
+
 def test_same_seed_same_rows_and_workers_do_not_matter(tmp_path):
     _, one = run_eval(tmp_path, out="one")
     _, two = run_eval(tmp_path, "--workers", "2", out="two")

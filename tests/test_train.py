@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
+from tensordict.nn import InteractionType, set_interaction_type as set_exploration_type
+from torchrl.modules import set_recurrent_mode
 
 from envs import GridMap
 from lags_rl.config import load_config
@@ -32,9 +36,11 @@ def tiny_config(tmp_path):
     ])
 
 
-def collect_batch(config, learner, steps=16):
-    env = make_env(config.maps[0], config, seed=0)
-    with torch.no_grad():
+def collect_batch(config, learner, steps=16, seed=0):
+    """A [steps] batch as a collector gathers it: sampled actions (InteractionType.RANDOM; a bare
+    ``env.rollout`` would take the policy's deterministic action), episodes reset as they end."""
+    env = make_env(config.maps[0], config, seed=seed)
+    with torch.no_grad(), set_exploration_type(InteractionType.RANDOM):
         return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
 
 
@@ -43,6 +49,8 @@ def test_loss_decreases_on_a_fixed_batch(tiny_config):
     tiny_config.optim.total_frames = 100_000  # no decay within the test
     learner = build_learner(tiny_config)
     batch = collect_batch(tiny_config, learner)
+    c1, c0 = batch.get(("params", "omega", "concentration1")), batch.get(("params", "omega", "concentration0"))
+    assert (batch.get(("action", "omega")) != c1 / (c1 + c0)).all()  # sampled, not the deterministic Beta mean
     first = update(learner, batch.clone(), max_grad_norm=40.0)
     for _ in range(60):
         last = update(learner, batch.clone(), max_grad_norm=40.0)
@@ -368,3 +376,215 @@ def test_single_worker_training_is_reproducible_bit_for_bit(tiny_config, tmp_pat
         assert result["updates"] == 4
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
+
+
+# ------------------------------------------------------------------------------- issue 12, section 3
+def _advantages(learner, batch):
+    with torch.no_grad(), set_recurrent_mode(True):
+        learner.advantage(batch)
+    return batch
+
+
+def _mid_episode_window(batch, length):
+    """``length`` steps that start and end inside an episode (the LSTM starts from a stored, non-zero
+    state; GAE must not bootstrap from the next row) with an episode boundary inside, as a worker's
+    batch usually is."""
+    init, done = batch.get("is_init").reshape(-1), batch.get(("next", "done")).reshape(-1)
+    for start in range(len(batch) - length + 1):
+        if not init[start] and not done[start + length - 1] and done[start:start + length - 1].any():
+            return batch[start:start + length]
+    raise AssertionError("no such window in the rollout")
+
+
+def test_a_stacked_batch_gets_the_advantages_and_loss_of_its_rows(tiny_config):
+    """collector.sync gives [workers, T]: the recurrent GAE and the LSTM (recurrent mode) must
+    treat each row as its own sequence, resets inside a row included."""
+    tiny_config.loss.normalize_advantage = "none"
+    learner = build_learner(tiny_config)
+    rows = [_mid_episode_window(collect_batch(tiny_config, learner, steps=40, seed=seed), 16) for seed in (0, 1)]
+    stacked = torch.stack([row.clone() for row in rows], 0)
+    assert stacked.shape == (2, 16)
+    _advantages(learner, stacked)
+    for i, row in enumerate(rows):
+        _advantages(learner, row)
+        for key in ("advantage", "value_target", "state_value"):
+            torch.testing.assert_close(stacked.get(key)[i], row.get(key), rtol=1e-5, atol=1e-6)
+    both = learner.loss(stacked)
+    alone = [learner.loss(row) for row in rows]
+    for key in ("loss_objective", "loss_critic", "loss_entropy"):  # means over 2 x 16 and over 16
+        torch.testing.assert_close(both[key], (alone[0][key] + alone[1][key]) / 2, rtol=1e-5, atol=1e-6)
+
+    tiny_config.loss.normalize_advantage = "batch"  # standardised over the combined batch, not per row
+    normalised = _advantages(build_learner(tiny_config), torch.stack([row.clone() for row in rows], 0))
+    raw = stacked.get("advantage")
+    torch.testing.assert_close(normalised.get("advantage"), (raw - raw.mean()) / raw.std(), rtol=1e-5, atol=1e-6)
+
+
+def test_sync_workers_deliver_one_on_policy_batch_of_every_worker(tiny_config):
+    """collector.sync: [workers, T] batches, each collected with the weights of the last update
+    (policy lag 0), the schedule counted in those batches; the loop trains on them."""
+    tiny_config.collector.sync = True
+    tiny_config.optim.total_frames = 1000
+    learner = build_learner(tiny_config)
+    assert learner.total_updates == math.ceil(1000 / (2 * 8))
+    collector = make_collector(tiny_config, learner)
+    try:
+        batches = iter(collector)
+        first = next(batches)
+        assert first.shape == (2, 8)
+        assert first.get(("collector", "traj_ids"))[0, 0] != first.get(("collector", "traj_ids"))[1, 0]
+        stats = update(learner, first, max_grad_norm=40.0)
+        assert abs(stats["log_ratio"]) < 1e-5  # collected with the weights being trained
+        head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
+        with torch.no_grad():
+            head.linear.weight.mul_(3.0)  # a large change, as a big step would make
+        collector.update_policy_weights_()
+        second = next(batches)
+        assert abs(update(learner, second, max_grad_norm=40.0)["log_ratio"]) < 1e-5  # every row has the new weights
+    finally:
+        collector.shutdown()
+
+
+def test_sync_training_counts_worker_by_time_batches_and_is_reproducible(tiny_config):
+    """Two workers in step: 16 frames an update; the same seed gives the same weights bit for bit
+    (the workers' sampling is seeded; asynchronous runs cannot be)."""
+    tiny_config.collector.sync = True
+    weights = []
+    for name in ("a", "b"):
+        tiny_config.logger.run_name = name
+        result = train(tiny_config, progress=False)
+        assert result["status"] == "finished" and result["frames"] == 32 and result["updates"] == 2
+        weights.append(load_checkpoint(result["checkpoint"])["model"])
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_omega_matters_is_exact_on_random_candidate_sets():
+    """omega_changes_choice against the rule itself on a fine omega grid, with ties and both scorings."""
+    from lags_rl.agent import LagsScoring, fused_scores, omega_changes_choice, select_action
+
+    rng = np.random.default_rng(12)
+    grid = np.linspace(0.0, 1.0, 20001)
+    changes = 0
+    for trial in range(300):
+        k = int(rng.integers(1, 8))
+        coarse = trial % 2 == 0  # few distinct values: many exact ties and shared crossing points
+        obs = {
+            "candidate_mask": rng.random(k) < 0.85,
+            "candidate_mi": np.round(rng.random(k) * 4) if coarse else rng.random(k) * 10,
+            "candidate_distance": np.round(rng.random(k) * 3) + 1 if coarse else rng.random(k) * 20 + 1,
+            "candidate_clearance": rng.integers(0, 4, k).astype(float),
+        }
+        scoring = LagsScoring(use_local=bool(trial % 3))
+        valid = np.flatnonzero(obs["candidate_mask"])
+        winners = np.full(len(grid), len(obs["candidate_mask"]))  # select_action of every grid omega, at once
+        if len(valid):
+            scores = fused_scores(grid[:, None], *(obs[key][valid] for key in ("candidate_mi", "candidate_distance",
+                                                                              "candidate_clearance")), 10.0, scoring)
+            winners = valid[np.argmax(scores, axis=1)]
+        for w in rng.choice(len(grid), 5):  # the vectorised grid is the rule itself
+            assert winners[w] == select_action(obs, grid[w], False, 10.0, scoring)
+        brute = len(set(winners.tolist())) > 1
+        assert omega_changes_choice(obs, 10.0, scoring) == brute, (trial, obs)
+        changes += brute
+    assert 50 < changes < 250  # both outcomes are exercised
+
+
+def test_the_env_records_whether_omega_mattered(tiny_config):
+    """("next", "omega_matters"): False on a stop, else whether omega can change the candidate."""
+    from tensordict import TensorDict
+
+    from lags_rl.agent import omega_changes_choice
+
+    env = make_env(tiny_config.maps[0], tiny_config, seed=0)
+    td = env.reset()
+    seen = set()
+    for step in range(12):
+        base = env.base_env
+        expected_free = omega_changes_choice(base.last_observation, float(base.task.sensor.max_gain), base.scoring)
+        stop = step == 11
+        td.set("action", TensorDict({"omega": torch.tensor([0.3]), "stop": torch.tensor([float(stop)])}, []))
+        td = env.step(td)
+        assert bool(td.get(("next", "omega_matters"))) == (expected_free and not stop)
+        seen.add(bool(td.get(("next", "omega_matters"))))
+        if td.get(("next", "done")).any():
+            break
+        td = td.get("next").clone()
+    assert seen == {True, False}
+
+
+def test_masked_omega_gets_no_gradient_where_it_did_not_matter(tiny_config):
+    tiny_config.loss.mask_omega = True
+    learner = build_learner(tiny_config)
+    batch = _advantages(learner, collect_batch(tiny_config, learner, steps=16))
+    head = next(m for m in learner.agent.modules() if isinstance(m, ActorHead))
+
+    def objective(matters):
+        data = batch.clone()
+        data.set(("next", "omega_matters"), matters.reshape(16, 1))
+        learner.agent.zero_grad(set_to_none=True)
+        loss = learner.loss(data)["loss_objective"]
+        loss.backward()
+        return loss.detach(), head.linear.weight.grad.clone(), head.linear.bias.grad.clone()
+
+    none = torch.zeros(16, dtype=torch.bool)
+    loss_none, weight_grad, bias_grad = objective(none)
+    assert (weight_grad[:2] == 0).all() and (bias_grad[:2] == 0).all()  # omega's concentrations: nothing
+    assert weight_grad[2].abs().sum() > 0  # the stop head still learns
+    one = none.clone()
+    one[5] = True
+    loss_one, weight_grad, _ = objective(one)
+    assert weight_grad[:2].abs().sum() > 0
+    dist = learner.loss.actor_network.get_dist(batch.select(*learner.loss.actor_network.in_keys).copy())
+    log_p_omega = dist.dists[("action", "omega")].log_prob(batch.get(("action", "omega")))[5, 0]
+    torch.testing.assert_close(loss_one - loss_none, -(batch.get("advantage")[5, 0] * log_p_omega).detach() / 16)
+    every = objective(torch.ones(16, dtype=torch.bool))[0]
+    tiny_config.loss.mask_omega = False  # unmasked: torchrl's joint log-prob, the same value when omega always matters
+    torch.testing.assert_close(build_learner(tiny_config).loss(batch.clone())["loss_objective"], every)
+
+
+def test_update_logs_each_head_entropy_and_the_policy_lag(tiny_config):
+    learner = build_learner(tiny_config)
+    batch = collect_batch(tiny_config, learner, steps=8)
+    fresh = update(learner, batch.clone(), max_grad_norm=40.0)
+    assert fresh["entropy"] == pytest.approx(fresh["entropy_omega"] + fresh["entropy_stop"], abs=1e-5)
+    assert abs(fresh["log_ratio"]) < 1e-5  # the first update: collected with these weights
+    stale = batch.clone()
+    stale.set(("action", "omega_log_prob"), stale.get(("action", "omega_log_prob")) + 0.25)
+    learner = build_learner(tiny_config)  # the same seed: the same weights as at collection
+    assert update(learner, stale, max_grad_norm=40.0)["log_ratio"] == pytest.approx(-0.25, abs=1e-5)
+
+
+def test_stop_bias_sets_a_fresh_networks_stop_logit(tiny_config):
+    head = next(m for m in build_learner(tiny_config).agent.modules() if isinstance(m, ActorHead))
+    assert head.linear.bias[2] == -3.0  # the default: the shipped checkpoints' training
+    tiny_config.model.stop_bias = -5.0
+    head = next(m for m in build_learner(tiny_config).agent.modules() if isinstance(m, ActorHead))
+    assert head.linear.bias[2] == -5.0
+
+
+def test_deterministic_evaluation_takes_the_beta_mean_and_the_bernoulli_mode(tiny_config):
+    """What lags_rl.models and lags_rl.rollout document (the Beta's mode is not used)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type as set_type
+
+    learner = build_learner(tiny_config)
+    env = make_env(tiny_config.maps[0], tiny_config, seed=0)
+    with torch.no_grad(), set_type(ExplorationType.DETERMINISTIC):
+        td = learner.agent.get_policy_operator()(env.reset())
+    c1, c0 = td.get(("params", "omega", "concentration1")), td.get(("params", "omega", "concentration0"))
+    torch.testing.assert_close(td.get(("action", "omega")), c1 / (c1 + c0))
+    assert not torch.allclose(td.get(("action", "omega")), (c1 - 1) / (c1 + c0 - 2))
+    p_stop = torch.sigmoid(td.get(("params", "stop", "logits")))
+    assert td.get(("action", "stop")).item() == float(p_stop.item() > 0.5)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["loss.normalize_advantage=running"], "loss.normalize_advantage: must be one of batch, none, got 'running'"),
+    (["loss.mask_omega=true", "model.kind=candidate", "logger.eval_every=0"],
+     "loss.mask_omega: only model.kind=lags has an omega head"),
+    (["collector.sync=true", "collector.backend=ray"], "collector.sync: needs backend=process"),
+])
+def test_training_setup_settings_are_checked_when_read(overrides, message):
+    from lags_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, overrides)

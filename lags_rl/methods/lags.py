@@ -2,7 +2,9 @@
 
 ``lags`` and ``gs`` load a checkpoint written by ``python -m lags_rl.train`` (its config says
 which candidates and which scoring it was trained with) and act deterministically: omega is
-the mode of the policy's Beta, stop the mode of its Bernoulli (:mod:`lags_rl.rollout`).
+the mean of the policy's Beta, stop the mode of its Bernoulli (:mod:`lags_rl.rollout`). They run
+on any map size: a map larger than the network's image (``env.image_size``, 96x96 for the
+shipped policies) is seen downsampled to fit (see :class:`envs.task.ExplorationTask`).
 ``lags-fixed`` needs no network: a constant omega (``--omega``, default 0.5), no learned stop,
 BO candidates and the LAGS scoring, the ablation that shows what the learned weighting buys.
 """
@@ -18,7 +20,7 @@ import torch
 from envs import GridMap
 from envs.resources import data_path
 
-from ..checkpoint import config_of, load_checkpoint
+from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import TrainConfig, load_config
 from ..models import make_agent
 from ..rollout import run_policy_episode
@@ -49,11 +51,23 @@ class LagsMethod:
         return method
 
     def load(self) -> None:
+        """Build the network the checkpoint's config describes and load its weights; a checkpoint
+        of another kind, or whose weights do not fit, is one :class:`CheckpointError` line
+        naming the file and the mismatch."""
         state = load_checkpoint(self.checkpoint)
-        self._config = config_of(state)
-        agent, _ = make_agent(tuple(self._config.env.image_size), self._config.model.hidden)
-        agent.load_state_dict(state["model"])
+        config = config_of(state)
+        if config.model.kind != "lags":
+            raise CheckpointError(f"{self.checkpoint}: {self.name} needs a model.kind=lags checkpoint (the "
+                                  f"(omega, stop) network of Table 3), this one is model.kind={config.model.kind} "
+                                  f"(run it with lags-pointer or mr-learned)")
+        if config.env.image_size is None:
+            raise CheckpointError(f"{self.checkpoint}: its config has no env.image_size, so the network's size is unknown")
+        image_size = tuple(config.env.image_size)
+        agent, _ = make_agent(image_size, config.model.hidden)
+        load_weights(agent, state["model"], self.checkpoint,
+                     f"the network of its config (model.hidden={config.model.hidden}, env.image_size={list(image_size)})")
         agent.eval()
+        self._config = config
         self._policy = agent.get_policy_operator()
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:

@@ -26,7 +26,7 @@ from torchrl.envs.utils import step_mdp
 from envs import GridMap
 from envs.resources import data_path
 
-from ..checkpoint import CheckpointError, config_of, load_checkpoint
+from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import MIN_IMAGE_SIZE, TrainConfig
 from ..team_env import make_team_agent, make_team_env, team_key
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
@@ -69,10 +69,14 @@ class TeamLearned:
         state = load_checkpoint(self.checkpoint)
         config = config_of(state)
         if config.model.kind != "candidate":
-            raise CheckpointError(f"{self.checkpoint}: mr-learned needs a model.kind=candidate checkpoint "
-                                  f"(configs/multi_robot.yaml), this one is model.kind={config.model.kind}")
+            raise CheckpointError(f"{self.checkpoint}: {self.name} needs a model.kind=candidate checkpoint "
+                                  f"(configs/multi_robot.yaml, configs/lags_pointer.yaml), this one is "
+                                  f"model.kind={config.model.kind} (run it with lags or gs)")
+        agent = load_team_agent(config)
+        load_weights(agent, state["model"], self.checkpoint,
+                     f"the network of its config (model.kind=candidate, model.hidden={config.model.hidden})")
         self._config = config
-        self._policy = load_team_agent(config, state["model"]).get_policy_operator()
+        self._policy = agent.get_policy_operator()
 
     def task_config(self, grid_map: GridMap, starts: list[Cell], settings: EpisodeSettings) -> TrainConfig:
         """The checkpoint's config with this episode's team, starts, sensor, cap and image size."""
