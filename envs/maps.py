@@ -4,6 +4,12 @@ Convention: ``occupied[r, c]`` is True for a wall (or outside); rows are y, colu
 PNG maps are 8-bit greyscale, one pixel per cell, pixel < 128 = wall, >= 128 = free;
 written as 0 = wall, 255 = free. Everything outside the grid counts as wall.
 
+Size limit: the loaders (and ``generate``) refuse a map of more than :data:`MAX_MAP_CELLS` cells
+(2048 x 2048) with a one-line :class:`MapError`, checked from the PNG header or the JSON
+polygon's extent before anything map-sized is allocated. Raise it with the environment variable
+``LAGS_MAX_MAP_CELLS`` or the ``max_cells`` keyword of :func:`load_map` and the loaders (0 = no
+limit).
+
 CLI::
 
     python -m envs.maps generate --size 60x80 --count 3 --seed 0 --out maps/train
@@ -18,6 +24,7 @@ import math
 import os
 import shlex
 import sys
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -30,11 +37,13 @@ from scipy import ndimage
 
 from .atomic import atomic_path, write_json_atomic
 
-__all__ = ["MapError", "GridMap", "load_map", "find_maps", "main"]
+__all__ = ["MAX_MAP_CELLS", "MapError", "GridMap", "load_map", "find_maps", "map_cell_limit", "main"]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)  # 4-connectivity
 WALL_THRESHOLD = 128  # pixel < 128 = wall
 MANIFEST = "manifest.json"
+MAX_MAP_CELLS = 2048 * 2048  # the largest map (H * W cells) the loaders accept by default
+MAX_MAP_CELLS_ENV = "LAGS_MAX_MAP_CELLS"  # environment variable that overrides it
 
 
 class MapError(ValueError):
@@ -74,16 +83,28 @@ class GridMap:
         return cls(occupied=occupied, name=name, source=source)
 
     @classmethod
-    def from_png(cls, path: str | os.PathLike[str]) -> GridMap:
-        """Load a PNG (any mode, converted to 8-bit grey): pixel < 128 = wall, one pixel per cell."""
+    def from_png(cls, path: str | os.PathLike[str], max_cells: int | None = None) -> GridMap:
+        """Load a PNG (any mode, converted to 8-bit grey): pixel < 128 = wall, one pixel per cell.
+        A map above the size limit (:func:`map_cell_limit`) is refused before its pixels are read."""
         path = _existing_file(path)
+        limit = map_cell_limit(max_cells)
         try:
-            with Image.open(path) as img:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                img = Image.open(path)
+        except Image.DecompressionBombError:
+            raise MapError(f"{path}: image of more than {2 * Image.MAX_IMAGE_PIXELS:,} pixels, which PIL refuses as a "
+                           f"possible decompression bomb whatever the map size limit") from None
+        except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+            raise MapError(f"{path}: not a readable image ({_one_line(exc)})") from None
+        with img:
+            _check_cells(path, img.height, img.width, limit)
+            try:
                 img.load()
                 grey = img if img.mode == "L" else img.convert("L")
                 pixels = np.asarray(grey, dtype=np.uint8)
-        except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-            raise MapError(f"{path}: not a readable image ({_one_line(exc)})") from None
+            except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+                raise MapError(f"{path}: not a readable image ({_one_line(exc)})") from None
         return cls.from_array(pixels < WALL_THRESHOLD, name=path.stem, source=str(path))
 
     @classmethod
@@ -93,13 +114,15 @@ class GridMap:
         meters_per_cell: float = 0.15,
         free_fraction: float = 0.75,
         border: int = 1,
+        max_cells: int | None = None,
     ) -> GridMap:
         """Rasterise a HouseExpo JSON house (``verts`` polygon in metres) to a grid.
 
         The polygon is sampled at <= 1 cm (pixel centres), area-averaged to
         ``meters_per_cell``; a cell is free iff >= ``free_fraction`` of it is inside. The
         largest 4-connected free component is kept and ``border`` wall cells are added
-        around. Rows are y (row 0 = smallest y), columns x.
+        around. Rows are y (row 0 = smallest y), columns x. A house whose grid would be above
+        the size limit (:func:`map_cell_limit`) is refused before the grid is allocated.
         """
         path = _existing_file(path)
         if not meters_per_cell > 0 or not 0 < free_fraction <= 1 or int(border) != border or border < 0:
@@ -107,7 +130,10 @@ class GridMap:
                 f"{path}: bad rasterisation parameters (meters_per_cell={meters_per_cell}, "
                 f"free_fraction={free_fraction}, border={border})"
             )
+        limit = map_cell_limit(max_cells)
         verts = _read_verts(path)
+        rows, cols = _grid_shape(verts, float(meters_per_cell))
+        _check_cells(path, rows + 2 * border, cols + 2 * border, limit, f" at {meters_per_cell} m per cell")
         free = _rasterise(verts, float(meters_per_cell), float(free_fraction))
         labels, n = ndimage.label(free, structure=_FOUR)
         if n == 0:
@@ -230,14 +256,15 @@ class GridMap:
 
 
 # ---------------------------------------------------------------------- loaders
-def load_map(path: str | os.PathLike[str]) -> GridMap:
-    """Load a map file: ``.png`` via :meth:`GridMap.from_png`, ``.json`` as HouseExpo."""
+def load_map(path: str | os.PathLike[str], max_cells: int | None = None) -> GridMap:
+    """Load a map file: ``.png`` via :meth:`GridMap.from_png`, ``.json`` as HouseExpo; either is
+    refused (MapError) above ``max_cells`` cells (default :func:`map_cell_limit`)."""
     path = _existing_file(path)
     suffix = path.suffix.lower()
     if suffix == ".png":
-        return GridMap.from_png(path)
+        return GridMap.from_png(path, max_cells=max_cells)
     if suffix == ".json":
-        return GridMap.from_houseexpo_json(path)
+        return GridMap.from_houseexpo_json(path, max_cells=max_cells)
     raise MapError(f"{path}: unsupported map format {path.suffix!r} (expected .png or .json)")
 
 
@@ -260,6 +287,33 @@ def find_maps(paths: Iterable[str | os.PathLike[str]] | str | os.PathLike[str]) 
     if not found:
         raise MapError("no map paths given")
     return found
+
+
+def map_cell_limit(max_cells: int | None = None) -> int:
+    """The map size limit in cells: ``max_cells`` if given, else ``$LAGS_MAX_MAP_CELLS`` if set,
+    else :data:`MAX_MAP_CELLS`; 0 = no limit."""
+    if max_cells is None:
+        text = os.environ.get(MAX_MAP_CELLS_ENV, "").strip()
+        if not text:
+            return MAX_MAP_CELLS
+        try:
+            max_cells = int(text.replace("_", ""))
+        except ValueError:
+            raise MapError(f"{MAX_MAP_CELLS_ENV}={text!r}: not an integer number of cells") from None
+        source = MAX_MAP_CELLS_ENV
+    else:
+        source = "max_cells"
+    if int(max_cells) != max_cells or max_cells < 0:
+        raise MapError(f"{source}={max_cells!r}: the map size limit must be a number of cells >= 0 (0 = no limit)")
+    return int(max_cells)
+
+
+def _check_cells(path: Path, height: float, width: float, limit: int, detail: str = "") -> None:
+    """MapError (one line: the file, its size, the limit and how to raise it) above ``limit``."""
+    if limit and height * width > limit:
+        size = f"{height}x{width} cells ({height * width:,})" if math.isfinite(height * width) else "unbounded size"
+        raise MapError(f"{path}: map of {size}{detail} is above the size limit of {limit:,} cells; "
+                       f"raise it with {MAX_MAP_CELLS_ENV}=N (or max_cells=N) if the machine can take it")
 
 
 def _existing_file(path: str | os.PathLike[str]) -> Path:
@@ -291,11 +345,18 @@ def _read_verts(path: Path) -> np.ndarray:
 _MAX_PIXELS = 30_000_000  # supersampled canvas cap (coarser than 1 cm only for huge houses)
 
 
+def _grid_shape(verts: np.ndarray, mpc: float) -> tuple[float, float]:
+    """(ny, nx) cells of the polygon's bounding box at ``mpc`` metres per cell (inf on overflow)."""
+    with np.errstate(over="ignore"):
+        extent = (verts.max(axis=0) - verts.min(axis=0)).tolist()
+    nx, ny = (max(1, math.ceil(e / mpc - 1e-9)) if math.isfinite(e / mpc) else math.inf for e in extent)
+    return ny, nx
+
+
 def _rasterise(verts: np.ndarray, mpc: float, free_fraction: float) -> np.ndarray:
     """Bool (ny, nx) grid: True where >= free_fraction of the cell lies inside the polygon."""
     lo = verts.min(axis=0)
-    extent = verts.max(axis=0) - lo
-    nx, ny = (max(1, math.ceil(e / mpc - 1e-9)) for e in extent)
+    ny, nx = _grid_shape(verts, mpc)
     sub = max(1, math.ceil(mpc / 0.01 - 1e-9))  # subsamples per cell side: pixels <= 1 cm
     sub = max(1, min(sub, math.isqrt(_MAX_PIXELS // (nx * ny))))
     pix = (verts - lo) / (mpc / sub)  # polygon in pixel units, pixel i spans [i, i+1)
@@ -369,6 +430,9 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     height, width = args.size
     if args.count < 1:
         raise MapError(f"--count must be >= 1, got {args.count}")
+    if (limit := map_cell_limit()) and height * width > limit:
+        raise MapError(f"--size {height}x{width}: {height * width:,} cells is above the map size limit of {limit:,} "
+                       f"cells; raise it with {MAX_MAP_CELLS_ENV}=N if the machine can take it")
     params = FloorPlanParams()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,8 @@ from PIL import Image
 from scipy import ndimage
 
 from envs.mapgen import FloorPlanParams, generate_floor_plan
-from envs.maps import GridMap, MapError, find_maps, load_map
+from envs.maps import MAX_MAP_CELLS, GridMap, MapError, find_maps, load_map, map_cell_limit
+from envs.maps import main as maps_main
 
 REPO = Path(__file__).resolve().parents[1]
 HOUSEEXPO = Path(__file__).resolve().parents[2] / "shared" / "maps" / "houseexpo"
@@ -402,3 +403,64 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     res = _cli("generate", "--size", "5x5", "--out", str(tmp_path / "o"))
     assert res.returncode != 0 and "Traceback" not in res.stderr
     assert "too small" in res.stderr
+
+
+# ---------------------------------------------------------------------- the map size limit (issue 11)
+def test_houseexpo_json_spanning_100_km_is_refused_before_allocating(tmp_path: Path) -> None:
+    # 100 km at 0.15 m per cell: 666,669 x 666,669 cells, 1.6 TiB of counts before this check
+    path = tmp_path / "campus.json"
+    path.write_text(json.dumps({"verts": [[0, 0], [100_000, 0], [100_000, 100_000], [0, 100_000]]}))
+    for loader in (load_map, GridMap.from_houseexpo_json):
+        with pytest.raises(MapError) as info:
+            loader(path)
+        message = str(info.value)
+        assert "\n" not in message and message.startswith(f"{path}: map of 666669x666669 cells")
+        assert f"size limit of {MAX_MAP_CELLS:,} cells" in message and "LAGS_MAX_MAP_CELLS=N" in message
+    overflow = tmp_path / "overflow.json"  # the extent itself overflows a float
+    overflow.write_text(json.dumps({"verts": [[-1e308, 0], [1e308, 0], [1e308, 1e308]]}))
+    with pytest.raises(MapError, match=r"overflow\.json: map of unbounded size"):
+        load_map(overflow)
+
+
+def test_png_above_the_size_limit_is_refused_from_its_header(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.delenv("LAGS_MAX_MAP_CELLS", raising=False)
+    assert MAX_MAP_CELLS == 2048 * 2048 == map_cell_limit()
+    big = _write_png(tmp_path / "big.png", np.zeros((2049, 2048), dtype=bool))
+    with pytest.raises(MapError, match=r"big\.png: map of 2049x2048 cells \(4,196,352\) is above the size limit "
+                                       r"of 4,194,304 cells; raise it with LAGS_MAX_MAP_CELLS=N"):
+        load_map(big)
+    small = _write_png(tmp_path / "small.png", _grid(TINY))
+    with pytest.raises(MapError, match=r"small\.png: map of 5x7 cells \(35\) is above the size limit of 34 cells"):
+        GridMap.from_png(small, max_cells=34)
+    assert load_map(small, max_cells=35).shape == (5, 7)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 10)  # PIL's own decompression-bomb refusal: one line too
+    with pytest.raises(MapError, match=r"small\.png: image of more than 20 pixels, which PIL refuses"):
+        load_map(small, max_cells=0)
+
+
+def test_size_limit_is_raised_by_environment_variable_or_keyword(tmp_path: Path, monkeypatch) -> None:
+    path = tmp_path / "room.json"
+    path.write_text(json.dumps({"verts": [[0.0, 0.0], [3.0, 0.0], [3.0, 1.5], [0.0, 1.5]]}))  # 12x22 with border
+    with pytest.raises(MapError, match=r"room\.json: map of 12x22 cells \(264\) at 0\.15 m per cell"):
+        load_map(path, max_cells=263)
+    monkeypatch.setenv("LAGS_MAX_MAP_CELLS", "263")
+    assert map_cell_limit() == 263
+    with pytest.raises(MapError, match="above the size limit of 263 cells"):
+        load_map(path)
+    assert load_map(path, max_cells=264).shape == (12, 22)  # the keyword wins over the variable
+    monkeypatch.setenv("LAGS_MAX_MAP_CELLS", "10_000")
+    assert load_map(path).shape == (12, 22)
+    monkeypatch.setenv("LAGS_MAX_MAP_CELLS", "0")  # no limit
+    assert map_cell_limit() == 0 and load_map(path).shape == (12, 22)
+    for bad in ("lots", "-5", "1.5"):
+        monkeypatch.setenv("LAGS_MAX_MAP_CELLS", bad)
+        with pytest.raises(MapError, match="LAGS_MAX_MAP_CELLS"):
+            load_map(path)
+
+
+def test_generate_refuses_a_size_above_the_limit(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "maps"
+    assert maps_main(["generate", "--size", "100000x100000", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --size 100000x100000: 10,000,000,000 cells is above the map size limit")
+    assert len(err.splitlines()) == 1 and not out.exists()

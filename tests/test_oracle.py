@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import json
 import math
 
 import numpy as np
@@ -16,13 +17,18 @@ from envs.planning import distance_field
 from lags_rl.methods.base import EpisodeSettings, make_method
 from lags_rl.methods.nf import nearest_frontier
 from lags_rl.methods.oracle import (
+    MAX_CELLS,
+    PLAIN_MAX_CELLS,
     Oracle,
+    OracleBudgetError,
     Tour,
+    _cheapest_update,
     build_problem,
     greedy_cover,
     nearest_neighbour_order,
     open_path_length,
     or_opt,
+    tour_cells,
     two_opt,
 )
 
@@ -201,6 +207,18 @@ def nf_full_path(grid_map: GridMap, start) -> float:
     return world.path_length
 
 
+# the oracle's tours on the test maps (path, path to 95 %) from random_start(default_rng(seed)), as
+# published: the faster insertion greedy, distance rows and driven legs (issue 11) changed none of them
+PUBLISHED = {
+    ("gen_60x80_s1_0", 0): (205.46803743153546, 176.32590180780454),
+    ("gen_60x80_s1_0", 1): (188.12489168102786, 162.81118318204312),
+    ("gen_77x93_s2_0", 0): (215.98275605729688, 194.15432893255067),
+    ("gen_77x93_s2_0", 1): (229.22539674441623, 196.40916292848974),
+    ("gen_95x95_s3_0", 0): (438.6934341759517, 369.7645019878171),
+    ("gen_95x95_s3_0", 1): (458.59292911256335, 376.1076477383248),
+}
+
+
 @pytest.mark.parametrize("path", TEST_MAPS, ids=lambda p: p.stem)
 def test_oracle_is_shorter_than_nearest_frontier(path):
     assert len(TEST_MAPS) == 3
@@ -211,6 +229,8 @@ def test_oracle_is_shorter_than_nearest_frontier(path):
         result = oracle.run(grid_map, start, EpisodeSettings(), np.random.default_rng(seed))
         assert result.explored_rate == 1.0
         assert result.path_length < nf_full_path(grid_map, start)
+        expected = PUBLISHED[(path.stem, seed)]
+        assert (result.path_length, result.path_length_to_95) == pytest.approx(expected, rel=1e-12)
 
 
 def test_run_result_fields():
@@ -261,3 +281,73 @@ def test_plain_oracle_is_the_plain_pipeline():
     tour = plain.tour(grid_map, start, sensor, 1.0)
     assert tour.length == expected.length and np.array_equal(tour.viewpoints, expected.viewpoints)
     assert Oracle().tour(grid_map, start, sensor, 1.0).length <= tour.length + 1e-9
+
+
+# ---------------------------------------------------------------------- cost and budget (issue 11)
+def test_cheapest_update_is_the_argmin_of_the_new_rows():
+    """The insertion greedy's O(N) update equals np.argmin over all rows, first row on ties."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n, k = int(rng.integers(1, 40)), int(rng.integers(1, 8))
+        rows = [rng.integers(0, 4, n).astype(float) for _ in range(k)]  # few values: many ties
+        position = np.argmin(np.stack(rows), axis=0)
+        cost = np.stack(rows).min(axis=0)
+        at = int(rng.integers(k))
+        rows[at : at + 1] = [rng.integers(0, 4, n).astype(float), rng.integers(0, 4, n).astype(float)]
+        new_position, new_cost = _cheapest_update(rows, position, cost, at)
+        assert np.array_equal(new_position, np.argmin(np.stack(rows), axis=0))
+        assert np.array_equal(new_cost, np.stack(rows).min(axis=0))
+
+
+def test_tour_cells_are_the_shortest_paths_of_each_leg():
+    # a wall from the top to row 27 between columns 10 and 12: (1, 10) -> (1, 12) is 2 cells apart
+    # and about 56 steps long, so the bounded search of a leg must widen several times
+    occ = np.zeros((30, 24), dtype=bool)
+    occ[[0, -1], :] = occ[:, [0, -1]] = True
+    occ[:28, 11] = True
+    grid_map = GridMap.from_array(occ, name="fold")
+    start, viewpoints = (1, 10), np.array([[1, 12], [20, 20], [28, 1], [1, 1]])
+    cells = tour_cells(grid_map, start, viewpoints)
+    free = np.asarray(grid_map.free)
+    legs = [np.array([start])] + [distance_field(free, tuple(a)).path_to(tuple(b))[1:]
+                                  for a, b in itertools.pairwise([start, *map(tuple, viewpoints.tolist())])]
+    assert np.array_equal(cells, np.concatenate(legs))
+    assert cells[cells[:, 0] == 28].size, "the first leg goes round the wall"
+
+
+def test_oracle_refuses_a_component_above_its_budget_in_one_line():
+    assert Oracle().max_cells == MAX_CELLS == 50_000
+    assert make_method("oracle-plain").max_cells == PLAIN_MAX_CELLS == 160_000
+    grid_map, settings = room(30, 30, name="hall"), EpisodeSettings(sensor_radius=8)  # 900 free cells
+    with pytest.raises(OracleBudgetError) as info:
+        Oracle(max_cells=899).run(grid_map, (1, 1), settings, None)
+    message = str(info.value)
+    assert message == ("hall: the start's free component has 900 cells, above the oracle budget of max_cells=899 "
+                       "(its time grows with the square of the cells); raise it with "
+                       "--methods oracle:max_cells=900 (0 = no limit)")
+    assert "oracle-plain:max_cells=900" in _budget_message(make_method("oracle-plain", max_cells=10), grid_map)
+    assert "mr-oracle:max_cells=900" in _budget_message(make_method("mr-oracle", max_cells=10), grid_map)
+    for ok in (900, 0):  # at the budget, or no limit
+        assert Oracle(max_cells=ok).run(grid_map, (1, 1), settings, None).explored_rate == 1.0
+    with pytest.raises(ValueError, match="max_cells must be >= 0"):
+        Oracle(max_cells=-1).run(grid_map, (1, 1), settings, None)
+
+
+def _budget_message(method, grid_map) -> str:
+    with pytest.raises(OracleBudgetError) as info:
+        method.run(grid_map, (1, 1), EpisodeSettings(sensor_radius=8), np.random.default_rng(0))
+    return str(info.value)
+
+
+def test_evaluate_reports_an_oracle_over_budget_in_one_line_and_runs_the_rest(tmp_path, capsys):
+    from lags_rl.evaluate import main
+
+    room(30, 30, name="hall").to_png(tmp_path / "hall.png")
+    code = main(["--methods", "nf,oracle:max_cells=100", "--maps", str(tmp_path / "hall.png"), "--episodes", "1",
+                 "--seed", "0", "--out", str(tmp_path / "out"), "--no-figures", "--sensor-radius", "8", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 1
+    line = next(x for x in err.splitlines() if "OracleBudgetError" in x)
+    assert "oracle:max_cells=100 on hall (episode 0)" in line and "above the oracle budget of max_cells=100" in line
+    rows = [json.loads(x) for x in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
+    assert [r["method"] for r in rows] == ["nf"]

@@ -124,3 +124,17 @@ def test_mr_pointer_drives_every_robot_with_the_single_robot_weights(pointer_con
     stop = make_method("mr-pointer", checkpoint=always_stop_checkpoint(pointer_config, tmp_path))
     stopped = stop.run(grid_map, starts, SETTINGS, np.random.default_rng(0))
     assert stopped.stop_reason == "terminal" and stopped.steps == 1 and stopped.path_length == 0
+
+
+def test_the_shipped_pointer_checkpoint_loads_and_explores_maps_of_any_size(tmp_path):
+    from kit import TEST_MAPS_DIR
+
+    from envs.mapgen import generate_floor_plan
+
+    method = make_method("lags-pointer")  # checkpoints/lags_pointer.pt
+    large = GridMap.from_array(generate_floor_plan(120, 160, np.random.default_rng([99, 0])), name="large")
+    for grid_map in (load_map(TEST_MAPS_DIR / "gen_60x80_s1_0.png"), large):
+        start = grid_map.random_start(np.random.default_rng(0))
+        result = method.run(grid_map, start, EpisodeSettings(max_steps=8), np.random.default_rng(0))
+        assert result.steps >= 1 and result.explored_rate > 0.1
+    assert method._config.env.reward == "path" and method._config.env.robots == 1

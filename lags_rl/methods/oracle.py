@@ -28,6 +28,12 @@ The evaluation compares every explorer's path length to it.
 4. :meth:`Oracle.tours` computes several coverages on one problem and lets a lower coverage use
    the prefix of a higher-coverage tour when that is shorter, so the 0.95 tour is never longer
    than the 1.0 tour.
+
+Cost: one Dijkstra over the whole map per point a construction or a move visits (hundreds to
+thousands of them), so the time grows with the square of the start component's free cells. A
+budget keeps it bounded: ``max_cells`` (default :data:`MAX_CELLS`, :data:`PLAIN_MAX_CELLS` for
+``oracle-plain``; ``--methods oracle:max_cells=N``, 0 = no limit) refuses a larger component
+at once with :class:`OracleBudgetError`, one line naming the map, its size and the option.
 """
 
 
@@ -49,6 +55,7 @@ from envs.world import TruthVisibility, truth_visibility
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
 
 _EPS = 1e-9
+_DIJKSTRA_BATCH = 32  # sources per Dijkstra call (bounds its (sources x H x W) output)
 
 
 @dataclass
@@ -62,6 +69,31 @@ class Tour:
     nn_length: float = math.nan  # nearest-neighbour order of the same viewpoints, before 2-opt
     revealed: int = 0  # distinct map cells (free or wall) revealed by all scans (H0 - H after them)
     candidate_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
+
+
+# ---------------------------------------------------------------------- the budget
+MAX_CELLS = 50_000  # default budget of ``oracle``: free cells in the start's component
+PLAIN_MAX_CELLS = 160_000  # default budget of ``oracle-plain`` (cheaper: no local search)
+
+
+class OracleBudgetError(ValueError):
+    """The start's free component is larger than the oracle's ``max_cells`` budget."""
+
+
+def check_budget(grid_map: GridMap, start: Cell, max_cells: int, method: str) -> int:
+    """The size of the start's free component; OracleBudgetError (one line naming the map, the
+    size, the budget and how to raise it) when it is above ``max_cells`` (0 = no limit). The
+    oracle's time grows with the square of that size (README, "Bad input and limits")."""
+    n = int(np.count_nonzero(grid_map.component_of(start)))
+    if max_cells < 0:
+        raise ValueError(f"{method}: max_cells must be >= 0 (0 = no limit), got {max_cells}")
+    if max_cells and n > max_cells:
+        raise OracleBudgetError(
+            f"{grid_map.label}: the start's free component has {n:,} cells, above the {method} budget of "
+            f"max_cells={max_cells:,} (its time grows with the square of the cells); raise it with "
+            f"--methods {method}:max_cells={n} (0 = no limit)"
+        )
+    return n
 
 
 # ---------------------------------------------------------------------- tour helpers
@@ -92,13 +124,21 @@ def open_path_length(order: np.ndarray, dist: np.ndarray) -> float:
 
 def tour_cells(grid_map: GridMap, start: Cell, viewpoints: np.ndarray) -> np.ndarray:
     """(N, 2) cells of a tour driven on the true map: shortest paths start -> v1 -> ... -> vK,
-    the graph of :func:`~envs.planning.distance_field` (one Dijkstra per leg)."""
+    the graph of :func:`~envs.planning.distance_field`. Each leg's Dijkstra stops at a distance
+    ``limit`` (twice the octile distance, doubled until the target is reached), so a short leg
+    costs a small search rather than the whole map."""
     graph = free_space_graph(np.asarray(grid_map.free))
     h, w = grid_map.shape
     stops = np.concatenate([np.array([start], dtype=np.int64), np.asarray(viewpoints, dtype=np.int64).reshape(-1, 2)])
     legs = [stops[:1]]
     for (r, c), target in zip(stops[:-1].tolist(), stops[1:].tolist()):
-        dist, pred = dijkstra(graph, directed=True, indices=r * w + c, return_predecessors=True)
+        dr, dc = abs(target[0] - r), abs(target[1] - c)
+        limit = 2.0 * (max(dr, dc) + (math.sqrt(2.0) - 1.0) * min(dr, dc)) + 2.0
+        while True:
+            dist, pred = dijkstra(graph, directed=True, indices=r * w + c, return_predecessors=True, limit=limit)
+            if np.isfinite(dist[target[0] * w + target[1]]) or limit >= 4.0 * h * w:
+                break
+            limit *= 2.0
         legs.append(DistanceField((r, c), dist.reshape(h, w), pred).path_to(tuple(target))[1:])
     return np.concatenate(legs)
 
@@ -173,6 +213,27 @@ def or_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50, max_segmen
         else:
             path = np.concatenate((path[:start], path[start + size : after + 1], run, path[after + 1 :]))
     return path[1:].copy()
+
+
+def _cheapest_update(
+    rows: list[np.ndarray], position: np.ndarray, cost: np.ndarray, at: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's cheapest row and its value (first row on ties), as ``np.argmin`` over
+    ``rows`` would give, after row ``at`` was replaced by the new rows ``at`` and ``at + 1``:
+    a column keeps its old row (shifted past the new one) unless a new row is as cheap and
+    earlier, or cheaper; only the columns whose cheapest row was replaced are searched again."""
+    shifted = np.where(position > at, position + 1, position)
+    values = np.stack([cost, rows[at], rows[at + 1]])
+    index = np.stack([shifted, np.full_like(shifted, at), np.full_like(shifted, at + 1)])
+    cheapest = values.min(axis=0)
+    new_position = np.where(values == cheapest, index, len(rows)).min(axis=0)
+    stale = np.flatnonzero(position == at)
+    if len(stale):
+        sub = np.stack([r[stale] for r in rows])
+        first = np.argmin(sub, axis=0)
+        new_position[stale] = first
+        cheapest[stale] = sub[first, np.arange(len(stale))]
+    return new_position, cheapest
 
 
 # ---------------------------------------------------------------------- the set-cover problem
@@ -322,31 +383,26 @@ class _Solver:
     ``count[f]`` is how many of the tour's scans (start included) see component cell ``f``.
     """
 
-    def __init__(self, problem: _Problem, two_opt_rounds: int, fields: dict | None = None) -> None:
+    def __init__(self, problem: _Problem, two_opt_rounds: int) -> None:
         self.p = problem
         self.two_opt_rounds = two_opt_rounds
         w = problem.width
         self.cand_flat = problem.candidates[:, 0] * w + problem.candidates[:, 1]
         self.start_flat = problem.start[0] * w + problem.start[1]
-        self._fields = fields if fields is not None else {}  # cell flat -> (H * W,) distances
         self._rows: dict[int, np.ndarray] = {}  # candidate index (-1 = start) -> (N + 1,) distances
         self.ensure_rows([-1])
 
     # ------------------------------------------------------------------ distances
     def ensure_rows(self, keys) -> None:
-        """Distances from each point to every candidate and (last entry) to the start; the
-        distance fields (one multi-source Dijkstra for the missing ones) may be shared."""
+        """Distances from each point to every candidate and (last entry) to the start. Only
+        these rows are kept, not whole distance fields (memory ~ points x candidates); the
+        Dijkstra runs for up to ``_DIJKSTRA_BATCH`` sources at a time."""
         missing = sorted({int(k) for k in keys} - self._rows.keys())
-        if not missing:
-            return
-        flats = [self.start_flat if k < 0 else int(self.cand_flat[k]) for k in missing]
-        new = sorted(set(flats) - self._fields.keys())
-        if new:
-            for f, row in zip(new, dijkstra(self.p.graph, directed=True, indices=np.array(new))):
-                self._fields[f] = row
-        for k, f in zip(missing, flats):
-            row = self._fields[f]
-            self._rows[k] = np.concatenate([row[self.cand_flat], row[[self.start_flat]]])  # [-1] = start
+        flats = np.array([self.start_flat if k < 0 else int(self.cand_flat[k]) for k in missing], dtype=np.int64)
+        for lo in range(0, len(missing), _DIJKSTRA_BATCH):
+            fields = dijkstra(self.p.graph, directed=True, indices=flats[lo : lo + _DIJKSTRA_BATCH])
+            for k, row in zip(missing[lo : lo + _DIJKSTRA_BATCH], fields.reshape(-1, fields.shape[-1])):
+                self._rows[k] = np.concatenate([row[self.cand_flat], row[[self.start_flat]]])  # [-1] = start
 
     def row(self, key: int) -> np.ndarray:
         self.ensure_rows([key])
@@ -385,24 +441,30 @@ class _Solver:
         n_covered = int(covered.sum())
         gains = p.seen_by(np.flatnonzero(~covered))
         tour: list[int] = []
-        reach = self._rows[-1][None, :-1]  # (K + 1, N): tour point -> candidate
-        legs = np.zeros(0)  # (K,) lengths of the tour's legs
+        # insert[i] (i < K): cost of visiting each candidate between tour points i and i + 1;
+        # insert[K]: after the last point. position / cost: each candidate's cheapest row (first
+        # on ties). Inserting a point replaces one row by two, so both are updated in O(N).
+        insert = [self._rows[-1][:-1]]
+        position = np.zeros(len(p.candidates), dtype=np.int64)
+        cost = insert[0]
         while n_covered < need:
             useful = gains > 0.5
             if not useful.any():
                 break
-            insert = reach[:-1] + reach[1:] - legs[:, None]  # between point i and i + 1
-            insert = np.vstack([insert, reach[-1:]])  # or after the last point
-            position = np.argmin(insert, axis=0)
-            cost = insert[position, np.arange(len(position))]
             score = np.where(useful, gains / (np.maximum(cost, 0.0) + lam), -np.inf)
             best = int(np.argmax(score))
             at = int(position[best])  # insert after tour point `at` (0 = start)
-            tour.insert(at, best)
-            new_row = self.row(best)[None, :-1]
-            reach = np.concatenate([reach[: at + 1], new_row, reach[at + 1 :]])
             points = [-1] + tour
-            legs = np.array([self._rows[a][b] for a, b in itertools.pairwise(points)])
+            new_row = self.row(best)[:-1]
+            before = self._rows[points[at]]
+            rows = [(before[:-1] + new_row) - before[best]]
+            if at < len(tour):  # between two points: the edge best -> next point
+                rows.append((new_row + self._rows[points[at + 1]][:-1]) - self._rows[best][points[at + 1]])
+            else:  # appended at the open end
+                rows.append(new_row)
+            tour.insert(at, best)
+            insert[at : at + 1] = rows
+            position, cost = _cheapest_update(insert, position, cost, at)
             new = p.cells_of(best)
             new = new[~covered[new]]
             covered[new] = True
@@ -604,20 +666,24 @@ class Oracle:
     lambdas: tuple[float, ...] = (0.03, 0.125, 1.0)  # cost-aware greedy offsets, x sensor radius
     local_search: bool = True  # 2-opt / Or-opt / drop / merge / relocate after each construction
     refine_rounds: int = 1  # local search again with every cell near the viewpoints as a candidate
+    max_cells: int = MAX_CELLS  # refuse a start component of more free cells (OracleBudgetError); 0 = no limit
     last_tours: dict[float, Tour] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def tour(self, grid_map: GridMap, start: Cell, sensor: BeamSensor, coverage: float) -> Tour:
         """One tour for one coverage."""
         return self.tours(grid_map, start, sensor, [coverage])[float(coverage)]
 
-    def tours(self, grid_map: GridMap, start: Cell, sensor: BeamSensor, coverages) -> dict[float, Tour]:
+    def tours(self, grid_map: GridMap, start: Cell, sensor: BeamSensor, coverages,
+              method: str | None = None) -> dict[float, Tour]:
         """Tours for several coverages on one problem. A coverage also tries the prefix of every
         higher-coverage tour that reaches it and keeps the shorter, so tours never get longer
-        as the coverage drops."""
+        as the coverage drops. Above the ``max_cells`` budget: OracleBudgetError naming
+        ``method`` (default this method's name)."""
+        check_budget(grid_map, start, self.max_cells, method or self.name)
         levels = sorted({float(c) for c in coverages}, reverse=True)
         lams = [float(lam) * float(sensor.radius) for lam in self.lambdas]
-        vis, fields = truth_visibility(grid_map, sensor), {}
-        coarse = _Solver(build_problem(grid_map, start, sensor, self.stride, visibility=vis), self.two_opt_rounds, fields)
+        vis = truth_visibility(grid_map, sensor)
+        coarse = _Solver(build_problem(grid_map, start, sensor, self.stride, visibility=vis), self.two_opt_rounds)
         found = {c: (_solve(coarse, c, lams, self.local_search), coarse) for c in levels}
         for _ in range(self.refine_rounds if self.local_search and self.stride > 1 else 0):
             cells = np.concatenate([t.viewpoints for t, _ in found.values()]).reshape(-1, 2)
@@ -625,7 +691,7 @@ class Oracle:
                 break
             near = _window(cells, self.stride - 1, grid_map.shape)
             problem = build_problem(grid_map, start, sensor, self.stride, extra_cells=near, visibility=vis)
-            fine = _Solver(problem, self.two_opt_rounds, fields)
+            fine = _Solver(problem, self.two_opt_rounds)
             index = {cell: k for k, cell in enumerate(map(tuple, problem.candidates.tolist()))}
             better = False
             for c, (old, _) in found.items():
@@ -686,3 +752,4 @@ class PlainOracle(Oracle):
     lambdas: tuple[float, ...] = ()
     local_search: bool = False
     refine_rounds: int = 0
+    max_cells: int = PLAIN_MAX_CELLS

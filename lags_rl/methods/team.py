@@ -41,7 +41,7 @@ from envs.world import truth_visibility
 from ..agent import LagsScoring, fused_scores
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
 from .nf import nearest_frontier
-from .oracle import Oracle, nearest_neighbour_order, open_path_length, or_opt, tour_cells, two_opt
+from .oracle import MAX_CELLS, Oracle, nearest_neighbour_order, open_path_length, or_opt, tour_cells, two_opt
 
 __all__ = ["AssignedFrontiers", "CoordinatedFrontiers", "TeamExplorer", "TeamLags", "TeamNearestFrontier",
            "TeamOracle", "as_starts", "is_team_method"]
@@ -342,6 +342,7 @@ class TeamOracle:
     team = True
     restarts: int = 6
     rebalance_rounds: int = 200
+    max_cells: int = MAX_CELLS  # the oracle's budget (OracleBudgetError above it; 0 = no limit)
 
     def run(self, grid_map: GridMap, starts: Sequence[Cell], settings: EpisodeSettings,
             rng: np.random.Generator | None = None) -> EpisodeResult:
@@ -350,7 +351,7 @@ class TeamOracle:
         starts = [grid_map.check_start(s) for s in as_starts(starts)]
         sensor = settings.sensor()
         levels = sorted({0.95, 0.99, 1.0, float(settings.rho)})
-        tours = Oracle().tours(grid_map, starts[0], sensor, levels)
+        tours = Oracle(max_cells=self.max_cells).tours(grid_map, starts[0], sensor, levels, method=self.name)
         plans = {c: _TeamPlan(grid_map, sensor, starts, tours[c].viewpoints) for c in levels}
         for c in levels:
             plans[c].split(rng, self.restarts, self.rebalance_rounds)
