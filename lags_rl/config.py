@@ -325,6 +325,28 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.strip().split("."), yaml.safe_load(raw) if raw.strip() else ""
 
 
+def check_override_keys(cls: type, overrides: Sequence[str]) -> None:
+    """ConfigError naming the override (``override 'modl.hidden=3': unknown config key 'modl' ...``)
+    whose dotted key is not in the config tree of ``cls``; checked before the overrides are
+    applied, so the error names the override, not the file (or checkpoint) it was applied to."""
+    for text in overrides:
+        path, _ = parse_override(text)
+        node = cls
+        for i, part in enumerate(path):
+            fields = {f.name: f for f in dataclasses.fields(node)}
+            if part not in fields:
+                prefix = ".".join(path[:i])
+                key = ".".join(path[: i + 1])
+                full = ".".join(path)
+                hint = f"; renamed to {RENAMED[full]!r}" if full in RENAMED else ""
+                raise ConfigError(f"override {text!r}: unknown config key {key!r}{hint} (known under "
+                                  f"{prefix or 'the top level'}: {', '.join(sorted(fields))})")
+            annotation = typing.get_type_hints(node)[part]
+            if not dataclasses.is_dataclass(annotation):
+                break  # a value (a dict value may take dotted keys; other types are checked when built)
+            node = annotation
+
+
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Set dotted keys in a nested dict (the dataclass check happens afterwards)."""
     for text in overrides:
@@ -357,6 +379,8 @@ def load_config(path: str | Path | None, overrides: Sequence[str] = (), cls: typ
     """The config in ``path`` (or in ``data``; neither: the defaults) with overrides applied."""
     if data is None:
         data = read_yaml(path) if path is not None else {}
+    if dataclasses.is_dataclass(cls):
+        check_override_keys(cls, overrides)
     data = apply_overrides(data, overrides)
     try:
         return build(cls, data)

@@ -560,6 +560,7 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
         map_paths = find_maps([resolve_path(m) for m in args.maps])
     except MapError as exc:
         raise EvaluationError(f"--maps: {exc}") from None
+    omega_used = False
     for label, (name, options) in specs.items():
         params = inspect.signature(METHODS[name]).parameters
         if "checkpoint" in options:  # from the spec (lags:checkpoint=PATH): compare checkpoints in one run
@@ -575,14 +576,21 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
                     raise EvaluationError(f"--methods: {label} needs a checkpoint (--checkpoint {label}=PATH)")
                 path = Path(default)
             options["checkpoint"] = str(path)
-        if "omega" in params and args.omega is not None:
-            options.setdefault("omega", args.omega)
+        if "omega" in params and args.omega is not None and "omega" not in options:
+            options["omega"] = args.omega
+            omega_used = True
         try:  # a bad option value, or a checkpoint the method cannot use, fails here, before any episode runs
             method = make_method(name, **options)
             if "checkpoint" in options and hasattr(method, "load"):
                 method.load()
         except (TypeError, ValueError, CheckpointError) as exc:
             raise EvaluationError(f"--methods: {label}: {exc}") from None
+    if args.omega is not None and not omega_used:  # a flag that would change nothing is a mistake, not a no-op
+        takers = sorted(n for n, method in METHODS.items() if "omega" in inspect.signature(method).parameters)
+        own = [label for label, (name, _) in specs.items() if name in takers]
+        why = (f"every method of --methods that takes it sets its own ({', '.join(own)})" if own else
+               f"no method of --methods ({', '.join(methods)}) takes it")
+        raise EvaluationError(f"--omega: {why}; it is the constant weight of {' and '.join(takers)}")
     return methods, map_paths, specs, parse_starts(args.starts)
 
 

@@ -1,6 +1,7 @@
 """Train LAGS (or GS) with A3C-style asynchronous TorchRL workers: ``python -m lags_rl.train``.
 
-    python -m lags_rl.train [--config configs/lags.yaml] [key=value ...] [--resume PATH]
+    python -m lags_rl.train [--config configs/lags.yaml] [key=value ...]
+    python -m lags_rl.train --resume PATH [key=value ...]   # the checkpoint's config, then the overrides
 
 One collector worker per training map (paper section 6.3: three agents on training maps 1-3,
 random starts every episode) collects T = 30 steps at a time with the current policy
@@ -50,7 +51,8 @@ from torchrl.objectives.value import GAE
 from envs import find_maps, load_map
 from envs.resources import data_path
 
-from .checkpoint import CheckpointError, export_checkpoint, is_resumable, load_checkpoint, save_checkpoint
+from .checkpoint import (CheckpointError, config_of, export_checkpoint, is_resumable, load_checkpoint,
+                         load_weights, save_checkpoint)
 from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config, ray_missing
 from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
 from .lags_env import make_env
@@ -400,6 +402,48 @@ def make_ray_collector(config: TrainConfig, learner: Learner, frames_done: int =
         raise
 
 
+# the settings that shape the network: a resumed run that changes one cannot load its weights
+NETWORK_KEYS = ("model.kind", "model.hidden", "env.image_size", "env.robots")
+
+
+def _setting(config: TrainConfig, key: str) -> Any:
+    value = config
+    for part in key.split("."):
+        value = getattr(value, part)
+    return list(value) if isinstance(value, tuple) else value
+
+
+def resume_state(path: str | Path, config: TrainConfig, agent: Any | None = None) -> dict[str, Any]:
+    """The checkpoint ``path`` to resume ``config`` (its stored config plus the overrides) from,
+    checked before anything is written: it must be resumable (not an exported copy) and its
+    weights must fit the network ``config`` describes (loaded into ``agent`` when given, else into
+    a network built for the check only). A mismatch is one :class:`CheckpointError` line naming
+    the file, the overridden setting that changed the network and the first differing tensor."""
+    state = load_checkpoint(path)
+    if not is_resumable(state):
+        raise CheckpointError(f"{path}: an exported checkpoint (model only) cannot be resumed")
+    if agent is None:
+        agent = (make_team_agent(config) if is_team_run(config)
+                 else make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)[0])
+    try:
+        stored = config_of(state)
+    except ConfigError:
+        stored = None
+    changed = [f"{key}={_setting(config, key)} (the checkpoint has {_setting(stored, key)})" for key in NETWORK_KEYS
+               if stored is not None and _setting(config, key) != _setting(stored, key)]
+    network = (f"the network of {', '.join(changed)}" if changed else
+               f"the network of its config (model.kind={config.model.kind}, model.hidden={config.model.hidden}, "
+               f"env.image_size={_setting(config, 'env.image_size')})")
+    try:
+        load_weights(agent, state["model"], path, network)
+    except CheckpointError as exc:
+        if not changed:
+            raise
+        raise CheckpointError(f"{exc}; a resumed run keeps its network: drop the override"
+                              f"{'s' if len(changed) > 1 else ''}") from None
+    return state
+
+
 def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
     save_checkpoint(path, learner.agent, learner.optimizer, learner.scheduler, config, counters)
 
@@ -461,14 +505,12 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
 
     single_threaded()
     run_dir = Path(config.logger.log_dir) / config.logger.run_name
-    prepare_run_dir(run_dir, resume, overwrite)
     learner = build_learner(config)
     counters = {"updates": 0, "frames": 0, "episodes": 0}
+    if resume is not None:  # checked (a model-only copy, weights that do not fit) before the run folder is touched
+        state = resume_state(resume, config, learner.agent)
+    prepare_run_dir(run_dir, resume, overwrite)
     if resume is not None:
-        state = load_checkpoint(resume)
-        if not is_resumable(state):
-            raise CheckpointError(f"{resume}: an exported checkpoint (model only) cannot be resumed")
-        learner.agent.load_state_dict(state["model"])
         learner.optimizer.load_state_dict(state["optimizer"])
         learner.scheduler.load_state_dict(state["scheduler"])
         counters.update(state["counters"])
@@ -566,8 +608,9 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m lags_rl.train", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                        help="YAML config; a relative path may name a bundled one (default: configs/lags.yaml)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="YAML config; a relative path may name a bundled one (default: configs/lags.yaml); "
+                             "not with --resume, which uses the checkpoint's config")
     parser.add_argument("--resume", help="continue from this checkpoint (its config, then the overrides)")
     parser.add_argument("--show-config", action="store_true",
                         help="print the effective config (defaults, file, overrides) with every field's documentation, "
@@ -585,11 +628,16 @@ def main(argv: list[str] | None = None) -> int:
             export_checkpoint(*args.export)
             print(f"wrote {args.export[1]}")
             return 0
+        if args.resume and args.config is not None:
+            raise ConfigError(f"--config {args.config}: a resumed run uses the config stored in {args.resume}; "
+                              f"drop --config and give any changes as key=value overrides")
         stored = load_checkpoint(args.resume)["config"] if args.resume else None
-        config = load_train_config(args.config, args.overrides, stored=stored)
+        config = load_train_config(args.config or DEFAULT_CONFIG, args.overrides, stored=stored)
         if args.show_config:
             print(describe_config(config), end="")
             return 0
+        if args.resume:  # a model-only copy, or weights the overridden network cannot take: before anything runs
+            resume_state(args.resume, config)
         print(dump_config(config), file=sys.stderr) if not args.quiet else None
         result = train(config, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
     except (ConfigError, TrainingError, CheckpointError, ValueError) as exc:

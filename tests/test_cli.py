@@ -40,3 +40,29 @@ def test_candidates_figure(tmp_path, test_maps_dir):
     assert width > 600 and height > 400
     bad = run("-m", "lags_rl.plots", "candidates", "--map", str(tmp_path / "missing.png"), "--out", str(out))
     assert bad.returncode == 1 and "missing.png" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_train_resume_that_changes_the_network_is_one_line_not_a_traceback(tmp_path):
+    """``python -m lags_rl.train --resume X model.hidden=...`` (issue 11): exit 1 with one line
+    naming the file and the mismatch, before the run folder exists."""
+    import numpy as np
+
+    from envs import GridMap
+    from lags_rl.config import load_config
+    from lags_rl.train import build_learner, save
+
+    occ = np.ones((20, 30), dtype=bool)
+    occ[1:19, 1:29] = False
+    GridMap.from_array(occ, name="a").to_png(tmp_path / "maps" / "a.png")
+    config = load_config(None, [f"maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "model.hidden=32",
+                                "env.candidate_source=frontier", f"logger.log_dir={tmp_path / 'runs'}",
+                                "logger.eval_every=0"])
+    checkpoint = tmp_path / "ck.pt"
+    save(checkpoint, build_learner(config), config, {"updates": 1, "frames": 8, "episodes": 0})
+    result = run("-m", "lags_rl.train", "--quiet", "--resume", str(checkpoint), "model.hidden=128", cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    err = result.stderr.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {checkpoint}: its weights do not fit the network of model.hidden=128 "
+                          f"(the checkpoint has 32): ")
+    assert not (tmp_path / "runs").exists()

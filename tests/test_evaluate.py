@@ -296,3 +296,76 @@ def test_episodes_cut_off_at_the_decision_cap_are_warned_about(tmp_path, capsys)
     assert main(["--methods", "nf", "--maps", str(small_maps(tmp_path) / "rooms.png"), "--episodes", "1",
                  "--quiet", "--workers", "1", "--no-figures", "--out", str(tmp_path / "p")]) == 0
     assert "decision cap" not in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ options that would be ignored (issue 11)
+def tiny_checkpoint(tmp_path, use_local: bool):
+    """A 40x40, hidden-32 LAGS network (``scoring.use_local=true``) or GS one (false), untrained."""
+    from lags_rl.config import load_config
+    from lags_rl.train import build_learner, save
+
+    config = load_config(None, [f"maps=[{small_maps(tmp_path)}]", "env.image_size=[40, 40]", "model.hidden=32",
+                                "env.candidate_source=frontier", f"scoring.use_local={str(use_local).lower()}",
+                                "logger.eval_every=0"])
+    path = tmp_path / ("lags_tiny.pt" if use_local else "gs_tiny.pt")
+    save(path, build_learner(config), config, {"updates": 1, "frames": 8, "episodes": 0})
+    return path
+
+
+@pytest.mark.parametrize("method, use_local, message", [
+    ("lags", False, "is a GS checkpoint (scoring.use_local=false); use --methods gs"),
+    ("gs", True, "is a LAGS checkpoint (scoring.use_local=true); use --methods lags"),
+])
+@pytest.mark.parametrize("how", ["--checkpoint", "spec"])
+def test_a_lags_checkpoint_is_not_evaluated_as_gs_nor_the_reverse(tmp_path, capsys, method, use_local, message, how):
+    """Both are model.kind=lags networks: the stored scoring.use_local says which one was trained,
+    and a mismatch stops before the first episode, in one line naming the file."""
+    wrong, right = tiny_checkpoint(tmp_path, use_local), tiny_checkpoint(tmp_path, not use_local)
+    label = method if how == "--checkpoint" else f"{method}:checkpoint={wrong}"
+    given = ["--checkpoint", f"{method}={wrong}"] if how == "--checkpoint" else []
+    argv = ["--methods", label, *given, "--maps", str(small_maps(tmp_path)), "--episodes", "1",
+            "--out", str(tmp_path / "out"), "--quiet", "--workers", "1", "--no-figures", "--max-steps", "2"]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"error: --methods: {label}: {wrong} {message}"
+    assert not (tmp_path / "out").exists()
+    args = build_parser().parse_args(["--methods", method, "--checkpoint", f"{method}={right}",
+                                      "--maps", str(small_maps(tmp_path))])
+    _, _, specs, _ = resolve(args)  # the matching checkpoint is taken
+    assert specs[method][1]["checkpoint"] == str(right)
+
+
+def test_the_shipped_lags_and_gs_checkpoints_match_their_methods(tmp_path):
+    from lags_rl.methods.lags import SHIPPED
+
+    if not ((SHIPPED / "lags.pt").is_file() and (SHIPPED / "gs.pt").is_file()):
+        pytest.skip("the shipped checkpoints are not installed")
+    args = build_parser().parse_args(["--methods", "lags,gs", "--maps", str(small_maps(tmp_path))])
+    _, _, specs, _ = resolve(args)
+    assert {label: options["checkpoint"] for label, (_, options) in specs.items()} == {
+        "lags": str(SHIPPED / "lags.pt"), "gs": str(SHIPPED / "gs.pt")}
+    swapped = build_parser().parse_args(["--methods", "lags", "--checkpoint", f"lags={SHIPPED / 'gs.pt'}",
+                                         "--maps", str(small_maps(tmp_path))])
+    with pytest.raises(EvaluationError, match="gs.pt is a GS checkpoint"):
+        resolve(swapped)
+
+
+@pytest.mark.parametrize("methods, message", [
+    ("nf", "--omega: no method of --methods (nf) takes it; it is the constant weight of lags-fixed and mr-lags"),
+    ("nf,mi,ls", "--omega: no method of --methods (nf, mi, ls) takes it"),
+    ("nf,lags-fixed:omega=0", "--omega: every method of --methods that takes it sets its own (lags-fixed:omega=0)"),
+])
+def test_omega_is_refused_when_no_method_takes_it(tmp_path, capsys, methods, message):
+    argv = ["--methods", methods, "--omega", "0.3", "--maps", str(small_maps(tmp_path)), "--episodes", "1",
+            "--out", str(tmp_path / "out"), "--quiet", "--workers", "1", "--no-figures"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_omega_reaches_every_method_that_takes_it(tmp_path):
+    args = build_parser().parse_args(["--methods", "nf,lags-fixed,lags-fixed:omega=1,mr-lags", "--omega", "0.3",
+                                      "--maps", str(small_maps(tmp_path))])
+    _, _, specs, _ = resolve(args)
+    assert {label: options.get("omega") for label, (_, options) in specs.items()} == {
+        "nf": None, "lags-fixed": 0.3, "lags-fixed:omega=1": 1, "mr-lags": 0.3}

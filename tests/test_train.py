@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -588,3 +589,77 @@ def test_training_setup_settings_are_checked_when_read(overrides, message):
 
     with pytest.raises(ConfigError, match=message):
         load_config(None, overrides)
+
+
+# ------------------------------------------------------------------ --resume: one line, nothing written (issue 11)
+def _resumable(tiny_config, tmp_path):
+    path = tmp_path / "ck.pt"
+    save_checkpoint(path, build_learner(tiny_config), tiny_config, {"updates": 1, "frames": 8, "episodes": 0})
+    return path
+
+
+@pytest.mark.parametrize("override, changed", [
+    ("model.hidden=64", "model.hidden=64 (the checkpoint has 32)"),
+    ("env.image_size=[96, 96]", "env.image_size=[96, 96] (the checkpoint has [40, 40])"),
+    ("model.kind=candidate", "model.kind=candidate (the checkpoint has lags)"),
+])
+def test_resume_with_an_override_that_changes_the_network_is_one_line_before_anything_is_written(
+        tiny_config, tmp_path, capsys, override, changed):
+    """Not load_state_dict's many-line RuntimeError after the run folder was prepared: one line
+    naming the file, the override and the first tensor that differs, from main() and from train()."""
+    from lags_rl.config import load_train_config
+    from lags_rl.train import main
+
+    checkpoint = _resumable(tiny_config, tmp_path)
+    assert main(["--quiet", "--resume", str(checkpoint), override]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"error: {checkpoint}: its weights do not fit the network of {changed}: ")
+    assert err.endswith("a resumed run keeps its network: drop the override")
+    assert not (tmp_path / "runs").exists()
+    config = load_train_config(None, [override], stored=load_checkpoint(checkpoint)["config"])
+    with pytest.raises(CheckpointError, match=f"{checkpoint}: its weights do not fit"):
+        train(config, resume=str(checkpoint), progress=False)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_resume_refuses_an_explicit_config(tiny_config, tmp_path, capsys):
+    """--config beside --resume was silently ignored (the checkpoint's config is used): refused;
+    the default --config is not 'given', so --resume alone still works."""
+    from lags_rl.train import main
+
+    checkpoint = _resumable(tiny_config, tmp_path)
+    other = tmp_path / "other.yaml"
+    other.write_text("optim:\n  lr: 0.001\n")
+    assert main(["--quiet", "--resume", str(checkpoint), "--config", str(other), "optim.lr=3e-4"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: --config {other}: a resumed run uses the config stored in {checkpoint}; drop --config "
+                   f"and give any changes as key=value overrides")
+    assert not (tmp_path / "runs").exists()
+    assert main(["--resume", str(checkpoint), "--show-config", "optim.lr=3e-4"]) == 0
+    shown = capsys.readouterr().out
+    assert "model:" in shown and "hidden: 32" in shown and "lr: 0.0003" in shown
+
+
+def test_an_override_typo_with_resume_names_the_key_and_leaves_no_yaml_behind(tiny_config, tmp_path, capsys,
+                                                                              monkeypatch):
+    import tempfile
+
+    from lags_rl.train import main
+
+    checkpoint = _resumable(tiny_config, tmp_path)
+    work, scratch = tmp_path / "cwd", tmp_path / "tmp"
+    work.mkdir(), scratch.mkdir()
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("TMPDIR", str(scratch))
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    yaml_files = lambda: sorted(p for d in (work, scratch, tmp_path, Path(tempfile.gettempdir()))  # noqa: E731
+                                for p in d.glob("*.y*ml"))
+    before = yaml_files()
+    assert main(["--quiet", "--resume", str(checkpoint), "modl.hidden=3"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("error: override 'modl.hidden=3': unknown config key 'modl' (known under the top level: ")
+    assert ".yaml" not in err
+    assert yaml_files() == before
+    assert not (tmp_path / "runs").exists()

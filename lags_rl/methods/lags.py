@@ -52,14 +52,20 @@ class LagsMethod:
 
     def load(self) -> None:
         """Build the network the checkpoint's config describes and load its weights; a checkpoint
-        of another kind, or whose weights do not fit, is one :class:`CheckpointError` line
-        naming the file and the mismatch."""
+        of another kind (a ``model.kind=candidate`` one; for ``lags`` a GS one, trained with
+        ``scoring.use_local=false``, and for ``gs`` a LAGS one), or whose weights do not fit, is
+        one :class:`CheckpointError` line naming the file and the mismatch."""
         state = load_checkpoint(self.checkpoint)
         config = config_of(state)
         if config.model.kind != "lags":
             raise CheckpointError(f"{self.checkpoint}: {self.name} needs a model.kind=lags checkpoint (the "
                                   f"(omega, stop) network of Table 3), this one is model.kind={config.model.kind} "
                                   f"(run it with lags-pointer or mr-learned)")
+        # lags and gs are one network (model.kind=lags); the stored scoring.use_local says which was trained
+        trained = "lags" if config.scoring.use_local else "gs"
+        if self.name in ("lags", "gs") and trained != self.name:
+            raise CheckpointError(f"{self.checkpoint} is a {trained.upper()} checkpoint (scoring.use_local="
+                                  f"{str(config.scoring.use_local).lower()}); use --methods {trained}")
         if config.env.image_size is None:
             raise CheckpointError(f"{self.checkpoint}: its config has no env.image_size, so the network's size is unknown")
         image_size = tuple(config.env.image_size)
