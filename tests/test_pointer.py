@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from kit import two_rooms
 
 from envs import GridMap, find_maps, load_map
 from envs.task import ExplorationTask
@@ -21,11 +22,7 @@ SETTINGS = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
 
 @pytest.fixture()
 def pointer_config(tmp_path):
-    occ = np.ones((20, 30), dtype=bool)
-    occ[1:19, 1:14] = False
-    occ[1:19, 15:29] = False
-    occ[8:12, 14] = False
-    GridMap.from_array(occ, name="rooms").to_png(tmp_path / "maps" / "rooms.png")
+    two_rooms(18, 13, door=4, name="rooms").to_png(tmp_path / "maps" / "rooms.png")  # 20x29
     return load_config(None, [
         f"maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
         "env.sensor_beams=120", "env.max_candidates=6", "env.reward=path", "env.path_weight=0.05",
