@@ -76,8 +76,48 @@ class RunInterrupted(BaseException):
 EXIT_CODES = {"interrupted": 130, "terminated (SIGTERM)": 143}  # 128 + the signal, as shells report it
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise RunInterrupted()
+class StopSignals:
+    """Ctrl-C (SIGINT) and SIGTERM during a run, as a context manager around the loop.
+
+    The first signal only asks the loop to stop after the current step (:attr:`received`): an
+    exception raised at an arbitrary point can be lost, e.g. inside torchrl's loss, where a
+    context manager's exit turns a KeyboardInterrupt into a RuntimeError. A second signal stops
+    at once (KeyboardInterrupt, or :class:`RunInterrupted` for SIGTERM). :meth:`hold` ignores both
+    while the final checkpoint is written. SIGINT is left alone where it is ignored (a background
+    job). Outside the main thread nothing is installed.
+    """
+
+    STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated (SIGTERM)"}
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                if signum == signal.SIGINT and signal.getsignal(signum) is signal.SIG_IGN:
+                    continue
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None:
+            raise KeyboardInterrupt() if signum == signal.SIGINT else RunInterrupted()
+        self.received = signum
+        print(f"\n{signal.Signals(signum).name}: saving after this update (again: stop at once)", file=sys.stderr)
+
+    @property
+    def status(self) -> str | None:
+        return self.STATUS.get(self.received) if self.received is not None else None
+
+    def hold(self) -> None:
+        for signum in self._previous:
+            signal.signal(signum, signal.SIG_IGN)
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
@@ -529,10 +569,9 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     started, frames_at_start = time.perf_counter(), counters["frames"]
     status, learner_s, stats, failure = "finished", 0.0, {}, None
     batches = iter(collector)
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous_handler = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    stops = StopSignals().__enter__()
     try:
-        while True:
+        while stops.received is None:
             try:
                 batch = next(batches)
             except StopIteration:
@@ -584,21 +623,20 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             if config.time_limit_minutes is not None and elapsed > 60.0 * config.time_limit_minutes:
                 status = "time limit reached"
                 break
+        status = stops.status or status
     except KeyboardInterrupt:
         status = "interrupted"
     except RunInterrupted:
         status = "terminated (SIGTERM)"
     finally:
         bar.close()
-        if main_thread:
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the final save short
+        stops.hold()  # another signal must not cut the final save short
         try:
             collector.shutdown()
         finally:
             save(checkpoint, learner, config, counters)
             logger.close()
-            if main_thread:
-                signal.signal(signal.SIGTERM, previous_handler)
+            stops.__exit__(None, None, None)
     if failure is not None:
         raise TrainingError(f"{failure}. Stopped after {counters['updates']} updates; saved {checkpoint}, "
                             f"continue with --resume {checkpoint}")
