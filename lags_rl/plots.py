@@ -110,11 +110,18 @@ def method_styles(methods: list[str]) -> dict[str, tuple[tuple[float, ...], str]
     }
 
 
+def _short_path(value: str) -> str:
+    path = Path(value)
+    return f"{path.parent.name}/{path.name}" if path.name == "checkpoint.pt" and path.parent.name else path.name
+
+
 def wrap_label(label: str, width: int = 30) -> str:
     """A method label over lines of at most ``width`` characters, broken after its ``:`` options;
-    a path-valued option (``checkpoint=dir/x.pt``) shows its file name only."""
+    a path-valued option (``checkpoint=dir/x.pt``) shows its file name only, or, for the
+    ``checkpoint.pt`` every training run writes, its run folder too (``run/checkpoint.pt``), so
+    two runs' checkpoints keep two legend entries."""
     name, *options = label.split(":")
-    parts = [name] + [f"{key}={Path(value).name}" if "/" in value else f"{key}={value}"
+    parts = [name] + [f"{key}={_short_path(value)}" if "/" in value else f"{key}={value}"
                       for key, _, value in (option.partition("=") for option in options)]
     lines = [parts[0]]
     for part in parts[1:]:

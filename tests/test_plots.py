@@ -91,6 +91,8 @@ def test_wrap_label_keeps_lines_short_and_shows_checkpoint_file_names():
     wrapped = wrap_label(LONG_LABELS[1])
     assert "lags_sizes_gain.pt" in wrapped and "checkpoints/" not in wrapped
     assert max(len(line) for line in wrapped.splitlines()) <= 30
+    runs = [wrap_label(f"lags-pointer:checkpoint=runs/{run}/checkpoint.pt") for run in ("a_run", "b_run")]
+    assert runs[0] != runs[1] and "a_run/checkpoint.pt" in runs[0].replace("\n", "")  # two runs, two entries
 
 
 def test_coverage_figure_tells_a_dozen_methods_apart_with_one_legend_outside():
