@@ -74,10 +74,13 @@ class ModelConfig:
     hidden: int = 256  # FC and LSTM size (Table 3); model.kind=candidate: the image embedding size
     kind: str = "lags"  # "lags": the (omega, stop) network of Table 3 (one robot); "candidate": a shared-parameter policy that picks a candidate itself (teams: env.robots > 1)
     stop_bias: float = -3.0  # initial bias of the stop logit (only a fresh network; a loaded one keeps its weights): -3 (p = 0.047) stops within 30 decisions with p = 0.76, -5 (p = 0.0067) with 0.18
+    privileged_critic: bool = False  # model.kind=candidate: the critic also reads the true explored rate (the known map; training only, the actor never sees it): an asymmetric actor-critic
 
     def __post_init__(self) -> None:
         _require(self.hidden >= 1, "hidden", "must be >= 1", self.hidden)
         _require(self.kind in MODEL_KINDS, "kind", f"must be one of {', '.join(MODEL_KINDS)}", self.kind)
+        _require(not self.privileged_critic or self.kind == "candidate", "privileged_critic",
+                 "needs model.kind=candidate (the paper's network has no separate critic input)", self.privileged_critic)
 
 
 @dataclass

@@ -198,6 +198,21 @@ class CandidateHead(nn.Module):
         return torch.cat([scores, self.extra(embedding)], dim=-1)
 
 
+class PrivilegedValue(nn.Module):
+    """V = w . [embedding, e] + b, with e the true explored rate (an asymmetric actor-critic: the
+    critic reads what only training knows). Under ``env.reward=path`` the value is the progress
+    still to come, ``progress_weight * (1 - min(e, rho) / rho)``, minus the path still to drive: the
+    first part is linear in e, which the belief image can only guess (it does not show how much of
+    the map is still unseen)."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(hidden + 1, 1)
+
+    def forward(self, embedding: torch.Tensor, explored_rate: torch.Tensor) -> torch.Tensor:
+        return self.linear(torch.cat([embedding, explored_rate.to(embedding.dtype)], dim=-1))
+
+
 def make_candidate_agent(
     in_channels: int,
     hidden: int,
@@ -209,6 +224,7 @@ def make_candidate_agent(
     teammates: bool = True,
     candidate_hidden: int = 64,
     stop_bias: float = -3.0,
+    privileged_critic: bool = False,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -219,7 +235,10 @@ def make_candidate_agent(
     sharing). Trunk: :class:`PooledConvEncoder` -> ``embedding``; actor: :class:`CandidateHead`
     -> ``logits`` -> ``MaskedCategorical`` (the mask as bool; stop is always valid); critic: a
     linear value of the same embedding (decentralised: each robot's own observation, which already
-    holds the shared belief and every teammate's cell and target).
+    holds the shared belief and every teammate's cell and target). With ``privileged_critic`` the
+    value is linear in the embedding and the true explored rate (:class:`PrivilegedValue`), which
+    the actor never reads: the policy stays a function of the belief, and only the advantages
+    (training) use the known map.
     """
     from torchrl.modules import MaskedCategorical
 
@@ -241,5 +260,9 @@ def make_candidate_agent(
         distribution_class=MaskedCategorical,
         return_log_prob=True,
     )
-    critic = ValueOperator(nn.Linear(hidden, 1), in_keys=[key("embedding")], out_keys=[key("state_value")])
+    if privileged_critic:
+        critic = ValueOperator(PrivilegedValue(hidden), in_keys=[key("embedding"), obs("explored_rate")],
+                               out_keys=[key("state_value")])
+    else:
+        critic = ValueOperator(nn.Linear(hidden, 1), in_keys=[key("embedding")], out_keys=[key("state_value")])
     return ActorValueOperator(encoder, actor, critic)

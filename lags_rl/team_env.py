@@ -67,4 +67,5 @@ def make_team_agent(config: TrainConfig):
     return make_candidate_agent(5 if team else 3, config.model.hidden,
                                 max_gain=float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
                                 radius=float(env.sensor_radius), group=GROUP, n_extra=2 if team else 1,
-                                teammates=team, stop_bias=config.model.stop_bias)
+                                teammates=team, stop_bias=config.model.stop_bias,
+                                privileged_critic=config.model.privileged_critic)

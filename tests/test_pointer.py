@@ -14,7 +14,7 @@ from envs import GridMap, find_maps, load_map
 from envs.task import ExplorationTask
 from lags_rl.config import load_config
 from lags_rl.methods import EpisodeSettings, make_method
-from lags_rl.models import CandidateHead
+from lags_rl.models import CandidateHead, PrivilegedValue
 from lags_rl.train import build_learner, save, train
 
 SETTINGS = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
@@ -135,3 +135,44 @@ def test_the_shipped_pointer_checkpoint_loads_and_explores_maps_of_any_size(tmp_
         result = method.run(grid_map, start, EpisodeSettings(max_steps=8), np.random.default_rng(0))
         assert result.steps >= 1 and result.explored_rate > 0.1
     assert method._config.env.reward == "path" and method._config.env.robots == 1
+
+
+def test_the_privileged_critic_reads_the_true_explored_rate_and_the_actor_never_does(pointer_config, tmp_path):
+    """model.privileged_critic: V(s) = w . [embedding, e] + b; the actor's logits and action do not
+    change when the true explored rate e does, the value changes by exactly w_e * delta e; a run
+    trains and lags-pointer replays it like any other pointer checkpoint."""
+    import dataclasses
+
+    from lags_rl.team_env import make_team_env, team_key
+
+    config = dataclasses.replace(pointer_config, model=dataclasses.replace(pointer_config.model, privileged_critic=True))
+    learner = build_learner(config)
+    critic = learner.agent.get_value_operator()
+    policy = learner.agent.get_policy_operator()
+    env = make_team_env(find_maps(config.maps), config, seed=0)
+    td = env.reset()
+    rate_key = team_key("observation", "explored_rate")
+    with torch.no_grad():
+        weight_e = next(m for m in critic.modules() if isinstance(m, PrivilegedValue)).linear.weight[0, -1]
+        values, logits = [], []
+        for rate in (0.1, 0.6):
+            probe = td.clone()
+            probe.set(rate_key, torch.full_like(probe.get(rate_key), rate))
+            values.append(critic(probe.clone()).get(team_key("state_value")))
+            logits.append(policy(probe.clone()).get(team_key("logits")))
+    assert torch.equal(logits[0], logits[1])
+    assert (values[1] - values[0]).item() == pytest.approx(0.5 * weight_e.item(), rel=1e-4, abs=1e-6)
+    assert weight_e.abs().item() > 0
+
+    result = train(config, progress=False)
+    assert result["status"] == "finished"
+    checkpoint = str(tmp_path / "runs" / "pointer" / "checkpoint.pt")
+    grid_map = load_map(find_maps(config.maps)[0])
+    episode = make_method("lags-pointer", checkpoint=checkpoint).run(grid_map, (5, 5), SETTINGS, np.random.default_rng(0))
+    assert (episode.path_length, episode.steps, episode.stop_reason) == pytest.approx(
+        replay(checkpoint, grid_map, (5, 5), SETTINGS))
+
+
+def test_a_privileged_critic_needs_the_candidate_policy():
+    with pytest.raises(ValueError, match="privileged_critic.*model.kind=candidate"):
+        load_config(None, ["model.privileged_critic=true"])
