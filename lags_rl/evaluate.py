@@ -627,7 +627,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                                max_steps=args.max_steps)
     if args.resume and args.overwrite:
         raise EvaluationError("--resume and --overwrite: choose one")
-    recorded = prepare_out(args.out, args.resume, args.overwrite, args.seed)
+    recorded = prepare_out(args.out, args.resume, args.overwrite, args.seed, {
+        "common_random_numbers": args.common_random_numbers, "max_steps": args.max_steps,
+        "sensor_radius": args.sensor_radius, "sensor_beams": args.sensor_beams})
     todo = [job for job in jobs if job_key(job) not in recorded]
     failures: list[str] = []
     with open(args.out / "episodes.jsonl", "a") as rows_fh, open(args.out / FIGURE_DATA, "a") as figures_fh:
@@ -683,11 +685,18 @@ def _figure_record(result: dict[str, Any]) -> dict[str, Any]:
     return {"key": list(row_key(result["row"])), **{k: plain(v) for k, v in result.items() if k != "row"}}
 
 
-def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int) -> dict[tuple, dict[str, Any]]:
+SETTINGS_FILE = "settings.json"  # the options every episode of a folder must share (checked by --resume)
+
+
+def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int,
+                settings: dict[str, Any] | None = None) -> dict[tuple, dict[str, Any]]:
     """Check ``--out`` before the first episode: it must be writable; results already there are
-    kept and skipped with ``--resume``, deleted with ``--overwrite``, else an error. Returns the
-    recorded episodes (``{key: result}``); stale summaries and figures are removed (they are
-    written anew from every episode at the end)."""
+    kept and skipped with ``--resume``, deleted with ``--overwrite``, else an error. ``--resume``
+    also needs the ``--seed`` of the recorded episodes and the ``settings`` (CLI option names as
+    keys, e.g. ``max_steps``) stored in ``settings.json``: episodes run under other random
+    numbers or another cap must not be mixed into one table. Returns the recorded episodes
+    (``{key: result}``); stale summaries and figures are removed (they are written anew from
+    every episode at the end)."""
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -701,6 +710,19 @@ def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int) -> dict[tup
                               f"{', ...' if len(earlier) > 3 else ''}): --resume to continue them, --overwrite to "
                               f"replace them, or choose another folder")
     recorded: dict[tuple, dict[str, Any]] = {}
+    settings = dict(settings or {})
+    stored_path = out / SETTINGS_FILE
+    if resume and (out / "episodes.jsonl").exists() and stored_path.exists():
+        try:
+            stored = json.loads(stored_path.read_text())
+        except (OSError, ValueError) as exc:
+            raise EvaluationError(f"--resume: {stored_path}: unreadable ({exc}); --overwrite to start again") from None
+        for key, value in settings.items():
+            if key in stored and stored[key] != value:
+                flag = "--" + key.replace("_", "-")
+                shown = (lambda v: ("on" if v else "off") if isinstance(v, bool) else v)  # noqa: E731
+                raise EvaluationError(f"--resume: {out} was run with {flag} {shown(stored[key])}, not "
+                                      f"{shown(value)}; give the same {flag}, or --overwrite / another --out")
     if resume and (out / "episodes.jsonl").exists():
         figures = {}
         if (out / FIGURE_DATA).exists():
@@ -721,6 +743,7 @@ def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int) -> dict[tup
     for path in earlier:
         if path.name not in keep:
             path.unlink()
+    write_text_atomic(stored_path, json.dumps({"seed": seed, **settings}, indent=1) + "\n")
     if resume:  # rewrite both files from what was read (a line cut short by a kill is dropped)
         write_text_atomic(out / "episodes.jsonl", "".join(json.dumps(r["row"]) + "\n" for r in recorded.values()))
         write_text_atomic(out / FIGURE_DATA, "".join(json.dumps(_figure_record(r)) + "\n" for r in recorded.values()))

@@ -287,6 +287,11 @@ def test_rerunning_into_results_needs_resume_or_overwrite_and_resume_skips_what_
     assert len(read_rows(part_out)) == 4  # nf and ls on two maps, one episode each: the old ones are gone
     with pytest.raises(EvaluationError, match="--seed 4, not 5"):
         run_eval(tmp_path, "--resume", "--seed", "5", out="part")
+    with pytest.raises(EvaluationError, match="was run with --max-steps 500, not 7"):
+        run_eval(tmp_path, "--resume", "--max-steps", "7", out="part")
+    with pytest.raises(EvaluationError, match="was run with --common-random-numbers off, not on"):
+        run_eval(tmp_path, "--resume", "--common-random-numbers", out="part")
+    assert len(read_rows(part_out)) == 4  # a refused resume runs and removes nothing
 
 
 def test_episodes_cut_off_at_the_decision_cap_are_warned_about(tmp_path, capsys):
