@@ -80,6 +80,19 @@ def two_rooms(
     return GridMap.from_array(occ, name=name)
 
 
+def write_training_maps(folder: Path, names: tuple[str, ...] = ("a", "b")) -> Path:
+    """The training tests' maps: ``folder/maps/<name>.png`` for each name, all one 20 x 30 map of
+    two rooms (13 and 14 columns wide, rows 1..18) joined by a 4-row door at column 14; returns
+    ``folder/maps``."""
+    occ = np.ones((20, 30), dtype=bool)
+    occ[1:19, 1:14] = False
+    occ[1:19, 15:29] = False
+    occ[8:12, 14] = False
+    for name in names:
+        GridMap.from_array(occ, name=name).to_png(Path(folder) / "maps" / f"{name}.png")
+    return Path(folder) / "maps"
+
+
 def random_walls(rng: np.random.Generator, shape: tuple[int, int], density: float) -> np.ndarray:
     """A random wall grid with one guaranteed free cell in the middle."""
     walls = rng.random(shape) < density

@@ -11,12 +11,11 @@ import json
 import os
 import signal
 
-import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray", reason='the Ray backend needs the extra: pip install -e ".[distributed]"')
 
-from envs import GridMap  # noqa: E402
+from kit import write_training_maps  # noqa: E402
 from lags_rl import evaluate as evaluate_module  # noqa: E402
 from lags_rl import train as train_module  # noqa: E402
 from lags_rl.checkpoint import load_checkpoint  # noqa: E402
@@ -37,12 +36,7 @@ def local_ray():
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     path = tmp_path_factory.mktemp("ray")
-    occ = np.ones((20, 30), dtype=bool)
-    occ[1:19, 1:14] = False
-    occ[1:19, 15:29] = False
-    occ[8:12, 14] = False
-    for name in ("a", "b"):
-        GridMap.from_array(occ, name=name).to_png(path / "maps" / f"{name}.png")
+    write_training_maps(path)
     return path
 
 

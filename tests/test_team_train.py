@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from envs import GridMap, find_maps, load_map
+from envs import find_maps, load_map
+from kit import write_training_maps
 from lags_rl.checkpoint import load_checkpoint
 from lags_rl.config import ConfigError, load_config
 from lags_rl.methods import EpisodeSettings, make_method
@@ -15,20 +16,10 @@ from lags_rl.team_env import make_team_env, team_key
 from lags_rl.train import build_learner, train, update
 
 
-def tiny_maps(tmp_path):
-    occ = np.ones((20, 30), dtype=bool)
-    occ[1:19, 1:14] = False
-    occ[1:19, 15:29] = False
-    occ[8:12, 14] = False
-    for name in ("a", "b"):
-        GridMap.from_array(occ, name=name).to_png(tmp_path / "maps" / f"{name}.png")
-    return tmp_path / "maps"
-
-
 @pytest.fixture()
 def team_config(tmp_path):
     return load_config(None, [
-        f"maps=[{tiny_maps(tmp_path)}]", "env.robots=2", "env.image_size=[40, 40]", "env.max_steps=12",
+        f"maps=[{write_training_maps(tmp_path)}]", "env.robots=2", "env.image_size=[40, 40]", "env.max_steps=12",
         "env.sensor_radius=6", "env.sensor_beams=120", "env.candidate_source=frontier", "env.max_candidates=6",
         "model.kind=candidate", "model.hidden=32", "collector.frames_per_batch=8", "collector.workers=2",
         "optim.total_frames=32", f"logger.log_dir={tmp_path / 'runs'}", "logger.run_name=team", "logger.eval_every=0",

@@ -12,6 +12,7 @@ from tensordict.nn import InteractionType, set_interaction_type as set_explorati
 from torchrl.modules import set_recurrent_mode
 
 from envs import GridMap
+from kit import write_training_maps
 from lags_rl.config import load_config
 from lags_rl.lags_env import make_env
 from lags_rl.models import ActorHead
@@ -22,12 +23,7 @@ from lags_rl.train import save as save_checkpoint
 
 @pytest.fixture()
 def tiny_config(tmp_path):
-    occ = np.ones((20, 30), dtype=bool)
-    occ[1:19, 1:14] = False
-    occ[1:19, 15:29] = False
-    occ[8:12, 14] = False
-    for name in ("a", "b"):
-        GridMap.from_array(occ, name=name).to_png(tmp_path / "maps" / f"{name}.png")
+    write_training_maps(tmp_path)
     return load_config(None, [
         f"maps=[{tmp_path / 'maps'}]", "env.image_size=[40, 40]", "env.max_steps=12", "env.sensor_radius=6",
         "env.sensor_beams=120", "env.candidate_source=frontier", "env.max_candidates=6", "model.hidden=32",
