@@ -22,7 +22,6 @@ from typing import Any, Callable, Iterator
 import torch
 from torchrl.collectors import Collector
 
-from .config import ray_missing  # noqa: F401  (re-exported: the one-line error without Ray)
 from .threads import single_threaded
 
 

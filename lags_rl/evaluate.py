@@ -720,9 +720,8 @@ def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int,
         for key, value in settings.items():
             if key in stored and stored[key] != value:
                 flag = "--" + key.replace("_", "-")
-                shown = (lambda v: ("on" if v else "off") if isinstance(v, bool) else v)  # noqa: E731
-                raise EvaluationError(f"--resume: {out} was run with {flag} {shown(stored[key])}, not "
-                                      f"{shown(value)}; give the same {flag}, or --overwrite / another --out")
+                raise EvaluationError(f"--resume: {out} was run with {flag} {_shown(stored[key])}, not "
+                                      f"{_shown(value)}; give the same {flag}, or --overwrite / another --out")
     if resume and (out / "episodes.jsonl").exists():
         figures = {}
         if (out / FIGURE_DATA).exists():
@@ -748,6 +747,11 @@ def prepare_out(out: Path, resume: bool, overwrite: bool, seed: int,
         write_text_atomic(out / "episodes.jsonl", "".join(json.dumps(r["row"]) + "\n" for r in recorded.values()))
         write_text_atomic(out / FIGURE_DATA, "".join(json.dumps(_figure_record(r)) + "\n" for r in recorded.values()))
     return recorded
+
+
+def _shown(value: Any) -> Any:
+    """An option's value as a message shows it: a flag as on / off."""
+    return ("on" if value else "off") if isinstance(value, bool) else value
 
 
 def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:

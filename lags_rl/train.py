@@ -443,7 +443,7 @@ def make_ray_collector(config: TrainConfig, learner: Learner, frames_done: int =
 
 
 # the settings that shape the network: a resumed run that changes one cannot load its weights
-NETWORK_KEYS = ("model.kind", "model.hidden", "env.image_size", "env.robots")
+NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "env.image_size", "env.robots")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:

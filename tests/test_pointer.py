@@ -176,3 +176,19 @@ def test_the_privileged_critic_reads_the_true_explored_rate_and_the_actor_never_
 def test_a_privileged_critic_needs_the_candidate_policy():
     with pytest.raises(ValueError, match="privileged_critic.*model.kind=candidate"):
         load_config(None, ["model.privileged_critic=true"])
+
+
+def test_resume_that_turns_on_the_privileged_critic_names_it_in_one_line(pointer_config, tmp_path, capsys):
+    """model.privileged_critic changes the critic's weights (hidden + 1 inputs): a resume that
+    switches it on is refused before anything is written, naming the override."""
+    from lags_rl.train import main
+
+    checkpoint = tmp_path / "pointer.pt"
+    save(checkpoint, build_learner(pointer_config), pointer_config, {"updates": 1, "frames": 16, "episodes": 0})
+    assert main(["--quiet", "--resume", str(checkpoint), "model.privileged_critic=true"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"error: {checkpoint}: its weights do not fit the network of "
+                          f"model.privileged_critic=True (the checkpoint has False): ")
+    assert err.endswith("a resumed run keeps its network: drop the override")
+    assert not (tmp_path / "runs").exists()

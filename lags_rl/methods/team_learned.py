@@ -34,11 +34,10 @@ from .base import Cell, EpisodeResult, EpisodeSettings, register_method
 SHIPPED = data_path("checkpoints")
 
 
-def load_team_agent(config: TrainConfig, state_dict: dict | None = None):
-    """The candidate-pointer actor-critic of a ``model.kind=candidate`` run (weights optional)."""
+def load_team_agent(config: TrainConfig):
+    """The candidate-pointer actor-critic of a ``model.kind=candidate`` run, in eval mode (its
+    weights are loaded by the caller, :func:`lags_rl.checkpoint.load_weights`)."""
     agent = make_team_agent(config)
-    if state_dict is not None:
-        agent.load_state_dict(state_dict)
     agent.eval()
     return agent
 
