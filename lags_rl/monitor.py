@@ -26,7 +26,7 @@ from tensordict import TensorDictBase
 from envs import find_maps, load_map
 
 from .config import TrainConfig, dump_config, to_dict
-from .evaluate import add_sizes, make_jobs, run_episode, summarise
+from .evaluation import add_sizes, make_jobs, run_episode, summarise
 from .methods import EpisodeSettings, LagsMethod, make_method
 
 # summary_by_size.csv column -> TensorBoard tag under eval/ (and eval/<size>/)

@@ -1,5 +1,6 @@
 """The import graph runs one way: config -> models / decision rule -> env -> rollout / checkpoint
--> methods -> evaluate -> monitor -> train (the simulator package ``envs`` below all of it)."""
+-> methods -> evaluation (the library) -> evaluate (its command line) -> monitor -> train (the
+simulator package ``envs`` below all of it)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ LAYERS = [
     ["lags_rl.rollout", "lags_rl.checkpoint"],
     ["lags_rl.methods"],
     ["lags_rl.plots"],
+    ["lags_rl.evaluation"],
     ["lags_rl.evaluate"],
     ["lags_rl.monitor", "lags_rl.team_monitor"],
     ["lags_rl.train"],

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from envs import GridMap
-from lags_rl.evaluate import EvaluationError, build_parser, episode_starts, evaluate, main, resolve
+from lags_rl.evaluate import build_parser, evaluate, main, resolve
+from lags_rl.evaluation import EvaluationError, episode_starts
 
 
 def small_maps(tmp_path):

@@ -16,15 +16,10 @@ from envs import BeamSensor, ExplorationWorld, GridMap
 from envs.planning import distance_field
 from lags_rl.methods.base import EpisodeSettings, make_method
 from lags_rl.methods.nf import nearest_frontier
-from lags_rl.methods.oracle import (
-    MAX_CELLS,
-    PLAIN_MAX_CELLS,
-    Oracle,
-    OracleBudgetError,
-    Tour,
-    _cheapest_update,
-    build_problem,
-    greedy_cover,
+from lags_rl.methods.oracle import MAX_CELLS, PLAIN_MAX_CELLS, Oracle, OracleBudgetError, Tour
+from lags_rl.methods.oracle_problem import build_problem, greedy_cover
+from lags_rl.methods.oracle_tours import (
+    cheapest_update,
     nearest_neighbour_order,
     open_path_length,
     or_opt,
@@ -294,7 +289,7 @@ def test_cheapest_update_is_the_argmin_of_the_new_rows():
         cost = np.stack(rows).min(axis=0)
         at = int(rng.integers(k))
         rows[at : at + 1] = [rng.integers(0, 4, n).astype(float), rng.integers(0, 4, n).astype(float)]
-        new_position, new_cost = _cheapest_update(rows, position, cost, at)
+        new_position, new_cost = cheapest_update(rows, position, cost, at)
         assert np.array_equal(new_position, np.argmin(np.stack(rows), axis=0))
         assert np.array_equal(new_cost, np.stack(rows).min(axis=0))
 

@@ -14,7 +14,7 @@ from matplotlib.colors import to_hex
 from tensordict import TensorDict
 
 from envs.planning import path_length
-from lags_rl.evaluate import Job, run_episode
+from lags_rl.evaluation import Job, run_episode
 from lags_rl.methods import EpisodeSettings, make_method
 from lags_rl.monitor import RunLogger
 from lags_rl.plots import coverage_figure, paths_figure, wrap_label

@@ -14,7 +14,8 @@ import pytest
 from envs.task import team_starts
 from kit import TEST_MAPS_DIR, room, two_rooms
 from lags_rl.episode import path_length_to
-from lags_rl.evaluate import episode_starts, main, team_episode_starts
+from lags_rl.evaluate import main
+from lags_rl.evaluation import episode_starts, team_episode_starts
 from lags_rl.methods import METHODS, EpisodeSettings, is_team_method, make_method
 from lags_rl.plots import scaling_figure
 

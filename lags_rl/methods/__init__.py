@@ -6,13 +6,13 @@ from .ls import LocalStrategy
 from .mi import MaxMI
 from .nf import NearestFrontier, nearest_frontier
 from .oracle import Oracle, PlainOracle
+from .oracle_team import TeamOracle
 from .team import (
     AssignedFrontiers,
     CoordinatedFrontiers,
     TeamExplorer,
     TeamLags,
     TeamNearestFrontier,
-    TeamOracle,
     is_team_method,
 )
 from .team_learned import PointerMethod, TeamLearned

@@ -34,8 +34,10 @@ thousands of them), so the time grows with the square of the start component's f
 budget keeps it bounded: ``max_cells`` (default :data:`MAX_CELLS`, :data:`PLAIN_MAX_CELLS` for
 ``oracle-plain``; ``--methods oracle:max_cells=N``, 0 = no limit) refuses a larger component
 at once with :class:`OracleBudgetError`, one line naming the map, its size and the option.
-"""
 
+The set-cover problem (step 1 and the greedy cover) is :mod:`.oracle_problem`, the tour orders
+(nearest neighbour, 2-opt, Or-opt) :mod:`.oracle_tours`; this module holds the solver and the method.
+"""
 
 from __future__ import annotations
 
@@ -45,16 +47,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from envs import BeamSensor, GridMap
-from envs.planning import DistanceField, free_space_graph
-from envs.world import TruthVisibility, truth_visibility
+from envs.world import truth_visibility
 
 from .base import Cell, EpisodeResult, EpisodeSettings, register_method
-
-_EPS = 1e-9
+from .oracle_problem import CoverProblem, build_problem, greedy_cover, needed_cells
+from .oracle_tours import EPS, cheapest_update, nearest_neighbour_order, open_path_length, or_opt, tour_cells, two_opt
 _DIJKSTRA_BATCH = 32  # sources per Dijkstra call (bounds its (sources x H x W) output)
 
 
@@ -96,286 +96,6 @@ def check_budget(grid_map: GridMap, start: Cell, max_cells: int, method: str) ->
     return n
 
 
-# ---------------------------------------------------------------------- tour helpers
-def nearest_neighbour_order(dist: np.ndarray) -> np.ndarray:
-    """Visiting order of points 1..K by nearest neighbour from point 0 (ties: lowest index).
-
-    ``dist`` is the (K + 1, K + 1) distance matrix with the start at index 0. Returns the
-    (K,) indices (0 excluded).
-    """
-    n = len(dist)
-    visited = np.zeros(n, dtype=bool)
-    visited[0] = True
-    order = np.empty(n - 1, dtype=np.int64)
-    current = 0
-    for k in range(n - 1):
-        row = np.where(visited, np.inf, dist[current])
-        current = int(np.argmin(row))
-        visited[current] = True
-        order[k] = current
-    return order
-
-
-def open_path_length(order: np.ndarray, dist: np.ndarray) -> float:
-    """Length of the open path 0 -> order[0] -> ... -> order[-1] under ``dist``."""
-    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
-    return float(dist[path[:-1], path[1:]].sum())
-
-
-def tour_cells(grid_map: GridMap, start: Cell, viewpoints: np.ndarray) -> np.ndarray:
-    """(N, 2) cells of a tour driven on the true map: shortest paths start -> v1 -> ... -> vK,
-    the graph of :func:`~envs.planning.distance_field`. Each leg's Dijkstra stops at a distance
-    ``limit`` (twice the octile distance, doubled until the target is reached), so a short leg
-    costs a small search rather than the whole map."""
-    graph = free_space_graph(np.asarray(grid_map.free))
-    h, w = grid_map.shape
-    stops = np.concatenate([np.array([start], dtype=np.int64), np.asarray(viewpoints, dtype=np.int64).reshape(-1, 2)])
-    legs = [stops[:1]]
-    for (r, c), target in zip(stops[:-1].tolist(), stops[1:].tolist()):
-        dr, dc = abs(target[0] - r), abs(target[1] - c)
-        limit = 2.0 * (max(dr, dc) + (math.sqrt(2.0) - 1.0) * min(dr, dc)) + 2.0
-        while True:
-            dist, pred = dijkstra(graph, directed=True, indices=r * w + c, return_predecessors=True, limit=limit)
-            if np.isfinite(dist[target[0] * w + target[1]]) or limit >= 4.0 * h * w:
-                break
-            limit *= 2.0
-        legs.append(DistanceField((r, c), dist.reshape(h, w), pred).path_to(tuple(target))[1:])
-    return np.concatenate(legs)
-
-
-def two_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50) -> np.ndarray:
-    """Best-improvement 2-opt of an open path from the fixed point 0 (``dist`` symmetric).
-
-    Path ``p = [0, order...]``. Reversing ``p[i..j]`` (1 <= i < j <= K) replaces the edges
-    ``(p[i-1], p[i])`` and ``(p[j], p[j+1])`` by ``(p[i-1], p[j])`` and ``(p[i], p[j+1])``; at
-    ``j = K`` the path's open end has no second edge. Each round evaluates every (i, j) at once
-    with numpy and applies the best move; it stops when no move shortens the path by more than
-    1e-9 or after ``max_rounds`` rounds. Never returns a longer path.
-    """
-    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
-    k = len(path) - 1
-    if k < 2:
-        return path[1:].copy()
-    i, j = np.triu_indices(k + 1, 1)  # 0 <= i < j <= K
-    keep = i >= 1
-    i, j = i[keep], j[keep]
-    has_next = j < k
-    j_next = np.minimum(j + 1, k)
-    for _ in range(max_rounds):
-        a, b, c = path[i - 1], path[i], path[j]
-        e = path[j_next]
-        delta = dist[a, c] - dist[a, b] + np.where(has_next, dist[b, e] - dist[c, e], 0.0)
-        best = int(np.argmin(delta))
-        if not delta[best] < -_EPS:
-            break
-        lo, hi = int(i[best]), int(j[best])
-        path[lo : hi + 1] = path[lo : hi + 1][::-1].copy()
-    return path[1:].copy()
-
-
-def or_opt(order: np.ndarray, dist: np.ndarray, max_rounds: int = 50, max_segment: int = 3) -> np.ndarray:
-    """Best-improvement Or-opt of an open path from the fixed point 0: move a run of up to
-    ``max_segment`` consecutive points, as it is or reversed, between two other consecutive
-    points (or to the open end). Each round evaluates every (run, place) pair at once with
-    numpy and applies the best move; stops when none saves more than 1e-9. Never longer."""
-    path = np.concatenate(([0], np.asarray(order, dtype=np.int64)))
-    k = len(path) - 1
-    t = np.arange(k + 1)  # insert after path[t] (t = k: at the open end)
-    for _ in range(max_rounds):
-        best_delta, best_move = -_EPS, None
-        for size in range(1, min(max_segment, k - 1) + 1):
-            i = np.arange(1, k - size + 2)  # run path[i : i + size]
-            first, last = path[i], path[i + size - 1]
-            before = path[i - 1]
-            has_after = i + size <= k
-            after = path[np.minimum(i + size, k)]
-            removed = dist[before, first] + np.where(has_after, dist[last, after] - dist[before, after], 0.0)
-            here = path[t]
-            there = path[np.minimum(t + 1, k)]
-            open_end = t == k
-            inside = (t[None, :] >= i[:, None] - 1) & (t[None, :] <= i[:, None] + size - 1)
-            for flipped in (False, True) if size > 1 else (False,):
-                a, b = (last, first) if flipped else (first, last)
-                added = dist[here[None, :], a[:, None]] + np.where(
-                    open_end[None, :], 0.0, dist[b[:, None], there[None, :]] - dist[here, there][None, :]
-                )
-                delta = np.where(inside, np.inf, added - removed[:, None])
-                flat = int(np.argmin(delta))
-                if delta.flat[flat] < best_delta:
-                    r, c = divmod(flat, k + 1)
-                    best_delta, best_move = float(delta.flat[flat]), (int(i[r]), size, int(t[c]), flipped)
-        if best_move is None:
-            break
-        start, size, after, flipped = best_move
-        run = path[start : start + size][::-1] if flipped else path[start : start + size]
-        if after < start:
-            path = np.concatenate((path[: after + 1], run, path[after + 1 : start], path[start + size :]))
-        else:
-            path = np.concatenate((path[:start], path[start + size : after + 1], run, path[after + 1 :]))
-    return path[1:].copy()
-
-
-def _cheapest_update(
-    rows: list[np.ndarray], position: np.ndarray, cost: np.ndarray, at: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Each column's cheapest row and its value (first row on ties), as ``np.argmin`` over
-    ``rows`` would give, after row ``at`` was replaced by the new rows ``at`` and ``at + 1``:
-    a column keeps its old row (shifted past the new one) unless a new row is as cheap and
-    earlier, or cheaper; only the columns whose cheapest row was replaced are searched again."""
-    shifted = np.where(position > at, position + 1, position)
-    values = np.stack([cost, rows[at], rows[at + 1]])
-    index = np.stack([shifted, np.full_like(shifted, at), np.full_like(shifted, at + 1)])
-    cheapest = values.min(axis=0)
-    new_position = np.where(values == cheapest, index, len(rows)).min(axis=0)
-    stale = np.flatnonzero(position == at)
-    if len(stale):
-        sub = np.stack([r[stale] for r in rows])
-        first = np.argmin(sub, axis=0)
-        new_position[stale] = first
-        cheapest[stale] = sub[first, np.arange(len(stale))]
-    return new_position, cheapest
-
-
-# ---------------------------------------------------------------------- the set-cover problem
-@dataclass
-class _Problem:
-    """Everything a tour needs on one map, start and sensor (built once, shared by coverages)."""
-
-    start: Cell
-    n_free: int  # free cells of the start's component
-    candidates: np.ndarray  # (N, 2) candidate viewpoints: subgrid cells, then the extra cells
-    cover: csr_matrix  # (N, n_free) 1.0 where candidate n sees component cell f
-    cover_t: csr_matrix  # its transpose (n_free, N)
-    start_cover: np.ndarray  # (n_free,) bool: seen by the start scan
-    revealed_cells: list[np.ndarray]  # per origin (start first, then candidates): revealed map cells
-    graph: csr_matrix  # true free-space graph (as in distance_field)
-    width: int  # map width, for flat cell indices
-
-    def cells_of(self, candidate: int) -> np.ndarray:
-        """Component cells a candidate sees."""
-        lo, hi = self.cover.indptr[candidate], self.cover.indptr[candidate + 1]
-        return self.cover.indices[lo:hi]
-
-    def seen_by(self, cells: np.ndarray) -> np.ndarray:
-        """(N,) how many of the given (distinct) component cells each candidate sees."""
-        indptr = self.cover_t.indptr
-        starts, stops = indptr[cells], indptr[np.asarray(cells) + 1]
-        sizes = stops - starts
-        total = int(sizes.sum())
-        if total == 0:
-            return np.zeros(len(self.candidates), dtype=np.int64)
-        # gather the concatenated index ranges starts[i]:stops[i] without a Python loop
-        offsets = np.repeat(starts - np.cumsum(sizes) + sizes, sizes) + np.arange(total)
-        return np.bincount(self.cover_t.indices[offsets], minlength=len(self.candidates))
-
-
-def _scan_rows(vis: TruthVisibility, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, R) padded flat indices of the reveal offsets around each cell, and which of them a
-    scan from that cell reveals on the true map (cached per cell, shared with the worlds)."""
-    origins = vis.flat_index(cells)
-    return origins[:, None] + vis.offsets[None, :], vis.visible(origins)
-
-
-def build_problem(
-    grid_map: GridMap,
-    start: Cell,
-    sensor: BeamSensor,
-    stride: int = 3,
-    extra_cells: np.ndarray | None = None,
-    visibility: TruthVisibility | None = None,
-) -> _Problem:
-    """Candidates, their coverage of the start's component, and the true free-space graph.
-
-    Candidates, in index order: the component's cells on the stride subgrid (row-major), then
-    ``extra_cells`` (component cells only, row-major, not already candidates), then every
-    component cell that neither the start nor an earlier candidate sees.
-    """
-    if stride < 1:
-        raise ValueError(f"oracle: stride must be >= 1, got {stride}")
-    start = grid_map.check_start(start)
-    h, w = grid_map.shape
-    vis = visibility if visibility is not None else truth_visibility(grid_map, sensor)
-    pad = vis.pad
-
-    component = grid_map.component_of(start)
-    comp_cells = np.argwhere(component)  # row-major
-    n_free = len(comp_cells)
-    # padded flat index -> component cell index (-1 elsewhere); interior mask for entropy
-    lookup = np.full(len(vis.truth_flat), -1, dtype=np.int64)
-    lookup[vis.flat_index(comp_cells)] = np.arange(n_free)
-    interior = np.zeros(vis.truth.shape, dtype=bool)
-    interior[pad : pad + h, pad : pad + w] = True
-    interior_flat = interior.reshape(-1)
-
-    chosen = (comp_cells[:, 0] % stride == 0) & (comp_cells[:, 1] % stride == 0)
-    first = comp_cells[chosen]
-    if extra_cells is not None and len(extra_cells):
-        wanted = np.zeros((h, w), dtype=bool)
-        extra_cells = np.asarray(extra_cells, dtype=np.int64).reshape(-1, 2)
-        wanted[extra_cells[:, 0], extra_cells[:, 1]] = True
-        more = wanted[comp_cells[:, 0], comp_cells[:, 1]] & ~chosen
-        first = np.concatenate([first, comp_cells[more]])
-    origins = np.concatenate([np.array([start], dtype=np.int64), first])
-    flat, visible = _scan_rows(vis, origins)
-
-    seen = np.zeros(n_free, dtype=bool)
-    index = lookup[flat]
-    seen[index[visible & (index >= 0)]] = True
-    unseen = comp_cells[~seen]  # cells nobody sees yet: each sees itself
-    if len(unseen):
-        flat_x, visible_x = _scan_rows(vis, unseen)
-        flat = np.concatenate([flat, flat_x])
-        visible = np.concatenate([visible, visible_x])
-        index = lookup[flat]
-
-    hits = visible & (index >= 0)
-    rows, cols = np.nonzero(hits[1:])
-    candidates = np.concatenate([first, unseen]).astype(np.int64)
-    cover = csr_matrix(
-        (np.ones(len(rows), dtype=np.float32), (rows, index[1:][rows, cols])), shape=(len(candidates), n_free)
-    )
-    start_cover = np.zeros(n_free, dtype=bool)
-    start_cover[index[0][hits[0]]] = True
-    revealed_cells = [f[v & interior_flat[f]] for f, v in zip(flat, visible)]
-    return _Problem(
-        start=start,
-        n_free=n_free,
-        candidates=candidates,
-        cover=cover,
-        cover_t=cover.T.tocsr(),
-        start_cover=start_cover,
-        revealed_cells=revealed_cells,
-        graph=free_space_graph(np.asarray(grid_map.free)),
-        width=w,
-    )
-
-
-def _needed(coverage: float, n_free: int) -> int:
-    """Component cells a tour of that coverage must see."""
-    return n_free if coverage >= 1.0 - _EPS else math.ceil(coverage * n_free - _EPS)
-
-
-def greedy_cover(problem: _Problem, coverage: float) -> list[int]:
-    """Plain greedy set cover: candidate indices in pick order, most new cells first (ties:
-    lowest index), until ``coverage`` is reached or no candidate adds anything."""
-    need = _needed(coverage, problem.n_free)
-    covered = problem.start_cover.copy()
-    n_covered = int(covered.sum())
-    gains = problem.seen_by(np.flatnonzero(~covered))
-    chosen: list[int] = []
-    while n_covered < need:
-        best = int(np.argmax(gains))
-        if gains[best] < 0.5:
-            break  # nothing more can be covered
-        new = problem.cells_of(best)
-        new = new[~covered[new]]
-        covered[new] = True
-        n_covered += len(new)
-        gains -= problem.seen_by(new)
-        chosen.append(best)
-    return chosen
-
-
 class _Solver:
     """Tours over one problem: true-map distance rows (cached per point) and local search.
 
@@ -383,7 +103,7 @@ class _Solver:
     ``count[f]`` is how many of the tour's scans (start included) see component cell ``f``.
     """
 
-    def __init__(self, problem: _Problem, two_opt_rounds: int) -> None:
+    def __init__(self, problem: CoverProblem, two_opt_rounds: int) -> None:
         self.p = problem
         self.two_opt_rounds = two_opt_rounds
         w = problem.width
@@ -464,7 +184,7 @@ class _Solver:
                 rows.append(new_row)
             tour.insert(at, best)
             insert[at : at + 1] = rows
-            position, cost = _cheapest_update(insert, position, cost, at)
+            position, cost = cheapest_update(insert, position, cost, at)
             new = p.cells_of(best)
             new = new[~covered[new]]
             covered[new] = True
@@ -504,7 +224,7 @@ class _Solver:
         while tour:
             total = int((count > 0).sum())
             target = min(need, total)
-            best, best_saving = -1, -_EPS  # a removal never lengthens the tour (triangle inequality)
+            best, best_saving = -1, -EPS  # a removal never lengthens the tour (triangle inequality)
             for i, v in enumerate(tour):
                 lost = int((count[self.p.cells_of(v)] == 1).sum())
                 if total - lost < target:
@@ -558,7 +278,7 @@ class _Solver:
             x = int(np.argmin(cost))
             current = self._rows[a][group[0]] + (0.0 if b is None else self._rows[b][group[-1]])
             current += sum(self._rows[g][h] for g, h in itertools.pairwise(group))
-            if cost[x] < current - _EPS:
+            if cost[x] < current - EPS:
                 tour[i : i + span] = [x]
                 self.ensure_rows([x])
                 count[p.cells_of(x)] += 1
@@ -595,7 +315,7 @@ class _Solver:
         )
 
 
-def _revealed(problem: _Problem, index: np.ndarray) -> int:
+def _revealed(problem: CoverProblem, index: np.ndarray) -> int:
     """Distinct map cells revealed by the scans at the start and at the given candidates."""
     scans = [problem.revealed_cells[0]] + [problem.revealed_cells[1 + int(k)] for k in index]
     return len(np.unique(np.concatenate(scans)))
@@ -604,7 +324,7 @@ def _revealed(problem: _Problem, index: np.ndarray) -> int:
 def _prefix(solver: _Solver, tour: Tour, coverage: float) -> Tour | None:
     """The shortest prefix of ``tour`` (made by ``solver``) whose scans reach ``coverage``."""
     n_free = solver.p.n_free
-    need = _needed(coverage, n_free)
+    need = needed_cells(coverage, n_free)
     for k, (_, rate) in enumerate(tour.trace):
         if round(rate * n_free) >= need:
             return solver.make_tour(list(tour.candidate_index[:k]), nn_length=math.nan)
@@ -615,7 +335,7 @@ def _finish(solver: _Solver, tour: list[int]) -> Tour:
     """The tour, or nearest neighbour + 2-opt over its viewpoints if that is shorter; the
     nearest-neighbour length is kept, so ``length <= nn_length`` always."""
     again, nn_length = solver.nn_two_opt(tour)
-    if solver.length(again) < solver.length(tour) - _EPS:
+    if solver.length(again) < solver.length(tour) - EPS:
         tour = again
     return solver.make_tour(tour, nn_length)
 
@@ -626,7 +346,7 @@ def _solve(solver: _Solver, coverage: float, lambdas, local_search: bool) -> Tou
     * the plain pipeline: greedy set cover -> nearest neighbour -> 2-opt;
     * cost-aware insertion greedy, one per ``lam`` in ``lambdas`` (cells).
     """
-    need = _needed(coverage, solver.p.n_free)
+    need = needed_cells(coverage, solver.p.n_free)
     tours = [solver.nn_two_opt(greedy_cover(solver.p, coverage))[0]]
     tours += [solver.insertion_greedy(need, float(lam)) for lam in lambdas]
     if local_search:
@@ -696,8 +416,8 @@ class Oracle:
             better = False
             for c, (old, _) in found.items():
                 tour = [index[cell] for cell in map(tuple, old.viewpoints.tolist())]
-                new = _finish(fine, fine.improve(tour, _needed(c, problem.n_free)))
-                if new.length < old.length - _EPS:
+                new = _finish(fine, fine.improve(tour, needed_cells(c, problem.n_free)))
+                if new.length < old.length - EPS:
                     found[c], better = (new, fine), True
             if not better:
                 break
@@ -709,7 +429,7 @@ class Oracle:
                     break
                 tour, solver = found[higher]
                 prefix = _prefix(solver, tour, c)
-                if prefix is not None and prefix.length < best.length - _EPS:
+                if prefix is not None and prefix.length < best.length - EPS:
                     prefix.nn_length = best.nn_length
                     best = prefix
             out[c] = best
@@ -734,7 +454,7 @@ class Oracle:
             explored_rate=full.coverage,
             entropy_reduction=entropy_reduction,
             efficiency=entropy_reduction / full.length if full.length > 0 else 0.0,
-            path_length_to_95=at_rho.length if at_rho.coverage >= settings.rho - _EPS else None,
+            path_length_to_95=at_rho.length if at_rho.coverage >= settings.rho - EPS else None,
             steps=steps,
             stop_reason="terminal",
             decision_ms=elapsed_ms / max(steps, 1),

@@ -1,0 +1,158 @@
+"""Running episodes: one episode of a method (:func:`run_episode`), and every job of an evaluation
+in this process, a pool of worker processes or as Ray tasks (:func:`run_jobs`), the results in job
+order as they finish. The backends give the same results (only timing fields such as
+``decision_ms`` differ): a method's random draws come from :func:`~.jobs.method_rng`, never from
+the process it runs in.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import sys
+from typing import Any, Iterator
+
+import numpy as np
+
+from envs import GridMap, load_map
+from lags_rl.episode import TEAM_METRICS
+from lags_rl.methods import EpisodeSettings, make_method
+
+from .jobs import Job, method_rng
+from .specs import MethodSpecs
+
+_MAP_CACHE: dict[str, GridMap] = {}
+_METHOD_CACHE: dict[str, Any] = {}
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def run_episode(method, job: Job, grid_map: GridMap, settings: EpisodeSettings) -> dict[str, Any]:
+    """One episode of ``method`` as ``job`` describes it: the ``episodes.jsonl`` row, and the
+    targets, trace and driven cells for the figures."""
+    rng = method_rng(job.seed, job.map_name, job.episode, job.method, job.common_random_numbers, job.robots)
+    if job.robots:
+        result = method.run(grid_map, [tuple(s) for s in job.starts], settings, rng)
+        row = {"method": job.method, "map": job.map_name, "episode": job.episode, "robots": job.robots,
+               "start": list(job.start), "starts": [list(s) for s in job.starts], "seed": job.seed,
+               **result.metrics()}
+    else:  # the record of a run without teams, as it always was (no team keys)
+        result = method.run(grid_map, job.start, settings, rng)
+        row = {"method": job.method, "map": job.map_name, "episode": job.episode, "start": list(job.start),
+               "seed": job.seed, **{k: v for k, v in result.metrics().items() if k not in TEAM_METRICS}}
+    out = {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace,
+           "driven_cells": result.driven_cells.astype(np.int32)}
+    if job.robots:
+        out.update(robot_cells=[np.asarray(c).astype(np.int32) for c in result.robot_cells],
+                   robot_targets=[[list(t) for t in ts] for ts in result.robot_targets],
+                   time_trace=result.time_trace)
+    return out
+
+
+def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None:
+    from lags_rl.threads import single_threaded
+
+    single_threaded()  # one process per core: more threads only fight each other
+    _METHOD_CACHE.clear()  # a process that ran another evaluation before (in-process, a Ray worker)
+    _MAP_CACHE.clear()
+    _WORKER_STATE["options"] = method_options
+    _WORKER_STATE["settings"] = settings
+
+
+def _failure(job: Job, what: str) -> dict[str, Any]:
+    team = f", {job.robots} robots" if job.robots else ""
+    return {"error": f"{job.method} on {job.map_name} (episode {job.episode}{team}): {what}"}
+
+
+def _run_job(job: Job) -> dict[str, Any]:
+    """Run one episode (in a worker process or in this one). A method that fails gives
+    ``{"error": one line}`` instead of stopping the evaluation."""
+    try:
+        grid_map = _MAP_CACHE.get(job.map_path)
+        if grid_map is None:
+            grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
+        method = _METHOD_CACHE.get(job.method)
+        if method is None:
+            name, options = _WORKER_STATE["options"][job.method]
+            method = _METHOD_CACHE[job.method] = make_method(name, **options)
+        return run_episode(method, job, grid_map, _WORKER_STATE["settings"])
+    except Exception as exc:  # noqa: BLE001 - reported per method and map; the other episodes go on
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        return _failure(job, f"{type(exc).__name__}: {detail}")
+
+
+def _run_ray_job(evaluation: str, job: Job, method_options: MethodSpecs, settings: EpisodeSettings,
+                 grid_map: GridMap) -> dict[str, Any]:
+    """:func:`_run_job` as a Ray task: the worker state a pool process gets from its initializer
+    (set again when the task belongs to another ``evaluation``), the map sent as data."""
+    if _WORKER_STATE.get("evaluation") != evaluation:
+        _init_worker(method_options, settings)
+        _WORKER_STATE["evaluation"] = evaluation
+    _MAP_CACHE.setdefault(job.map_path, grid_map)
+    return _run_job(job)
+
+
+def _ray_results(jobs: list[Job], method_options: MethodSpecs, settings: EpisodeSettings, workers: int,
+                 maps: dict[str, GridMap], ray_address: str | None) -> Iterator[dict[str, Any]]:
+    """Every job as a Ray task of :func:`_run_ray_job` (one CPU each; a local Ray gets ``workers``
+    CPUs), the results in job order as they finish. A task whose worker process died is retried
+    by Ray; if it still fails, its result is ``{"error": ...}``."""
+    import uuid
+
+    import ray
+
+    from lags_rl.distributed import init_ray
+
+    owns_ray = init_ray(ray_address, num_cpus=workers)
+    try:
+        task = ray.remote(num_cpus=1)(_run_ray_job)
+        options_ref, settings_ref = ray.put(method_options), ray.put(settings)
+        map_refs = {path: ray.put(grid_map) for path, grid_map in maps.items()}
+        evaluation = uuid.uuid4().hex
+        refs = [task.remote(evaluation, job, options_ref, settings_ref, map_refs[job.map_path]) for job in jobs]
+        for job, ref in zip(jobs, refs):
+            try:
+                yield ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                detail = str(exc).strip().splitlines()
+                yield _failure(job, f"the Ray task failed: {type(exc).__name__}: {detail[0] if detail else ''}")
+    finally:
+        if owns_ray:
+            ray.shutdown()
+
+
+def run_jobs(
+    jobs: list[Job],
+    method_options: MethodSpecs,
+    settings: EpisodeSettings,
+    workers: int,
+    progress: bool = True,
+    backend: str = "process",
+    maps: dict[str, GridMap] | None = None,
+    ray_address: str | None = None,
+) -> Iterator[tuple[Job, dict[str, Any]]]:
+    """Run the episodes, in ``workers`` processes if > 1, yielding ``(job, result)`` in job order
+    as they finish (a failed episode's result is ``{"error": ...}``). ``backend="ray"``: as Ray
+    tasks (:func:`_ray_results`) on a local Ray with ``workers`` CPUs, or on the cluster at
+    ``ray_address``; ``maps`` (``job.map_path`` -> map) are sent to the tasks as data."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
+    try:
+        if backend == "ray":
+            if maps is None:
+                maps = {path: load_map(path) for path in dict.fromkeys(job.map_path for job in jobs)}
+            for job, result in zip(jobs, _ray_results(jobs, method_options, settings, workers, maps, ray_address)):
+                yield job, result
+                bar.update()
+        elif workers <= 1:
+            _init_worker(method_options, settings)
+            for job in jobs:
+                yield job, _run_job(job)
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=(method_options, settings)) as pool:
+                for job, result in zip(jobs, pool.imap(_run_job, jobs, chunksize=1)):
+                    yield job, result
+                    bar.update()
+    finally:
+        bar.close()

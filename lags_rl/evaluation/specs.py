@@ -1,0 +1,105 @@
+"""Method specs: ``NAME[:key=value[:key=value]]`` labels, each the registered method it names and
+the constructor options it carries (values parsed and type-checked as config overrides are), with
+the checkpoints and the constant weight filled in, every method built once to fail before any
+episode runs."""
+
+from __future__ import annotations
+
+import inspect
+import typing
+from pathlib import Path
+from typing import Any, Sequence
+
+from envs.resources import resolve_path
+from lags_rl.checkpoint import CheckpointError
+from lags_rl.config import ConfigError, check_type, parse_override
+from lags_rl.methods import METHODS, make_method
+
+from .jobs import EvaluationError
+
+MethodSpecs = dict[str, tuple[str, dict[str, Any]]]  # label -> (registered name, constructor options)
+
+
+def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"lags-fixed:omega=0.25"`` -> ``("lags-fixed", {"omega": 0.25})``: values parsed and
+    type-checked as config overrides are, against the method's constructor."""
+    name, *parts = spec.split(":")
+    if name not in METHODS:
+        raise EvaluationError(f"--methods: unknown method {name!r} (known: {', '.join(sorted(METHODS))})")
+    params = list(inspect.signature(METHODS[name]).parameters)
+    hints = typing.get_type_hints(METHODS[name])
+    options: dict[str, Any] = {}
+    for part in parts:
+        try:
+            key, value = parse_override(part)
+            if len(key) != 1 or key[0] not in params:
+                raise EvaluationError(f"--methods: {spec!r}: {name} has no option {'.'.join(key)!r} "
+                                      f"(options: {', '.join(params) or 'none'})")
+            options[key[0]] = check_type(value, hints.get(key[0], Any), key[0])
+        except ConfigError as exc:
+            raise EvaluationError(f"--methods: {spec!r}: {exc}") from None
+    return name, options
+
+
+def parse_method_specs(labels: Sequence[str]) -> MethodSpecs:
+    """Every label's spec; EvaluationError for an unknown method or option, or a label given twice."""
+    if not labels:
+        raise EvaluationError("--methods: no method given")
+    specs: MethodSpecs = {label: parse_method_spec(label) for label in labels}
+    if len(set(labels)) != len(labels):
+        raise EvaluationError("--methods: a method is listed twice")
+    return specs
+
+
+def parse_checkpoints(items: Sequence[str], specs: MethodSpecs) -> dict[str | None, Path]:
+    """``[METHOD=]PATH`` items -> {label or method name (None: every learned method): path}."""
+    checkpoints: dict[str | None, Path] = {}
+    for item in items:
+        name, _, path = item.rpartition("=") if "=" in item else (None, "", item)
+        if name is not None and name not in specs and name not in {n for n, _ in specs.values()}:
+            raise EvaluationError(f"--checkpoint: {name!r} is not among --methods")
+        checkpoints[name or None] = resolve_path(path)
+    for path in checkpoints.values():
+        if not path.is_file():
+            raise EvaluationError(f"--checkpoint: {path}: no such file")
+    return checkpoints
+
+
+def complete_specs(specs: MethodSpecs, checkpoints: dict[str | None, Path], omega: float | None) -> MethodSpecs:
+    """Fill in each learned method's checkpoint (its spec's, else ``checkpoints``' for its label,
+    its method or all, else its default) and ``omega`` where a method takes it and its spec does
+    not set it; build every method (loading its checkpoint), so that a bad option value or a
+    checkpoint the method cannot use fails here, before any episode runs. An ``omega`` that no
+    method takes is an error, not a flag that changes nothing. Changes ``specs`` in place."""
+    omega_used = False
+    for label, (name, options) in specs.items():
+        params = inspect.signature(METHODS[name]).parameters
+        if "checkpoint" in options:  # from the spec (lags:checkpoint=PATH): compare checkpoints in one run
+            options["checkpoint"] = str(resolve_path(options["checkpoint"]))
+            if not Path(options["checkpoint"]).is_file():
+                raise EvaluationError(f"--methods: {label}: checkpoint {options['checkpoint']}: no such file")
+        elif "checkpoint" in params:
+            # METHOD=PATH names a label or a method: lags=PATH also serves lags:learned_stop=false
+            path = checkpoints.get(label, checkpoints.get(name, checkpoints.get(None)))
+            if path is None:
+                default = params["checkpoint"].default
+                if default is inspect.Parameter.empty or not Path(default).is_file():
+                    raise EvaluationError(f"--methods: {label} needs a checkpoint (--checkpoint {label}=PATH)")
+                path = Path(default)
+            options["checkpoint"] = str(path)
+        if "omega" in params and omega is not None and "omega" not in options:
+            options["omega"] = omega
+            omega_used = True
+        try:
+            method = make_method(name, **options)
+            if "checkpoint" in options and hasattr(method, "load"):
+                method.load()
+        except (TypeError, ValueError, CheckpointError) as exc:
+            raise EvaluationError(f"--methods: {label}: {exc}") from None
+    if omega is not None and not omega_used:
+        takers = sorted(n for n, method in METHODS.items() if "omega" in inspect.signature(method).parameters)
+        own = [label for label, (name, _) in specs.items() if name in takers]
+        why = (f"every method of --methods that takes it sets its own ({', '.join(own)})" if own else
+               f"no method of --methods ({', '.join(specs)}) takes it")
+        raise EvaluationError(f"--omega: {why}; it is the constant weight of {' and '.join(takers)}")
+    return specs
