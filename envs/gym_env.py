@@ -10,6 +10,13 @@ from gymnasium import spaces
 
 from .maps import GridMap
 from .task import EMBEDDED_MAPS, ExplorationTask, TaskConfig
+from .viewer import FrameWindow
+
+# the picture of render(): belief value -> colour (0 free, 1 occupied, -1 unknown = the last row)
+BELIEF_COLOURS = np.array([[255, 255, 255], [0, 0, 0], [128, 128, 128]], dtype=np.uint8)
+ROBOT_COLOUR = np.array([230, 30, 30], dtype=np.uint8)
+PATH_COLOUR = np.array([242, 142, 142], dtype=np.uint8)  # the robot's red, halfway to white
+CANDIDATE_COLOUR = np.array([40, 90, 255], dtype=np.uint8)
 
 
 class ExplorationGymEnv(gym.Env):
@@ -18,9 +25,17 @@ class ExplorationGymEnv(gym.Env):
     Observations are the dict of :class:`envs.task.ExplorationTask`; the action is a
     ``Discrete(K + 1)`` (``K`` = stop); ``info`` holds path length, step length, entropy,
     explored rate, the stop reason and the action mask. Seed with ``reset(seed=...)``.
+
+    Rendering (``render_mode``): ``"rgb_array"``: ``render()`` returns the ``(h, w, 3)`` uint8
+    picture of the current map, one pixel per cell: belief free white, unknown grey, occupied
+    black, the cells the robot drove through light red, the candidates blue, the robot red.
+    ``"human"``: the same picture in a live matplotlib window (``envs.viewer``), redrawn at every
+    ``reset`` and ``step`` as gymnasium's convention is (``render()`` returns None), at most
+    ``metadata["render_fps"]`` frames a second; headless, matplotlib draws off-screen (Agg).
+    ``close()`` closes the window.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -28,6 +43,8 @@ class ExplorationGymEnv(gym.Env):
         config: TaskConfig | None = None,
         render_mode: str | None = None,
     ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.task = ExplorationTask(maps, config)
         k = self.task.config.max_candidates
         image_h, image_w = self.task.image_size
@@ -49,6 +66,7 @@ class ExplorationGymEnv(gym.Env):
         )
         self.action_space = spaces.Discrete(k + 1)
         self.render_mode = render_mode
+        self.window: FrameWindow | None = None  # render_mode="human": opened at the first frame
 
     def _info(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         world = self.task.world
@@ -65,25 +83,53 @@ class ExplorationGymEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs = self.task.reset(self.np_random)
+        if self.render_mode == "human":
+            self.render()
         return obs, self._info({"action_mask": obs["action_mask"]})
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.task.step(int(action), self.np_random)
+        obs, reward, terminated, truncated, info = self.task.step(action, self.np_random)  # the task checks the action
         info["action_mask"] = obs["action_mask"]
+        if self.render_mode == "human":
+            self.render()
         return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
-        """RGB image of the belief (free white, unknown grey, occupied black), robot red,
-        candidates blue."""
-        if self.render_mode != "rgb_array":
+        """The picture of the class docstring: returned (``"rgb_array"``) or shown in the live
+        window (``"human"``, returns None)."""
+        if self.render_mode is None:
             return None
+        frame = self.frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self.window is None:
+            self.window = FrameWindow("lags_rl/Exploration-v0", fps=self.metadata["render_fps"])
+        task, world = self.task, self.task.world
+        self.window.show(frame, f"decision {task.steps}/{task.config.max_steps}   explored "
+                                f"{100 * world.explored_rate:.1f} %   path {world.path_length:.1f} cells"
+                                + (f"   ({task.stop_reason})" if task.stop_reason else ""))
+        return None
+
+    def frame(self) -> np.ndarray:
+        """``(h, w, 3)`` uint8, one pixel per cell: belief (free white, unknown grey, occupied
+        black), the driven path light red, candidates blue, the robot red."""
         world = self.task.world
-        palette = np.array([[255, 255, 255], [0, 0, 0], [128, 128, 128]], dtype=np.uint8)
-        rgb = palette[world.belief.array.astype(np.int64)]  # -1 indexes the last row (grey)
+        if world is None:
+            raise RuntimeError("call reset() before render()")
+        rgb = BELIEF_COLOURS[world.belief.array.astype(np.int64)]  # -1 indexes the last row (grey)
+        cells = world.robots[0].driven_cells()
+        rgb[cells[:, 0], cells[:, 1]] = PATH_COLOUR
         pts = self.task.candidates.points
-        rgb[pts[:, 0], pts[:, 1]] = (40, 90, 255)
-        rgb[world.position] = (230, 30, 30)
+        rgb[pts[:, 0], pts[:, 1]] = CANDIDATE_COLOUR
+        rgb[world.position] = ROBOT_COLOUR
         return rgb
+
+    def close(self) -> None:
+        """Close the live window (``render_mode="human"``), if one is open."""
+        if self.window is not None:
+            self.window.close()
+            self.window = None
+        super().close()
 
 
 ENV_ID = "lags_rl/Exploration-v0"

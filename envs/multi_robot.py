@@ -64,7 +64,9 @@ One ``gymnasium.spaces.Dict`` per robot, the robot's own view (K = ``max_candida
 ``Discrete(K + 2)``: ``i < K`` sends the robot to candidate ``i``; ``K`` stops it for the rest of
 the episode; ``K + 1`` keeps its current target (valid while it has one). An empty slot or
 "continue" without a target wastes the decision: the robot stays and gets
-``-invalid_action_penalty``. (A candidate masked by ``mask_teammate_targets=True`` is still
+``-invalid_action_penalty``. Anything else is refused with a one-line ``ValueError`` naming the
+agent, the value and the actions allowed: an integer outside ``[0, K + 1]``, a float (even
+``2.0``), a bool, a string; integers of any numpy / torch integer dtype are accepted. (A candidate masked by ``mask_teammate_targets=True`` is still
 driven to if chosen: that part of the mask is advice.) ``step`` needs an action for every
 robot that has not stopped; a stopped robot's action may be omitted and is ignored.
 
@@ -121,12 +123,18 @@ cell, a plane with every robot's current target.
 
 ### Render
 
-``render_mode="rgb_array"``: an ``(h * s, w * s, 3)`` uint8 image of the current map (``h x w``)
+``render_mode="rgb_array"``: ``render()`` returns an ``(h * s, w * s, 3)`` uint8 image of the current map (``h x w``)
 upscaled ``s = render_scale`` times without smoothing (default: the smallest factor making the
 longer side of ``image_size``, or of the largest map if that is larger, at least 512 pixels).
 Free cells white, unknown grey, occupied black; each robot has a colour of :data:`ROBOT_COLOURS` (8, in robot order): the cells it drove
 through in a light tint, its cell filled in full colour (with a black outline when ``s >= 3``),
 its current target as an outline in its colour (when ``s >= 3``).
+
+``render_mode="human"``: the same picture in a live matplotlib window (``envs.viewer``), redrawn
+at every ``reset`` and ``step`` (and ``render()``, which then returns None), at most
+``metadata["render_fps"]`` frames a second, with a caption line (decision, explored rate, path,
+stopped robots); ``close()`` closes it. Without a display matplotlib draws off-screen (Agg), so
+it also runs headless. ``pettingzoo.test.render_test`` passes over both modes.
 
 ### Seeding
 
@@ -141,8 +149,8 @@ on with the same generator.
 render_scale=None)``: ``maps`` (a map, a path to a PNG or a folder of them, or a list; one is
 drawn per episode), ``config`` (``envs.task.TaskConfig``; ``robots`` sets N, the other settings
 are those of the single-robot task plus ``starts``, ``start_spread``, ``allow_shared_starts``,
-``teammate_radius`` and ``mask_teammate_targets``), ``render_mode`` (``None`` or
-``"rgb_array"``), ``render_scale`` (an integer >= 1).
+``teammate_radius`` and ``mask_teammate_targets``), ``render_mode`` (``None``,
+``"human"`` or ``"rgb_array"``), ``render_scale`` (an integer >= 1).
 
 ### Version History
 
@@ -159,6 +167,7 @@ from pettingzoo import ParallelEnv
 
 from .maps import GridMap
 from .task import EMBEDDED_MAPS, STOP_REASONS, ExplorationTask, TaskConfig
+from .viewer import FrameWindow
 
 # one colour per robot (RGB, ColorBrewer Set1 without its grey, plus cyan): distinct from the
 # belief's white, grey and black
@@ -219,7 +228,7 @@ def robot_observation_space(task: ExplorationTask) -> spaces.Dict:
 class MultiRobotExplorationEnv(ParallelEnv):
     """N robots exploring one map as a PettingZoo ``ParallelEnv``; see the module docstring."""
 
-    metadata = {"render_modes": ["rgb_array"], "name": "lags_multi_robot_exploration_v0", "is_parallelizable": True,
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "lags_multi_robot_exploration_v0", "is_parallelizable": True,
                 "render_fps": 4}
 
     def __init__(
@@ -249,6 +258,7 @@ class MultiRobotExplorationEnv(ParallelEnv):
         self.np_random: np.random.Generator | None = None
         self._observations: list[dict[str, np.ndarray]] | None = None  # the task's, of the last reset / step
         self._robot_paths = [0.0] * self.task.n_robots  # each robot's path before the last step
+        self.window: FrameWindow | None = None  # render_mode="human": opened at the first frame
 
     @property
     def config(self) -> TaskConfig:
@@ -268,6 +278,8 @@ class MultiRobotExplorationEnv(ParallelEnv):
         self._observations = self.task.reset_team(self.np_random)
         self._robot_paths = [0.0] * self.task.n_robots
         self.agents = list(self.possible_agents)
+        if self.render_mode == "human":
+            self.render()
         return self._agent_observations(), self._infos(0.0)
 
     def step(self, actions: dict[str, Any]):
@@ -279,8 +291,8 @@ class MultiRobotExplorationEnv(ParallelEnv):
             raise ValueError(f"step: unknown agent(s) {unknown}; the agents are {self.possible_agents}")
         team = []
         for i, agent in enumerate(self.possible_agents):
-            if agent in actions:
-                team.append(int(np.asarray(actions[agent]).item()))
+            if agent in actions:  # a float, a bool, out of range ...: a one-line error (a stopped robot's too)
+                team.append(self.task.check_action(actions[agent], agent))
             elif self.task.stopped[i]:
                 team.append(self.task.stop_action)  # ignored by the task
             else:
@@ -294,6 +306,8 @@ class MultiRobotExplorationEnv(ParallelEnv):
         truncations = dict.fromkeys(self.possible_agents, bool(truncated))
         if terminated or truncated:
             self.agents = []  # team episode: everybody leaves at once
+        if self.render_mode == "human":
+            self.render()
         return observations, reward, terminations, truncations, infos
 
     def _agent_observations(self) -> dict[str, dict[str, np.ndarray]]:
@@ -346,9 +360,27 @@ class MultiRobotExplorationEnv(ParallelEnv):
         return state
 
     def render(self) -> np.ndarray | None:
-        """``rgb_array``: the belief with every robot's path, cell and target (module docstring)."""
-        if self.render_mode != "rgb_array":
+        """The belief with every robot's path, cell and target (module docstring): returned as an
+        RGB array (``"rgb_array"``), or drawn into the live window (``"human"``, returns None)."""
+        if self.render_mode is None:
             return None
+        frame = self.frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self.window is None:
+            self.window = FrameWindow(self.metadata["name"], fps=self.metadata["render_fps"])
+        self.window.show(frame, self.caption())
+        return None
+
+    def caption(self) -> str:
+        """One line under the live window's frame: decision, explored rate, path, stopped robots."""
+        task, world = self.task, self.task.world
+        return (f"decision {task.steps}/{task.config.max_steps}   explored {100 * world.explored_rate:.1f} %   "
+                f"path {world.path_length:.1f} cells   stopped {sum(task.stopped)}/{task.n_robots}"
+                + (f"   ({task.stop_reason})" if task.stop_reason else ""))
+
+    def frame(self) -> np.ndarray:
+        """``(h * s, w * s, 3)`` uint8: the picture of ``render()`` (module docstring)."""
         self._require_episode()
         world, s = self.task.world, self.render_scale
         rgb = _BELIEF_COLOURS[world.belief.array.astype(np.int64)]
@@ -367,7 +399,10 @@ class MultiRobotExplorationEnv(ParallelEnv):
         return big
 
     def close(self) -> None:
-        pass
+        """Close the live window (``render_mode="human"``), if one is open."""
+        if self.window is not None:
+            self.window.close()
+            self.window = None
 
 
 def _outline(image: np.ndarray, cell: tuple[int, int], s: int, colour: np.ndarray) -> None:

@@ -171,6 +171,40 @@ def block_max(plane: np.ndarray, f: int) -> np.ndarray:
     return padded.reshape(rows, f, cols, f).max(axis=(1, 3))
 
 
+def as_action_index(action: Any) -> int | None:
+    """The integer in ``action`` -- a Python or numpy integer, or a one-element array or tensor of
+    an integer dtype -- or None for anything else (a float, even 2.0; a bool; a string; several
+    values): an action index is never rounded or guessed."""
+    if isinstance(action, (bool, np.bool_)):
+        return None
+    if isinstance(action, (int, np.integer)):
+        return int(action)
+    if hasattr(action, "detach"):  # a torch tensor, without importing torch here
+        action = action.detach().cpu()
+    try:
+        array = np.asarray(action)
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    if array.dtype.kind not in "iu" or array.size != 1:
+        return None
+    return int(array.reshape(-1)[0])
+
+
+def describe_value(value: Any) -> str:
+    """A short one-line description of a value and its type, for error messages."""
+    if hasattr(value, "detach") and hasattr(value, "dtype"):  # torch
+        shape = tuple(value.shape)
+        shown = value.detach().cpu().tolist() if value.numel() <= 4 else f"shape {shape}"
+        return f"{shown} ({value.dtype} tensor{'' if not shape else f' of shape {shape}'})"
+    if isinstance(value, np.generic):
+        return f"{value.item()!r} (numpy.{type(value).__name__})"
+    if isinstance(value, np.ndarray):
+        shown = value.tolist() if value.size <= 4 else f"shape {value.shape}"
+        return f"{shown} (numpy array of {value.dtype}, shape {value.shape})"
+    text = repr(value)
+    return f"{text if len(text) <= 40 else text[:37] + '...'} ({type(value).__name__})"
+
+
 def _mark(plane: np.ndarray, pixels: np.ndarray, values) -> None:
     """``plane[pixel] = max(plane[pixel], value)`` for every (row, col) of ``pixels`` (several
     cells may share a pixel of a downsampled image: the largest value shows)."""
@@ -279,6 +313,27 @@ class ExplorationTask:
         """Actions of one robot: K candidates and stop, and with several robots "continue"."""
         return self.config.max_candidates + (1 if self.n_robots == 1 else 2)
 
+    def allowed_actions(self) -> str:
+        """The actions of one robot, in words (for error messages): ``[0, K] (0-(K-1) a candidate
+        slot, K stop)``, with several robots also ``K + 1 continue``."""
+        k = self.config.max_candidates
+        slots = "0 a candidate slot" if k == 1 else f"0-{k - 1} a candidate slot"
+        keep = f", {self.continue_action} continue" if self.continue_action is not None else ""
+        return f"[0, {self.n_actions - 1}] ({slots}, {self.stop_action} stop{keep})"
+
+    def check_action(self, action: Any, who: str = "") -> int:
+        """``action`` as an integer action index, or a one-line ValueError naming it (and ``who``
+        chose it) and what is allowed: a float (even 2.0), a bool, a string, several values or an
+        index outside ``[0, n_actions)`` are refused; numpy / torch integers of any dtype are taken."""
+        index = as_action_index(action)
+        of = f" of {who}" if who else ""
+        if index is None:
+            raise ValueError(f"action {describe_value(action)}{of} is not an action index: expected an integer "
+                             f"in {self.allowed_actions()}")
+        if not 0 <= index < self.n_actions:
+            raise ValueError(f"action {index}{of} is outside {self.allowed_actions()}")
+        return index
+
     @property
     def stop_action(self) -> int:
         return self.config.max_candidates
@@ -338,14 +393,13 @@ class ExplorationTask:
         world, cfg = self._require_world(), self.config
         if len(actions) != self.n_robots:
             raise ValueError(f"step_team: {len(actions)} actions for {self.n_robots} robot(s)")
-        self.steps += 1
         rewards = [0.0] * self.n_robots
         paths: dict[int, np.ndarray] = {}
         acting = [i for i in range(self.n_robots) if not self.stopped[i]]
+        checked = {i: self.check_action(actions[i], f"robot {i}" if self.n_robots > 1 else "") for i in acting}
+        self.steps += 1
         for i in acting:
-            action = int(actions[i])
-            if not 0 <= action < self.n_actions:
-                raise ValueError(f"action {action} of robot {i} is outside [0, {self.n_actions - 1}]")
+            action = checked[i]
             if action == self.stop_action:
                 self.stopped[i], self.targets[i] = True, None
             elif action == self.continue_action and self.targets[i] is not None:

@@ -96,9 +96,11 @@ class ExplorationEnv(EnvBase):
     def discrete_action(self, tensordict: TensorDictBase) -> int:
         """The task's action (candidate index, or K to stop) for the action in ``tensordict``.
 
-        Subclasses with another action space (e.g. the LAGS weights) translate here.
+        Subclasses with another action space (e.g. the LAGS weights) translate here. A float, a
+        bool or an index out of range is refused with a one-line ``ValueError`` (integer tensors of
+        any integer dtype, 0-d or of one element, are taken).
         """
-        return int(tensordict.get("action").item())
+        return self.task.check_action(tensordict.get("action"))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self.discrete_action(tensordict)

@@ -16,8 +16,10 @@ per robot (``task_action`` a tuple), its reward the team's sum (``rewards``: one
 the reference episode is the bare task driven through ``reset_team`` / ``step_team``; adapters
 only replay episodes of their own group. The mask contract is the task's for every kind: the
 filled candidate slots, stop, and with several robots "continue" while the robot has a target
-(int8 for PettingZoo, bool elsewhere). Library-specific behaviour is
-checked as each library documents it: ``check_env`` / ``check_env_specs``; after an episode
+(int8 for PettingZoo, bool elsewhere). The library checkers and the generic conformance checks
+(same seed same rollout, bad actions refused, masks) are the reusable suite ``envs.testing``
+(``check_gym_env``, ``check_torchrl_env``, ``check_parallel_env``: gymnasium's ``check_env``,
+torchrl's ``check_env_specs``, ``pettingzoo.test``); after an episode
 ended a Gymnasium caller must call ``reset()``, while a TorchRL caller just goes on: ``rollout``
 (``step_and_maybe_reset``: ``step``, ``step_mdp``, ``maybe_reset``) resets where ``done`` is set.
 The suite runs in a few seconds: a 12 x 30 map, frontier candidates, episodes of <= 6 steps.
@@ -34,15 +36,15 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils import seeding
-from gymnasium.utils.env_checker import check_env
 from kit import two_rooms
 from tensordict import TensorDict
-from torchrl.envs.utils import check_env_specs, step_mdp
+from torchrl.envs.utils import step_mdp
 
 from envs.gym_env import ENV_ID, ExplorationGymEnv
 from envs.maps import GridMap
 from envs.multi_robot import INFO_KEYS, MultiRobotExplorationEnv
 from envs.task import ExplorationTask, TaskConfig
+from envs.testing import assert_refused, check_gym_env, check_parallel_env, check_torchrl_env
 from envs.torchrl_env import ExplorationEnv
 from lags_rl.config import TrainConfig
 from lags_rl.lags_env import LagsEnv, make_env
@@ -135,6 +137,10 @@ class Adapter:
     # False: the library overwrites the action masks of an episode's last step (torchrl's
     # PettingZooWrapper marks every action valid once no agent is left to act)
     done_masks: bool = True
+    # valid action -> bad variants of it (a float, a bool, out of range ...) the env must refuse; and
+    # integer forms of it (other dtypes) it must take as that action; None: not an index action
+    bad_actions: Callable[[Any], list] | None = None
+    integer_forms: Callable[[Any], list] | None = None
     flatten_task: Callable[[list[dict[str, np.ndarray]]], dict[str, np.ndarray]] = single_robot  # task obs -> arrays()
 
 
@@ -187,13 +193,17 @@ def gymnasium_adapter() -> Adapter:
         in_spec=env.observation_space.contains,
         masks=masks,
         next_episode=lambda: env.reset()[0],  # gymnasium: after terminated/truncated the caller resets
-        library_check=lambda: check_env(raw, skip_render_check=True),
+        library_check=lambda: check_gym_env(lambda: gym.make(ENV_ID, maps=task_map(), config=task_config())),
         from_task_action=int,
+        bad_actions=lambda action: [1.0, np.float32(action), 1.5, True, "0", -1, K + 1],
+        integer_forms=lambda action: [np.int64(action), np.int8(action), np.array(action)],
     )
 
 
-def torchrl_adapter(env: ExplorationEnv, name: str, *, lags_action: bool) -> Adapter:
-    """An Adapter over a TorchRL env (bare or transformed); ``lags_action``: (omega, stop) actions."""
+def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_action: bool) -> Adapter:
+    """An Adapter over a TorchRL env (bare or transformed) from ``make()``; ``lags_action``:
+    (omega, stop) actions."""
+    env = make()
     base = env.base_env if hasattr(env, "base_env") else env
     keys = frozenset(env.observation_spec.keys(True, True))
     # "root": the TensorDict the next action is written into; "pending": the step_mdp of the last
@@ -258,7 +268,8 @@ def torchrl_adapter(env: ExplorationEnv, name: str, *, lags_action: bool) -> Ada
         return td
 
     def library_check():
-        check_env_specs(env, seed=0)
+        report = check_torchrl_env(make, steps=2 * MAX_STEPS)
+        assert report.bad_actions_refused == (0 if lags_action else 6 * 2 * MAX_STEPS)  # LAGS: float actions
         # rollout goes on across episodes: the step after a done one starts a fresh episode
         env.set_seed(0)
         rollout = env.rollout(2 * MAX_STEPS + 1, drive_policy, break_when_any_done=False)
@@ -291,6 +302,10 @@ def torchrl_adapter(env: ExplorationEnv, name: str, *, lags_action: bool) -> Ada
         library_check=library_check,
         from_task_action=None if lags_action else (lambda i: torch.tensor(i, dtype=torch.int64)),
         action_kind="lags" if lags_action else "discrete",
+        bad_actions=None if lags_action else lambda action: [
+            torch.tensor(1.5), action.to(torch.float32), torch.tensor(True), torch.tensor(-1), torch.tensor(K + 1)],
+        integer_forms=None if lags_action else lambda action: [
+            action.to(torch.int32), action.to(torch.uint8), action.to(torch.int16)],
     )
 
 
@@ -323,12 +338,9 @@ def pettingzoo_adapter() -> Adapter:
                 for i, a in enumerate(agents)]
 
     def library_check():
-        from pettingzoo.test import parallel_api_test
-
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            parallel_api_test(env, num_cycles=4 * MAX_STEPS)
-        assert not [str(w.message) for w in caught if "pettingzoo" in w.filename]  # its findings are warnings
+        report = check_parallel_env(lambda **kw: MultiRobotExplorationEnv(task_map(), team_config(), **kw),
+                                    num_cycles=4 * MAX_STEPS)
+        assert "pettingzoo.test.render_test" in report.checkers and report.bad_actions_refused == 7 * 4 * MAX_STEPS
 
     def next_episode():
         assert env.agents == []  # pettingzoo: the episode is over for everybody; the caller resets
@@ -354,6 +366,9 @@ def pettingzoo_adapter() -> Adapter:
         group="multi-robot",
         mask_dtype=np.int8,
         flatten_task=team_names(agents),
+        bad_actions=lambda actions: [{**actions, agents[-1]: bad}
+                                     for bad in (1.0, np.float32(actions[agents[-1]]), 1.5, True, "0", -1, K + 2)],
+        integer_forms=lambda actions: [{a: form(v) for a, v in actions.items()} for form in (np.int64, np.int8, np.array)],
     )
 
 
@@ -364,10 +379,13 @@ def pettingzoo_torchrl_adapter() -> Adapter:
     resets once itself, so the rollout after it starts the second episode of that seed)."""
     from torchrl.envs import PettingZooWrapper
 
+    def make(raw: MultiRobotExplorationEnv | None = None):
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
+            return PettingZooWrapper(env=raw or MultiRobotExplorationEnv(task_map(), team_config()), return_state=True)
+
     raw = MultiRobotExplorationEnv(task_map(), team_config())
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
-        env = PettingZooWrapper(env=raw, return_state=True)
+    env = make(raw)
     agents = raw.possible_agents
     assert env.group_map == {"robot": agents}
     spec_keys = [key if isinstance(key, tuple) else (key,) for key in env.observation_spec.keys(True, True)]
@@ -431,7 +449,8 @@ def pettingzoo_torchrl_adapter() -> Adapter:
         return td
 
     def library_check():
-        check_env_specs(env, seed=0)
+        report = check_torchrl_env(make, steps=2 * MAX_STEPS)
+        assert report.bad_actions_refused == 6 * 2 * MAX_STEPS
         env.set_seed(0)
         # never stops: the first valid action of each robot (a candidate while it has one)
         drive = lambda td: td.update({("robot", "action"): td["robot", "action_mask"].to(torch.int64).argmax(-1)})  # noqa: E731
@@ -462,6 +481,9 @@ def pettingzoo_torchrl_adapter() -> Adapter:
         group="multi-robot",
         flatten_task=team_names(agents),
         done_masks=False,
+        bad_actions=lambda action: [action.to(torch.float32), torch.full_like(action, 1.5, dtype=torch.float32),
+                                    action.to(torch.bool), torch.full_like(action, -1), torch.full_like(action, K + 2)],
+        integer_forms=lambda action: [action.to(torch.int32), action.to(torch.uint8)],
     )
 
 
@@ -469,10 +491,10 @@ def pettingzoo_torchrl_adapter() -> Adapter:
 # (team_config() for the multi-robot ones).
 ADAPTERS: dict[str, Callable[[], Adapter]] = {
     "gymnasium": gymnasium_adapter,
-    "torchrl": lambda: torchrl_adapter(ExplorationEnv(task_map(), task_config()), "torchrl", lags_action=False),
-    "lags": lambda: torchrl_adapter(LagsEnv(task_map(), task_config()), "lags", lags_action=True),
-    "lags-make-env": lambda: torchrl_adapter(make_env(task_map(), TrainConfig(env=task_config())), "lags-make-env",
-                                             lags_action=True),
+    "torchrl": lambda: torchrl_adapter(lambda: ExplorationEnv(task_map(), task_config()), "torchrl", lags_action=False),
+    "lags": lambda: torchrl_adapter(lambda: LagsEnv(task_map(), task_config()), "lags", lags_action=True),
+    "lags-make-env": lambda: torchrl_adapter(lambda: make_env(task_map(), TrainConfig(env=task_config())),
+                                             "lags-make-env", lags_action=True),
     "pettingzoo": pettingzoo_adapter,
     "pettingzoo-torchrl": pettingzoo_torchrl_adapter,
 }
@@ -692,3 +714,31 @@ def test_every_adapter_gives_the_same_episode(make_adapter):
         assert_same_run(records, replay, keys=keys, rel=1e-6, done_masks=leader.done_masks and follower.done_masks)
         compared.append(follower.name)
     assert compared, f"no other adapter could replay the {leader.name} episode"
+
+
+def test_bad_actions_are_refused_and_change_nothing(make_adapter):
+    """A float (even one holding a valid index), a bool, a string or an index out of range is
+    refused with one line naming it, in the adapter's own action form; the episode then goes on
+    exactly as without the attempt. Integers of other dtypes (numpy, 0-d or one-element tensors)
+    are the action they hold."""
+    adapter = make_adapter()
+    if adapter.bad_actions is None:
+        pytest.skip(f"{adapter.name}: continuous (omega, stop) actions, not an index")
+    records, actions = run(adapter, seed=3, action_seed=11)
+    assert len(actions) >= 2
+    adapter.reset(3)
+    for t, action in enumerate(actions):
+        steps_before = adapter.task.steps
+        for bad in adapter.bad_actions(action):
+            part = bad[adapter.env.possible_agents[-1]] if isinstance(bad, dict) else bad  # the bad entry
+            assert_refused(adapter.step, bad, f"{adapter.name} step {t}: ", part)
+            assert adapter.task.steps == steps_before  # nothing happened
+        step = adapter.step(action)
+        check_observation(adapter, step.obs)
+        np.testing.assert_equal(adapter.arrays(step.obs), records[t + 1].obs)
+        assert step.reward == records[t + 1].reward
+    for form in adapter.integer_forms(actions[0]):
+        adapter.reset(3)
+        step = adapter.step(form)
+        assert step.task_action == records[1].task_action and step.reward == records[1].reward, form
+        np.testing.assert_equal(adapter.arrays(step.obs), records[1].obs)

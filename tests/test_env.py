@@ -14,7 +14,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium.utils.env_checker import check_env
 from kit import TRAIN_MAP, room
 from kit import TEST_MAPS_DIR as TEST_MAPS  # 60x80, 77x93, 95x95
 from kit import corridor as _corridor
@@ -27,6 +26,7 @@ from envs.gym_env import ENV_ID, ExplorationGymEnv
 from envs.maps import MapError
 from envs.sensor import FREE, OCCUPIED, UNKNOWN
 from envs.task import STOP_REASONS, TaskConfig
+from envs.testing import check_gym_env, check_torchrl_env
 from envs.torchrl_env import ExplorationEnv
 
 K = 6  # max_candidates in most tests: small, but more than the tiny maps ever offer at once
@@ -70,8 +70,10 @@ def n_valid(td: TensorDict) -> int:
 
 # ------------------------------------------------------------------ 1. specs
 def test_check_env_specs_one_map():
+    """envs.testing.check_torchrl_env: check_env_specs, same seed same rollout, bad actions refused."""
+    report = check_torchrl_env(lambda: ExplorationEnv(str(TRAIN_MAP), small_config(max_steps=10)), steps=12)
+    assert report.steps == 4 * 12 and report.bad_actions_refused == 6 * 12
     env = ExplorationEnv(str(TRAIN_MAP), small_config(max_steps=10), seed=0)
-    check_env_specs(env, seed=0)
     assert env.action_spec.n == K + 1
     assert env.observation_spec["image"].shape == (3, 60, 80)
 
@@ -210,9 +212,13 @@ def _assert_same_steps(a, b):
 
 
 def test_gym_env_checker_and_reproducible():
+    """envs.testing.check_gym_env (gymnasium's check_env with its render checks, same seed same
+    rollout, bad actions refused), then the rollouts by hand."""
+    report = check_gym_env(lambda: gym.make(ENV_ID, maps=str(TRAIN_MAP), config=small_config(max_steps=10),
+                                            render_mode="rgb_array"), steps=12)
+    assert report.steps == 4 * 12 and report.bad_actions_refused == 7 * 12
     env = gym.make(ENV_ID, maps=str(TRAIN_MAP), config=small_config(max_steps=10))
     assert isinstance(env.unwrapped, ExplorationGymEnv)
-    check_env(env.unwrapped, skip_render_check=True)
     a, b, c = (_gym_rollout(env, s, 10) for s in (4, 4, 9))
     _assert_same_steps(a, b)
     assert not np.array_equal(a[0][0]["position"], c[0][0]["position"])
@@ -252,7 +258,42 @@ def test_gym_render_rgb_array():
     r, c = env.task.candidates.points[0]
     assert tuple(rgb[r, c]) == (40, 90, 255)
     assert ExplorationGymEnv(corridor(), small_config()).render() is None
+    env.step(0)  # drives to candidate 0: the cells on the way turn light red
+    rgb = env.render()
+    driven = env.task.world.robots[0].driven_cells()
+    on_the_way = [tuple(cell) for cell in driven[1:-1].tolist() if tuple(cell) not in
+                  set(map(tuple, env.task.candidates.points.tolist()))]
+    assert on_the_way and all(tuple(rgb[cell]) == (242, 142, 142) for cell in on_the_way)
+    assert tuple(rgb[env.task.world.position]) == (230, 30, 30)
+    with pytest.raises(ValueError, match="render_mode"):
+        ExplorationGymEnv(corridor(), small_config(), render_mode="ansi")
 
+
+def test_gym_render_human_is_a_live_window_closed_by_close():
+    """render_mode="human": drawn at reset and step (gymnasium's convention), render() None, the
+    picture of rgb_array enlarged; headless it draws off-screen (Agg) without a warning."""
+    import warnings
+
+    import matplotlib.pyplot as plt
+
+    env = gym.make(ENV_ID, maps=corridor(), config=small_config(start=(5, 2)), render_mode="human")
+    twin = ExplorationGymEnv(corridor(), small_config(start=(5, 2)), render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0)
+        twin.reset(seed=0)
+        window = env.unwrapped.window
+        np.testing.assert_array_equal(np.asarray(window.figure.axes[0].images[0].get_array()), twin.render())
+        width, height = window.figure.get_size_inches() * window.figure.dpi
+        assert width >= 512 and height > 12 * width / 30  # enlarged, cells square, a caption below
+        env.step(0)
+        twin.step(0)
+        assert env.render() is None
+        np.testing.assert_array_equal(np.asarray(window.figure.axes[0].images[0].get_array()), twin.render())
+        assert window.figure.texts[0].get_text().startswith("decision 1/30")
+    number = window.figure.number
+    env.close()
+    assert not plt.fignum_exists(number) and env.unwrapped.window is None
 
 # ------------------------------------------------------------------ 4. reward and termination
 @pytest.mark.parametrize("grid_map,start", [(corridor(), (5, 2)), (two_rooms(), (5, 3))])
@@ -556,6 +597,47 @@ def test_bad_map_path_raises_map_error(tmp_path):
         ExplorationEnv(str(empty))
     with pytest.raises(MapError):
         ExplorationEnv([])
+
+
+@pytest.mark.parametrize("action", [1.0, np.float32(2), np.float64(0), torch.tensor(1.5), torch.tensor(2.0), True,
+                                    np.bool_(False), "1", None, [0, 1]])
+def test_float_and_other_non_integer_actions_are_refused(action):
+    """Never rounded or guessed: one line naming the value and the actions allowed, in both adapters."""
+    allowed = f"[0, {K}] (0-{K - 1} a candidate slot, {K} stop)"
+    env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
+    td = env.reset()
+    gym_env = ExplorationGymEnv(corridor(), small_config(start=(5, 2)))
+    gym_env.reset(seed=0)
+    attempts = [lambda: gym_env.step(action)]
+    if isinstance(action, torch.Tensor):
+        attempts.append(lambda: env.step(td.clone().set("action", action)))
+    for attempt in attempts:
+        with pytest.raises(ValueError, match="is not an action index") as caught:
+            attempt()
+        message = str(caught.value)
+        assert "\n" not in message and message.endswith(f"expected an integer in {allowed}")
+        shown = action.item() if hasattr(action, "item") and not isinstance(action, np.bool_) else action
+        assert repr(shown) in message or str(shown) in message, message
+    assert env.task.steps == gym_env.task.steps == 0  # nothing happened
+
+
+@pytest.mark.parametrize("action", [np.int64(1), np.int8(1), np.uint16(1), np.array(1), np.array([1]),
+                                    torch.tensor(1), torch.tensor([1], dtype=torch.int32)])
+def test_integer_actions_of_any_dtype_are_accepted(action):
+    reference = ExplorationGymEnv(corridor(), small_config(start=(5, 2)))
+    reference.reset(seed=0)
+    expected = reference.step(1)
+    gym_env = ExplorationGymEnv(corridor(), small_config(start=(5, 2)))
+    gym_env.reset(seed=0)
+    got = gym_env.step(action)
+    for key in expected[0]:
+        np.testing.assert_array_equal(got[0][key], expected[0][key], err_msg=key)
+    assert got[1:4] == expected[1:4]
+    if isinstance(action, torch.Tensor):
+        env = ExplorationEnv(corridor(), small_config(start=(5, 2)), seed=0)
+        nxt = env.step(env.reset().set("action", action))["next"]
+        np.testing.assert_array_equal(nxt["position"].numpy(), expected[0]["position"])
+        assert nxt["reward"].item() == pytest.approx(expected[1], rel=1e-6)
 
 
 @pytest.mark.parametrize("action", [-1, K + 1, 100])

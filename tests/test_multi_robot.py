@@ -1,6 +1,7 @@
-"""The PettingZoo env over the team task (envs/multi_robot.py): the PettingZoo API test, team
-episode semantics, multi-step determinism, torchrl's PettingZooWrapper, render, state, and with
-one robot the single-robot Gymnasium adapter's episode."""
+"""The PettingZoo env over the team task (envs/multi_robot.py): the PettingZoo API, seed and
+render tests (through envs.testing), team episode semantics, multi-step determinism, bad actions,
+torchrl's PettingZooWrapper, render (rgb_array and the live "human" window), state, and with one
+robot the single-robot Gymnasium adapter's episode."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import torch
 from envs.gym_env import ExplorationGymEnv
 from envs.multi_robot import ROBOT_COLOURS, INFO_KEYS, MultiRobotExplorationEnv, env as aec_env, path_tint
 from envs.task import STOP_REASONS, ExplorationTask, TaskConfig
+from envs.testing import check_parallel_env
 from kit import two_rooms
 
 
@@ -75,15 +77,79 @@ def assert_same(a, b, where=""):
 # ------------------------------------------------------------------------------ PettingZoo API
 @pytest.mark.parametrize("robots", [1, 2, 4])
 def test_parallel_api_test(robots):
-    from pettingzoo.test import parallel_api_test
+    """envs.testing.check_parallel_env: pettingzoo.test's parallel_api_test (its warnings are
+    failures), parallel_seed_test and render_test, then same seed same rollout and bad actions."""
+    report = check_parallel_env(lambda **kw: make(robots, max_steps=10, **kw), num_cycles=30)
+    assert report.checkers == ["pettingzoo.test.parallel_api_test", "pettingzoo.test.parallel_seed_test",
+                               "pettingzoo.test.render_test"]
+    assert report.steps == 4 * 30 and report.episodes >= 1 and report.bad_actions_refused == 7 * 30
+    assert make(robots).possible_agents == [f"robot_{i}" for i in range(robots)]
 
-    env = make(robots, max_steps=10)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        parallel_api_test(env, num_cycles=100)
-    # the API test reports problems as warnings ("Live agent was not given ...")
-    assert not [str(w.message) for w in caught if "pettingzoo" in w.filename]
-    assert env.possible_agents == [f"robot_{i}" for i in range(robots)]
+
+def test_pettingzoo_render_test_passes():
+    """``pettingzoo.test.render_test`` over the AEC env, both render modes (headless: Agg)."""
+    from pettingzoo.test import render_test
+
+    made = []
+
+    def env_fn(render_mode=None):
+        made.append(aec_env(maps=two_rooms(14, 30), config=config(3, max_steps=8), render_mode=render_mode))
+        return made[-1]
+
+    render_test(env_fn)
+    assert [e.unwrapped.render_mode for e in made] == ["human", "human", "rgb_array"]  # every declared mode ran
+
+
+def test_human_render_is_a_live_window_of_the_rgb_picture():
+    """render_mode="human": a matplotlib figure redrawn at reset and every step with the rgb_array
+    picture and a caption; render() returns None; close() closes the figure."""
+    import matplotlib.pyplot as plt
+
+    env, twin = make(2, render_mode="human"), make(2, render_mode="rgb_array")
+    assert env.window is None  # nothing opened before the first frame
+    observations, _ = env.reset(seed=4)
+    twin.reset(seed=4)
+    figure = env.window.figure
+    assert figure is not None and plt.fignum_exists(figure.number)
+    shown = figure.axes[0].images[0].get_array()
+    np.testing.assert_array_equal(np.asarray(shown), twin.render())
+    assert env.render() is None
+    policy = np.random.default_rng(0)
+    actions = random_actions(env, observations, policy, stop_probability=0.0)
+    env.step(actions)
+    twin.step(actions)
+    assert env.window.figure is figure  # the same window, redrawn
+    np.testing.assert_array_equal(np.asarray(figure.axes[0].images[0].get_array()), twin.render())
+    caption = figure.texts[0].get_text()
+    assert caption.startswith("decision 1/12") and f"path {env.task.world.path_length:.1f} cells" in caption
+    env.close()
+    assert env.window is None and not plt.fignum_exists(figure.number)
+    env.close()  # twice is fine
+
+
+def test_float_and_other_bad_actions_are_refused_naming_the_agent():
+    env = make(2)
+    env.reset(seed=0)
+    for bad in (1.0, np.float32(2), torch.tensor(1.5), True, "0", -1, env.task.n_actions):
+        with pytest.raises(ValueError, match=r"^action .* of robot_1 (is not an action index|is outside)") as caught:
+            env.step({"robot_0": 0, "robot_1": bad})
+        assert "\n" not in str(caught.value) and "[0, 26] (0-24 a candidate slot, 25 stop, 26 continue)" in str(caught.value)
+        assert env.task.steps == 0  # nothing happened, not even robot_0's move
+    # integers of other dtypes are the action they hold
+    outs = []
+    for actions in ({"robot_0": 0, "robot_1": 1}, {"robot_0": np.int64(0), "robot_1": np.int8(1)},
+                    {"robot_0": torch.tensor(0), "robot_1": np.array(1)}):
+        fresh = make(2)
+        fresh.reset(seed=0)
+        outs.append(fresh.step(actions))
+    assert_same(outs[0], outs[1])
+    assert_same(outs[0], outs[2])
+    # a stopped robot's action is ignored, but it must still be an action
+    env.reset(seed=0)
+    env.step({"robot_0": env.task.stop_action, "robot_1": 0})
+    with pytest.raises(ValueError, match="robot_0"):
+        env.step({"robot_0": 0.0, "robot_1": 0})
+    env.step({"robot_1": 0})  # omitted: fine
 
 
 def test_aec_api_test():
@@ -301,7 +367,7 @@ def test_render_draws_the_belief_and_every_robot_in_its_colour():
     plain.reset(seed=0)
     assert plain.render() is None  # no render_mode: nothing drawn
     with pytest.raises(ValueError, match="render_mode"):
-        make(2, render_mode="human")
+        make(2, render_mode="ansi")
 
 
 def test_state_is_the_belief_the_robots_and_their_targets():
