@@ -168,8 +168,10 @@ class LoggerConfig:
     eval_episodes: int = 2  # episodes per evaluation map (starts as in python -m lags_rl.evaluate)
     image_every: int = 100  # updates between rollout images (0 = never)
     checkpoint_every: int = 100  # updates between checkpoints (0 = only at the end)
+    progress_every_s: float = 30.0  # seconds between progress lines when stderr is not a terminal (a log file, nohup); a terminal shows a bar
 
     def __post_init__(self) -> None:
+        _require(self.progress_every_s > 0, "progress_every_s", "must be > 0 (seconds)", self.progress_every_s)
         _require(bool(self.run_name) and "/" not in self.run_name and self.run_name not in (".", ".."),
                  "run_name", "must be a folder name (no '/')", self.run_name)
         for name in ("eval_every", "image_every", "checkpoint_every"):

@@ -57,6 +57,7 @@ from .config import ConfigError, TrainConfig, describe_config, dump_config, load
 from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
 from .lags_env import make_env
 from .models import make_agent
+from .progress import Progress
 from .monitor import RunLogger
 from .team_env import make_team_agent, make_team_env, team_key
 from .team_monitor import TeamRunLogger, team_episode_stats
@@ -541,7 +542,6 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     SIGTERM, a dead worker, a failed periodic evaluation (a non-finite loss keeps the last good one).
     """
     from torchrl.record.loggers.tensorboard import TensorboardLogger
-    from tqdm import tqdm
 
     single_threaded()
     run_dir = Path(config.logger.log_dir) / config.logger.run_name
@@ -564,8 +564,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     if counters["updates"] == 0:
         logger.log_config()
     collector = make_collector(config, learner, counters["frames"])
-    bar = tqdm(total=config.optim.total_frames, initial=counters["frames"], unit="frame", disable=not progress,
-               file=sys.stderr, desc=config.logger.run_name)
+    bar = Progress(config.optim.total_frames, counters["frames"], desc=config.logger.run_name, enabled=progress,
+                   every_s=config.logger.progress_every_s)  # a bar on a terminal, else a line every N s
     started, frames_at_start = time.perf_counter(), counters["frames"]
     status, learner_s, stats, failure = "finished", 0.0, {}, None
     batches = iter(collector)
@@ -616,8 +616,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                     failure = (f"the periodic evaluation (logger.eval_maps) failed at update {counters['updates']}: "
                                f"{type(exc).__name__}: {exc}")
                     break
-            bar.update(frames)
-            bar.set_postfix(updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
+            bar.update(frames, updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
             if counters["frames"] >= config.optim.total_frames:
                 break
             if config.time_limit_minutes is not None and elapsed > 60.0 * config.time_limit_minutes:

@@ -272,6 +272,7 @@ def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signam
 
     tiny_config.optim.total_frames = 100_000
     tiny_config.logger.checkpoint_every = 0  # only the final save writes a checkpoint
+    tiny_config.logger.progress_every_s = 0.01  # stderr is a pipe: a progress line at every update
     config_file = tmp_path / "run.yaml"
     config_file.write_text(yaml.safe_dump(to_dict(tiny_config)))
     # a job started in the background inherits SIGINT ignored (and Python then keeps ignoring it):
@@ -280,7 +281,7 @@ def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signam
     proc = subprocess.Popen([sys.executable, "-m", "lags_rl.train", "--config", str(config_file)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=restore)
     seen = b""
-    while b"updates=2" not in seen:  # the progress bar shows the run is under way
+    while b"updates=2" not in seen:  # the progress lines show the run is under way
         chunk = proc.stderr.read1(4096)
         assert chunk, f"training ended early: {seen.decode(errors='replace')[-2000:]}"
         seen += chunk
