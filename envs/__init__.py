@@ -6,6 +6,10 @@ Public API::
     m = GridMap.from_png("maps/test/gen_60x80_s1_0.png")
     world = ExplorationWorld(m, start=(30, 40), sensor=BeamSensor(radius=20, beams=720))
     world.mi_gain(points); world.distances(); world.move_to((r, c)); world.frontiers()
+
+The RL adapters (``ExplorationEnv`` for TorchRL, ``ExplorationGymEnv`` for Gymnasium,
+``MultiRobotExplorationEnv`` for PettingZoo) load their library when first asked for; the
+conformance checks for them, or for any other adapter, are ``envs.testing``.
 """
 
 from .candidates import CandidateSet, FrontierSource, make_candidate_source, register_source, sample_candidates

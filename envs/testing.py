@@ -117,10 +117,22 @@ def valid_actions(mask: Any) -> np.ndarray:
     return valid
 
 
-def _same(a: Any, b: Any, what: str) -> None:
+def _equal(a: Any, b: Any) -> bool:
+    """Nested dicts / tuples / lists of arrays and numbers, exactly equal (gymnasium's test)."""
     from gymnasium.utils.env_checker import data_equivalence
 
-    assert data_equivalence(a, b), f"same seed, same actions: different {what}"
+    return data_equivalence(a, b)
+
+
+def _same_seed_same_rollout(rollout: Callable[..., Any], make_env: Callable[..., Any], env: Any, seed: int,
+                            equal: Callable[[Any, Any], bool] = _equal) -> Any:
+    """``rollout(env, seed, try_bad=False)`` of ``env`` equals that of a fresh env, of ``env``
+    again, and of a fresh env with bad actions tried before every step; returns the first."""
+    first = rollout(env, seed)
+    for other, what in ((rollout(make_env(), seed), "two fresh envs"), (rollout(env, seed), "one env reset twice"),
+                        (rollout(make_env(), seed, try_bad=True), "a fresh env after refused bad actions")):
+        assert equal(first, other), f"same seed, same actions: different rollouts from {what}"
+    return first
 
 
 # ------------------------------------------------------------------------------ gymnasium
@@ -153,14 +165,9 @@ def check_gym_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40
                 out.append((obs, info))
         return out
 
-    first = rollout(env, seed)
-    _same(first, rollout(make_env(), seed), "rollouts from two fresh envs")
-    _same(first, rollout(env, seed), "rollouts from one env reset twice")
-    _same(first, rollout(make_env(), seed, try_bad=True), "rollouts after refused bad actions")
-    other = make_env().reset(seed=seed + 1)[0]
-    from gymnasium.utils.env_checker import data_equivalence
-
-    assert not data_equivalence(first[0][0], other), f"seeds {seed} and {seed + 1} give the same first observation"
+    first = _same_seed_same_rollout(rollout, make_env, env, seed)
+    assert not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
+        f"seeds {seed} and {seed + 1} give the same first observation"
     if isinstance(env.action_space, spaces.Discrete):
         obs, info = env.reset(seed=seed)
         for action in good_integer_forms(int(_gym_action(env, obs, info, np.random.default_rng(seed), mask_key))):
@@ -221,13 +228,8 @@ def check_parallel_env(make_env: Callable[..., Any], *, seed: int = 0, num_cycle
             report.steps += 1
         return out
 
-    first = rollout(env, seed)
-    _same(first, rollout(make_env(), seed), "rollouts from two fresh envs")
-    _same(first, rollout(env, seed), "rollouts from one env reset twice")
-    _same(first, rollout(make_env(), seed, try_bad=True), "rollouts after refused bad actions")
-    from gymnasium.utils.env_checker import data_equivalence
-
-    assert not data_equivalence(first[0][0], make_env().reset(seed=seed + 1)[0]), \
+    first = _same_seed_same_rollout(rollout, make_env, env, seed)
+    assert not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
         f"seeds {seed} and {seed + 1} give the same first observations"
     observations, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -284,11 +286,7 @@ def check_torchrl_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int 
             report.episodes += int(stepped["next", "done"].any())
         return torch.stack(out)
 
-    first = rollout(env, seed)
-    for other, what in ((rollout(make_env(), seed), "rollouts from two fresh envs"),
-                        (rollout(env, seed), "rollouts from one env seeded twice"),
-                        (rollout(make_env(), seed, try_bad=True), "rollouts after refused bad actions")):
-        assert (first == other).all(), f"same seed, same actions: different {what}"
+    first = _same_seed_same_rollout(rollout, make_env, env, seed, equal=lambda a, b: bool((a == b).all()))
     env.set_seed(seed + 1)
     observed = list(env.observation_spec.keys(True, True))
     assert not (env.reset().select(*observed) == first[0].select(*observed)).all(), \

@@ -742,3 +742,14 @@ def test_bad_actions_are_refused_and_change_nothing(make_adapter):
         step = adapter.step(form)
         assert step.task_action == records[1].task_action and step.reward == records[1].reward, form
         np.testing.assert_equal(adapter.arrays(step.obs), records[1].obs)
+
+
+def test_envs_testing_is_importable_and_loads_each_library_only_when_its_check_runs():
+    import subprocess
+    import sys
+
+    code = ("import sys, envs.testing as t; "
+            "print(sorted(m for m in ('torch', 'torchrl', 'gymnasium', 'pettingzoo', 'matplotlib') if m in sys.modules)); "
+            "print(sorted(n for n in dir(t) if n.startswith('check_')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out == ["[]", "['check_gym_env', 'check_parallel_env', 'check_torchrl_env']"]
