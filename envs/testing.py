@@ -21,7 +21,8 @@ The project's checks:
   driven for ``steps`` steps by the same seeded random valid actions (uniform over the action
   mask when there is one; an ended episode is followed by ``reset()`` without a seed, or
   torchrl's ``step_and_maybe_reset``), give identical observations, rewards, flags and infos;
-  another seed gives another first observation.
+  another seed gives another first observation (``seeds_differ=False`` for an env whose first
+  observation does not depend on the seed).
 * **bad actions refused**: out of range (``-1``, ``n``), floats (``1.0``, ``np.float32(2)``,
   ``1.5`` -- never rounded), a bool and a string are each refused with a ``ValueError`` or
   ``TypeError`` whose message is one line naming the value; a refused action changes nothing (the
@@ -136,7 +137,8 @@ def _same_seed_same_rollout(rollout: Callable[..., Any], make_env: Callable[...,
 
 
 # ------------------------------------------------------------------------------ gymnasium
-def check_gym_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40, mask_key: str = MASK_KEY) -> Report:
+def check_gym_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40, mask_key: str = MASK_KEY,
+                  seeds_differ: bool = True) -> Report:
     """The gymnasium checks (module docstring) on envs from ``make_env()``."""
     from gymnasium import spaces
     from gymnasium.utils.env_checker import check_env
@@ -166,7 +168,7 @@ def check_gym_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40
         return out
 
     first = _same_seed_same_rollout(rollout, make_env, env, seed)
-    assert not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
+    assert not seeds_differ or not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
         f"seeds {seed} and {seed + 1} give the same first observation"
     if isinstance(env.action_space, spaces.Discrete):
         obs, info = env.reset(seed=seed)
@@ -188,7 +190,7 @@ def _gym_action(env, obs, info, rng: np.random.Generator, mask_key: str):
 
 
 # ------------------------------------------------------------------------------ PettingZoo
-def check_parallel_env(make_env: Callable[..., Any], *, seed: int = 0, num_cycles: int = 40,
+def check_parallel_env(make_env: Callable[..., Any], *, seed: int = 0, num_cycles: int = 40, seeds_differ: bool = True,
                        mask_key: str = MASK_KEY) -> Report:
     """The PettingZoo checks (module docstring) on ParallelEnvs from ``make_env()``."""
     from pettingzoo.test import parallel_api_test, parallel_seed_test, render_test
@@ -229,7 +231,7 @@ def check_parallel_env(make_env: Callable[..., Any], *, seed: int = 0, num_cycle
         return out
 
     first = _same_seed_same_rollout(rollout, make_env, env, seed)
-    assert not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
+    assert not seeds_differ or not _equal(first[0][0], make_env().reset(seed=seed + 1)[0]), \
         f"seeds {seed} and {seed + 1} give the same first observations"
     observations, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -251,7 +253,7 @@ def _agent_action(env, agent: str, obs, rng: np.random.Generator, mask_key: str)
 
 
 # ------------------------------------------------------------------------------ TorchRL
-def check_torchrl_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40) -> Report:
+def check_torchrl_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int = 40, seeds_differ: bool = True) -> Report:
     """The TorchRL checks (module docstring) on envs from ``make_env()``; the action mask of an
     action key ``(..., "action")`` is ``(..., "action_mask")`` when the observation has one."""
     import torch
@@ -289,7 +291,7 @@ def check_torchrl_env(make_env: Callable[[], Any], *, seed: int = 0, steps: int 
     first = _same_seed_same_rollout(rollout, make_env, env, seed, equal=lambda a, b: bool((a == b).all()))
     env.set_seed(seed + 1)
     observed = list(env.observation_spec.keys(True, True))
-    assert not (env.reset().select(*observed) == first[0].select(*observed)).all(), \
+    assert not seeds_differ or not (env.reset().select(*observed) == first[0].select(*observed)).all(), \
         f"seeds {seed} and {seed + 1} give the same first observation"
     env.close()
     return report

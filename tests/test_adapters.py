@@ -753,3 +753,34 @@ def test_envs_testing_is_importable_and_loads_each_library_only_when_its_check_r
             "print(sorted(n for n in dir(t) if n.startswith('check_')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
     assert out == ["[]", "['check_gym_env', 'check_parallel_env', 'check_torchrl_env']"]
+
+
+def test_the_suite_catches_an_adapter_that_rounds_floats_or_ignores_the_seed():
+    """envs.testing fails where an adapter is wrong: a float action rounded instead of refused
+    (what int(action) used to do), a reset that ignores its seed, the same start for every seed."""
+
+    class Rounding(gym.Wrapper):
+        def step(self, action):
+            return self.env.step(int(action))
+
+    class Unseeded(gym.Wrapper):
+        def reset(self, *, seed=None, options=None):
+            return self.env.reset(options=options)
+
+    class RoundingTorchRL(ExplorationEnv):
+        def discrete_action(self, tensordict):
+            return int(tensordict.get("action").item())
+
+    def make():
+        return gym.make(ENV_ID, maps=task_map(), config=task_config())
+
+    with pytest.raises(AssertionError, match=r"bad action 1\.0 \(float\) was accepted"):
+        check_gym_env(lambda: Rounding(make()), steps=4)
+    with pytest.raises(AssertionError, match="different rollouts"):
+        check_gym_env(lambda: Unseeded(make()), steps=4)
+    with pytest.raises(AssertionError, match="bad action .* was accepted"):
+        check_torchrl_env(lambda: RoundingTorchRL(task_map(), task_config()), steps=4)
+    fixed = replace(task_config(), start=(3, 3))  # one map, one start: every seed begins alike
+    with pytest.raises(AssertionError, match="give the same first observation"):
+        check_gym_env(lambda: gym.make(ENV_ID, maps=task_map(), config=fixed), steps=4)
+    assert check_gym_env(lambda: gym.make(ENV_ID, maps=task_map(), config=fixed), steps=4, seeds_differ=False).steps
