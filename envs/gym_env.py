@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from .maps import GridMap
 from .task import EMBEDDED_MAPS, ExplorationTask, TaskConfig
-from .viewer import FrameWindow
+from .viewer import FrameWindow, task_caption
 
 # the picture of render(): belief value -> colour (0 free, 1 occupied, -1 unknown = the last row)
 BELIEF_COLOURS = np.array([[255, 255, 255], [0, 0, 0], [128, 128, 128]], dtype=np.uint8)
@@ -104,10 +104,7 @@ class ExplorationGymEnv(gym.Env):
             return frame
         if self.window is None:
             self.window = FrameWindow("lags_rl/Exploration-v0", fps=self.metadata["render_fps"])
-        task, world = self.task, self.task.world
-        self.window.show(frame, f"decision {task.steps}/{task.config.max_steps}   explored "
-                                f"{100 * world.explored_rate:.1f} %   path {world.path_length:.1f} cells"
-                                + (f"   ({task.stop_reason})" if task.stop_reason else ""))
+        self.window.show(frame, task_caption(self.task))
         return None
 
     def frame(self) -> np.ndarray:

@@ -66,8 +66,9 @@ the episode; ``K + 1`` keeps its current target (valid while it has one). An emp
 "continue" without a target wastes the decision: the robot stays and gets
 ``-invalid_action_penalty``. Anything else is refused with a one-line ``ValueError`` naming the
 agent, the value and the actions allowed: an integer outside ``[0, K + 1]``, a float (even
-``2.0``), a bool, a string; integers of any numpy / torch integer dtype are accepted. (A candidate masked by ``mask_teammate_targets=True`` is still
-driven to if chosen: that part of the mask is advice.) ``step`` needs an action for every
+``2.0``), a bool, a string; integers of any numpy / torch integer dtype are accepted. (A
+candidate masked by ``mask_teammate_targets=True`` is still driven to if chosen: that part of
+the mask is advice.) ``step`` needs an action for every
 robot that has not stopped; a stopped robot's action may be omitted and is ignored.
 
 ### Time model
@@ -123,8 +124,8 @@ cell, a plane with every robot's current target.
 
 ### Render
 
-``render_mode="rgb_array"``: ``render()`` returns an ``(h * s, w * s, 3)`` uint8 image of the current map (``h x w``)
-upscaled ``s = render_scale`` times without smoothing (default: the smallest factor making the
+``render_mode="rgb_array"``: ``render()`` returns an ``(h * s, w * s, 3)`` uint8 image of the
+current map (``h x w``) upscaled ``s = render_scale`` times without smoothing (default: the smallest factor making the
 longer side of ``image_size``, or of the largest map if that is larger, at least 512 pixels).
 Free cells white, unknown grey, occupied black; each robot has a colour of :data:`ROBOT_COLOURS` (8, in robot order): the cells it drove
 through in a light tint, its cell filled in full colour (with a black outline when ``s >= 3``),
@@ -167,7 +168,7 @@ from pettingzoo import ParallelEnv
 
 from .maps import GridMap
 from .task import EMBEDDED_MAPS, STOP_REASONS, ExplorationTask, TaskConfig
-from .viewer import FrameWindow
+from .viewer import FrameWindow, task_caption
 
 # one colour per robot (RGB, ColorBrewer Set1 without its grey, plus cyan): distinct from the
 # belief's white, grey and black
@@ -369,15 +370,8 @@ class MultiRobotExplorationEnv(ParallelEnv):
             return frame
         if self.window is None:
             self.window = FrameWindow(self.metadata["name"], fps=self.metadata["render_fps"])
-        self.window.show(frame, self.caption())
+        self.window.show(frame, task_caption(self.task))
         return None
-
-    def caption(self) -> str:
-        """One line under the live window's frame: decision, explored rate, path, stopped robots."""
-        task, world = self.task, self.task.world
-        return (f"decision {task.steps}/{task.config.max_steps}   explored {100 * world.explored_rate:.1f} %   "
-                f"path {world.path_length:.1f} cells   stopped {sum(task.stopped)}/{task.n_robots}"
-                + (f"   ({task.stop_reason})" if task.stop_reason else ""))
 
     def frame(self) -> np.ndarray:
         """``(h * s, w * s, 3)`` uint8: the picture of ``render()`` (module docstring)."""

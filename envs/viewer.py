@@ -18,6 +18,17 @@ import numpy as np
 
 MIN_SIDE = 512  # pixels: the window shows a smaller frame enlarged to about this size (nearest neighbour)
 
+def task_caption(task) -> str:
+    """The caption line of an ``envs.task.ExplorationTask``'s frame: decision, explored rate,
+    path, stopped robots (with several) and the stop reason once the episode ended."""
+    world = task.world
+    text = (f"decision {task.steps}/{task.config.max_steps}   explored {100 * world.explored_rate:.1f} %   "
+            f"path {world.path_length:.1f} cells")
+    if task.n_robots > 1:
+        text += f"   stopped {sum(task.stopped)}/{task.n_robots}"
+    return text + (f"   ({task.stop_reason})" if task.stop_reason else "")
+
+
 class FrameWindow:
     """A matplotlib figure showing one RGB frame at a time (see the module docstring)."""
 
