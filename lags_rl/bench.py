@@ -224,6 +224,90 @@ def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+class TimedSource:
+    """A candidate source that records the wall and the CPU time of every call (milliseconds).
+
+    CPU time (``time.thread_time``) is what the call costs on a core of its own; on shared cores
+    the wall time also holds the waits for a core."""
+
+    def __init__(self, source) -> None:
+        self.source, self.wall_ms, self.cpu_ms = source, [], []
+
+    def __call__(self, world, rng, robot: int = 0):
+        wall, cpu = time.perf_counter(), time.thread_time()
+        out = self.source(world, rng, robot=robot)
+        self.cpu_ms.append((time.thread_time() - cpu) * 1e3)
+        self.wall_ms.append((time.perf_counter() - wall) * 1e3)
+        return out
+
+
+CANDIDATE_SOURCE_NAMES = ("bo", "dense", "frontier", "lattice")
+
+
+def omega_zero_episode(grid_map: GridMap, source: str, seed: int, max_steps: int) -> TimedSource:
+    """One episode of the ``lags-fixed:omega=0`` rule on ``source``'s candidates from a seeded
+    start; returns the timed source, one record per decision (the states a real run meets,
+    with every cache as warm as it is there)."""
+    from lags_rl.agent import LagsScoring, select_action
+    from envs.task import ExplorationTask
+
+    task = ExplorationTask([grid_map], TaskConfig(candidate_source=source, max_steps=max_steps))
+    timed = task.candidate_source = TimedSource(task.candidate_source)
+    rng = np.random.default_rng(seed)
+    obs, done, scoring = task.reset(rng), False, LagsScoring()
+    while not done:
+        action = select_action(obs, 0.0, False, float(task.sensor.max_gain), scoring)
+        obs, _, terminated, truncated, _ = task.step(action, rng)
+        done = terminated or truncated
+    return timed
+
+
+@benchmark("candidate_sources")
+def bench_candidate_sources(maps: list[GridMap], quick: bool) -> list[Record]:
+    """Milliseconds per decision of each candidate source (bo, dense, frontier, lattice) inside
+    whole ``lags-fixed:omega=0`` episodes from seeded starts (median over the decisions of all
+    episodes; wall and CPU time), and one 4-robot ``mr-lags`` team decision with BO and with
+    lattice candidates on the 95x95 maps (the largest given map if none): candidates for every
+    deciding robot and the rule, median over the decisions of a whole team episode."""
+    from lags_rl.methods import EpisodeSettings, make_method
+
+    episodes = 1 if quick else 2
+    max_steps = 40 if quick else 200
+    out: list[Record] = []
+    for m in maps:
+        for source in CANDIDATE_SOURCE_NAMES:
+            omega_zero_episode(m, source, seed=99, max_steps=3)  # warm caches (ray table, visibility)
+            runs = [omega_zero_episode(m, source, seed=k, max_steps=max_steps) for k in range(episodes)]
+            wall = [v for r in runs for v in r.wall_ms]
+            cpu = [v for r in runs for v in r.cpu_ms]
+            out.append({"name": f"decision_{source}", "map": m.name, "runs": len(wall),
+                        "median_ms": statistics.median(wall), "cpu_ms": round(statistics.median(cpu), 3),
+                        "p90_ms": round(float(np.percentile(wall, 90)), 3)})
+    chosen = [m for m in maps if m.shape == (95, 95)] or [max(maps, key=lambda m: m.height * m.width)]
+    settings = EpisodeSettings(max_steps=40 if quick else 300)
+    for source in ("bo", "lattice"):
+        for m in chosen:
+            method = make_method("mr-lags", source=source)
+            wall, cpu = [], []
+            decide = method.decide
+
+            def timed(world, targets, rng):
+                tic, cpu_tic = time.perf_counter(), time.thread_time()
+                chosen_targets = decide(world, targets, rng)
+                cpu.append((time.thread_time() - cpu_tic) * 1e3)
+                wall.append((time.perf_counter() - tic) * 1e3)
+                return chosen_targets
+
+            method.decide = timed
+            rng = np.random.default_rng(0)
+            starts = [m.random_start(np.random.default_rng(k)) for k in range(4)]
+            method.run(m, starts, settings, rng)
+            out.append({"name": f"team_decision_4_robots_mr-lags_{source}", "map": m.name, "runs": len(wall),
+                        "median_ms": statistics.median(wall), "cpu_ms": round(statistics.median(cpu), 3),
+                        "p90_ms": round(float(np.percentile(wall, 90)), 3)})
+    return out
+
+
 @benchmark("evaluate")
 def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
     """Whole episodes of the baselines (NF, MI, LS, oracle) from seeded starts on every map."""
@@ -405,6 +489,8 @@ def main(argv: list[str] | None = None) -> int:
                 extra = f"  {r['frames_per_s']} frames/s, learner busy {r['learner_busy']:.0%}"
             if "overhead_per_batch_ms" in r:
                 extra += f", overhead {r['overhead_per_batch_ms']} ms per batch"
+            if "cpu_ms" in r:
+                extra = f"  cpu {r['cpu_ms']} ms, p90 {r['p90_ms']} ms"
             if "mi_recall" in r:
                 extra = f"  dense {r['dense_ms']} ms, recall {r['mi_recall']} (min {r['mi_recall_min']})"
             print(f"{group:10s} {r['name']:16s} {r['map']:18s} {r['median_ms']:9.3f} ms  x{r['runs']}{extra}")

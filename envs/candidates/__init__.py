@@ -11,6 +11,7 @@ from .base import (
 from .bo import BORun, BOSource
 from .dense import DenseSource, mi_surface
 from .frontier import FrontierSource
+from .lattice import LatticeSource, MIMemo, mi_memo
 
 __all__ = [
     "BORun",
@@ -21,6 +22,9 @@ __all__ = [
     "CandidateSet",
     "CandidateSource",
     "FrontierSource",
+    "LatticeSource",
+    "MIMemo",
+    "mi_memo",
     "make_candidate_source",
     "register_source",
     "sample_candidates",
