@@ -151,7 +151,7 @@ class LatticeSource:
     """
 
     stride: int = 3
-    refine_rounds: int = 2
+    refine_rounds: int = 1
     refine_radius: int = 1
     n_global: int = 20
     n_local: int = 5
