@@ -39,7 +39,7 @@ class TaskConfig:
 
     max_candidates: int = 25  # K: candidates per decision (20 global + 5 local in the paper)
     max_steps: int = 60  # decisions before the episode is truncated
-    candidate_source: str = "frontier"  # where candidates come from: bo (the paper's), dense or frontier
+    candidate_source: str = "frontier"  # where candidates come from: bo (the paper's), dense, frontier or lattice
     candidate_options: dict[str, Any] = field(default_factory=dict)  # options of the candidate source
     sensor_radius: float = 20.0  # range of the beam sensor, in cells
     sensor_beams: int = 720  # beams of the sensor (0.5 degree apart)

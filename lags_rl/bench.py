@@ -160,13 +160,13 @@ def candidate_round(world: ExplorationWorld, seed: int) -> dict[str, float]:
 @benchmark("multi_robot")
 def bench_multi_robot(maps: list[GridMap], quick: bool) -> list[Record]:
     """Team decisions per second: 4 robots on the 95x95 maps (the largest given map if none),
-    every robot to its nearest candidate, frontier and BO candidates, resetting when done."""
+    every robot to its nearest candidate, frontier, BO and lattice candidates, resetting when done."""
     from envs.task import ExplorationTask
 
     chosen = [m for m in maps if m.shape == (95, 95)] or [max(maps, key=lambda m: m.height * m.width)]
     decisions = 10 if quick else 40
     out: list[Record] = []
-    for source in ("frontier", "bo"):
+    for source in ("frontier", "bo", "lattice"):
         for m in chosen:
             task = ExplorationTask([m], TaskConfig(robots=4, candidate_source=source, max_steps=200))
             rng = np.random.default_rng(0)

@@ -104,7 +104,8 @@ class MIMemo:
         values = self.values[cells[:, 0], cells[:, 1]]
         missing = np.flatnonzero(values < 0)
         if len(missing):
-            todo = np.unique(cells[missing], axis=0)
+            flat = np.unique(cells[missing, 0] * self.shape[1] + cells[missing, 1])
+            todo = np.stack([flat // self.shape[1], flat % self.shape[1]], axis=1)
             self.values[todo[:, 0], todo[:, 1]] = world.mi_gain(todo)
             self.evaluated += len(todo)
             values = self.values[cells[:, 0], cells[:, 1]]
