@@ -139,9 +139,11 @@ HOUSEEXPO = Path(__file__).resolve().parents[2] / "shared" / "maps" / "houseexpo
 
 
 def candidate_round(world: ExplorationWorld, seed: int) -> dict[str, float]:
-    """One BO round and one dense surface on a world state: times and MI recall."""
-    from envs.candidates import BOSource, mi_surface
+    """One BO round, one lattice round (cold: an empty memo) and one dense surface on a world
+    state: times and MI recall of the BO and of the lattice global candidates."""
+    from envs.candidates import BOSource, LatticeSource, mi_surface
     from envs.candidates.domain import select_spaced
+    from envs.candidates.lattice import forget_mi_memo
 
     source = BOSource()
     start = time.perf_counter()
@@ -154,7 +156,15 @@ def candidate_round(world: ExplorationWorld, seed: int) -> dict[str, float]:
     best = select_spaced(cells, mi.astype(np.float64), source.n_global, source.min_spacing)
     best_mean = float(mi[best].mean()) if len(best) else 0.0
     chosen_mean = float(world.mi_gain(run.domain[chosen]).mean()) if len(chosen) else 0.0
-    return {"bo_ms": bo_ms, "dense_ms": dense_ms, "recall": chosen_mean / best_mean if best_mean > 0 else 1.0}
+    forget_mi_memo(world)
+    start = time.perf_counter()
+    lattice = LatticeSource()(world)
+    lattice_ms = (time.perf_counter() - start) * 1e3
+    lattice_global = lattice.mi[~lattice.is_local]
+    lattice_mean = float(lattice_global.mean()) if len(lattice_global) else 0.0
+    return {"bo_ms": bo_ms, "dense_ms": dense_ms, "lattice_ms": lattice_ms,
+            "recall": chosen_mean / best_mean if best_mean > 0 else 1.0,
+            "lattice_recall": lattice_mean / best_mean if best_mean > 0 else 1.0}
 
 
 @benchmark("multi_robot")
@@ -194,8 +204,10 @@ def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
 
     States: nearest frontier from a seeded start up to an explored rate drawn from U(0.3, 0.8).
     ``mi_recall``: mean exact MI of the 20 BO global candidates over that of the best 20 cells of
-    the dense surface under the same spacing rule. Maps: the given ones, and each size class of
-    ``../shared/maps/houseexpo`` when it is present.
+    the dense surface under the same spacing rule; ``lattice_recall`` the same for the lattice
+    source's global candidates (``lattice_ms``: one cold round, without the memo of earlier
+    decisions). Maps: the given ones, and each size class of ``../shared/maps/houseexpo`` when
+    it is present.
     """
     sensor = BeamSensor(20, 720)
     sets: list[tuple[str, list[GridMap]]] = [(m.name, [m]) for m in maps]
@@ -216,10 +228,14 @@ def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
         bo = statistics.median(r["bo_ms"] for r in rows)
         dense = statistics.median(r["dense_ms"] for r in rows)
         recall = [r["recall"] for r in rows]
+        lattice_recall = [r["lattice_recall"] for r in rows]
         out.append({
             "name": "candidates", "map": label, "runs": len(rows), "median_ms": bo,
             "bo_ms": round(bo, 2), "dense_ms": round(dense, 2), "dense_over_bo": round(dense / bo, 3),
             "mi_recall": round(float(np.mean(recall)), 4), "mi_recall_min": round(float(np.min(recall)), 4),
+            "lattice_ms": round(statistics.median(r["lattice_ms"] for r in rows), 2),
+            "lattice_recall": round(float(np.mean(lattice_recall)), 4),
+            "lattice_recall_min": round(float(np.min(lattice_recall)), 4),
         })
     return out
 
@@ -227,16 +243,24 @@ def bench_candidates(maps: list[GridMap], quick: bool) -> list[Record]:
 class TimedSource:
     """A candidate source that records the wall and the CPU time of every call (milliseconds).
 
-    CPU time (``time.thread_time``) is what the call costs on a core of its own; on shared cores
-    the wall time also holds the waits for a core."""
+    CPU time (``time.thread_time``) is what the call costs without the waits for a core that
+    shared cores add to the wall time. ``own_cpu_ms`` leaves out the robot's distance field and
+    the clearance map, which the call computes first (every source but frontier needs them, and
+    the observation needs the distances of every source's candidates, so a decision pays for
+    them whatever the source)."""
 
     def __init__(self, source) -> None:
-        self.source, self.wall_ms, self.cpu_ms = source, [], []
+        self.source, self.wall_ms, self.cpu_ms, self.own_cpu_ms = source, [], [], []
 
     def __call__(self, world, rng, robot: int = 0):
         wall, cpu = time.perf_counter(), time.thread_time()
+        world.distances(robot)
+        world.clearance()
+        own = time.thread_time()
         out = self.source(world, rng, robot=robot)
-        self.cpu_ms.append((time.thread_time() - cpu) * 1e3)
+        end = time.thread_time()
+        self.cpu_ms.append((end - cpu) * 1e3)
+        self.own_cpu_ms.append((end - own) * 1e3)
         self.wall_ms.append((time.perf_counter() - wall) * 1e3)
         return out
 
@@ -266,7 +290,8 @@ def omega_zero_episode(grid_map: GridMap, source: str, seed: int, max_steps: int
 def bench_candidate_sources(maps: list[GridMap], quick: bool) -> list[Record]:
     """Milliseconds per decision of each candidate source (bo, dense, frontier, lattice) inside
     whole ``lags-fixed:omega=0`` episodes from seeded starts (median over the decisions of all
-    episodes; wall and CPU time), and one 4-robot ``mr-lags`` team decision with BO and with
+    episodes; wall time, CPU time, and CPU time without the distance field every decision needs,
+    see :class:`TimedSource`), and one 4-robot ``mr-lags`` team decision with BO and with
     lattice candidates on the 95x95 maps (the largest given map if none): candidates for every
     deciding robot and the rule, median over the decisions of a whole team episode."""
     from lags_rl.methods import EpisodeSettings, make_method
@@ -280,8 +305,10 @@ def bench_candidate_sources(maps: list[GridMap], quick: bool) -> list[Record]:
             runs = [omega_zero_episode(m, source, seed=k, max_steps=max_steps) for k in range(episodes)]
             wall = [v for r in runs for v in r.wall_ms]
             cpu = [v for r in runs for v in r.cpu_ms]
+            own = [v for r in runs for v in r.own_cpu_ms]
             out.append({"name": f"decision_{source}", "map": m.name, "runs": len(wall),
                         "median_ms": statistics.median(wall), "cpu_ms": round(statistics.median(cpu), 3),
+                        "own_cpu_ms": round(statistics.median(own), 3),
                         "p90_ms": round(float(np.percentile(wall, 90)), 3)})
     chosen = [m for m in maps if m.shape == (95, 95)] or [max(maps, key=lambda m: m.height * m.width)]
     settings = EpisodeSettings(max_steps=40 if quick else 300)
@@ -491,8 +518,12 @@ def main(argv: list[str] | None = None) -> int:
                 extra += f", overhead {r['overhead_per_batch_ms']} ms per batch"
             if "cpu_ms" in r:
                 extra = f"  cpu {r['cpu_ms']} ms, p90 {r['p90_ms']} ms"
+                if "own_cpu_ms" in r:
+                    extra += f", cpu without the distance field {r['own_cpu_ms']} ms"
             if "mi_recall" in r:
                 extra = f"  dense {r['dense_ms']} ms, recall {r['mi_recall']} (min {r['mi_recall_min']})"
+                if "lattice_recall" in r:
+                    extra += f"; lattice {r['lattice_ms']} ms cold, recall {r['lattice_recall']} (min {r['lattice_recall_min']})"
             print(f"{group:10s} {r['name']:16s} {r['map']:18s} {r['median_ms']:9.3f} ms  x{r['runs']}{extra}")
     if args.out:
         write_json_atomic(args.out, result)

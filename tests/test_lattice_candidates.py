@@ -196,3 +196,14 @@ def test_fully_known_world_gives_no_candidates():
 def test_bad_options_are_one_line_errors(options, key):
     with pytest.raises(ValueError, match=f"candidate_options: lattice: {key}"):
         TaskConfig(candidate_source="lattice", candidate_options=options)
+
+
+def test_benchmark_episode_times_every_decision_of_the_omega_zero_rule(test_maps_dir):
+    from lags_rl.bench import omega_zero_episode
+
+    m = GridMap.from_png(test_maps_dir / "gen_60x80_s1_0.png")
+    timed = omega_zero_episode(m, "lattice", seed=0, max_steps=4)
+    # one call at the reset and one after each of the 4 decisions (the task proposes anew after every move)
+    assert len(timed.wall_ms) == len(timed.cpu_ms) == 5
+    assert all(w > 0 for w in timed.wall_ms) and all(c >= 0 for c in timed.cpu_ms)
+    assert all(0 <= own <= cpu for own, cpu in zip(timed.own_cpu_ms, timed.cpu_ms))

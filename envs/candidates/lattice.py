@@ -123,6 +123,11 @@ def mi_memo(world: ExplorationWorld) -> MIMemo:
     return memo
 
 
+def forget_mi_memo(world: ExplorationWorld) -> None:
+    """Drop a world's memo (the next call starts cold; benchmarks of a single state use it)."""
+    _MEMOS.pop(world, None)
+
+
 def block_representatives(cells: np.ndarray, stride: int) -> np.ndarray:
     """Indices into the (N, 2) ``cells`` of one cell per ``stride`` x ``stride`` block of the
     map: the cell nearest to the block's centre, ties to the first cell in ``cells``; sorted."""
