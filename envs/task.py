@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source
+from .map_stream import MapStream
 from .maps import GridMap, MapError, load_map
 from .resources import data_path
 from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
@@ -100,18 +101,32 @@ class TaskConfig:
 
 def resolve_maps(maps: GridMap | str | Sequence[GridMap | str]) -> list[GridMap]:
     """GridMaps from maps, paths (files or folders of PNGs) or a mix."""
+    fixed, stream = map_sources(maps)
+    if stream is not None:
+        raise MapError("a map stream cannot be listed as fixed maps")
+    return fixed
+
+
+def map_sources(maps: GridMap | str | MapStream | Sequence[GridMap | str | MapStream]
+                ) -> tuple[list[GridMap], MapStream | None]:
+    """The fixed maps (from maps, paths to files or folders of PNGs) and the generated-map
+    stream (at most one :class:`envs.map_stream.MapStream`) among ``maps``."""
     from .maps import find_maps
 
-    items = [maps] if isinstance(maps, (GridMap, str)) or hasattr(maps, "__fspath__") else list(maps)
+    single = isinstance(maps, (GridMap, str, MapStream)) or hasattr(maps, "__fspath__")
+    items = [maps] if single else list(maps)
     out: list[GridMap] = []
+    streams = [item for item in items if isinstance(item, MapStream)]
+    if len(streams) > 1:
+        raise MapError(f"at most one map stream, got {len(streams)}")
     for item in items:
         if isinstance(item, GridMap):
             out.append(item)
-        else:
+        elif not isinstance(item, MapStream):
             out.extend(load_map(p) for p in find_maps([item]))
-    if not out:
+    if not out and not streams:
         raise MapError("no maps given")
-    return out
+    return out, (streams[0] if streams else None)
 
 
 # belief -> occupancy probability (paper section 4.1: unknown cells have p = 0.5)
@@ -213,7 +228,9 @@ def _mark(plane: np.ndarray, pixels: np.ndarray, values) -> None:
 
 class ExplorationTask:
     """``robots`` robots (default one) exploring maps drawn at random with one shared belief; at
-    every decision each robot picks one of its candidates, or stops.
+    every decision each robot picks one of its candidates, or stops. ``maps``: maps, map files,
+    folders of PNGs, and at most one :class:`envs.map_stream.MapStream` (a freshly generated map
+    for every episode, or for a ``share`` of them beside the fixed maps: :meth:`next_map`).
 
     Observation of a robot (numpy dict; K = ``max_candidates``):
 
@@ -286,18 +303,20 @@ class ExplorationTask:
     robot has a candidate or a target left, and is truncated after ``max_steps`` decisions.
     """
 
-    def __init__(self, maps: GridMap | str | Sequence[GridMap | str], config: TaskConfig | None = None) -> None:
+    def __init__(self, maps: GridMap | str | MapStream | Sequence[GridMap | str | MapStream],
+                 config: TaskConfig | None = None) -> None:
         self.config = config if config is not None else TaskConfig()
-        self.maps = resolve_maps(maps)
+        self.maps, self.stream = map_sources(maps)
         self.sensor = BeamSensor(self.config.sensor_radius, self.config.sensor_beams)
         self.candidate_source = make_candidate_source(self.config.candidate_source, **self.config.candidate_options)
+        shapes = [m.shape for m in self.maps] + ([self.stream.max_shape] if self.stream is not None else [])
+        largest = (max(h for h, _ in shapes), max(w for _, w in shapes))
         if self.config.image_size is not None:
             self.image_size = tuple(int(x) for x in self.config.image_size)
         else:
-            self.image_size = (max(m.height for m in self.maps), max(m.width for m in self.maps))
+            self.image_size = largest
         # a map larger than the image is downsampled into it (observation), so any size is accepted
-        self.grid_extent = (max(self.image_size[0], max(m.height for m in self.maps)),
-                            max(self.image_size[1], max(m.width for m in self.maps)))
+        self.grid_extent = (max(self.image_size[0], largest[0]), max(self.image_size[1], largest[1]))
         self.n_robots = self.config.robots
         self.world: ExplorationWorld | None = None
         self.team_candidates = [CandidateSet.empty() for _ in range(self.n_robots)]
@@ -358,6 +377,14 @@ class ExplorationTask:
         """Start an episode (see :meth:`reset_team`); returns robot 0's observation."""
         return self.reset_team(rng)[0]
 
+    def next_map(self, rng: np.random.Generator) -> GridMap:
+        """The next episode's map: one of the fixed maps, uniformly, or, with a map stream, the
+        stream's next map (every episode when there are no fixed maps, else with probability
+        ``stream.share``, drawn from ``rng``)."""
+        if self.stream is not None and (not self.maps or rng.random() < self.stream.share):
+            return self.stream.next_map()
+        return self.maps[int(rng.integers(len(self.maps)))]
+
     def step(self, action: int, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         """One decision of a single robot; returns (observation, reward, terminated, truncated, info)."""
         if self.n_robots != 1:
@@ -369,7 +396,7 @@ class ExplorationTask:
         """Start an episode on a random map from random (or the configured) start cells; returns
         every robot's observation."""
         cfg = self.config
-        grid_map = self.maps[int(rng.integers(len(self.maps)))]
+        grid_map = self.next_map(rng)
         if cfg.starts is not None:
             starts = [grid_map.check_start(s) for s in cfg.starts]
         elif cfg.start is not None and self.n_robots == 1:

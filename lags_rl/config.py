@@ -30,6 +30,7 @@ from typing import Any, Sequence
 
 import yaml
 
+from envs.map_stream import MapStreamConfig
 from envs.maps import MapError, find_maps, load_map
 from envs.resources import resolve_path
 from envs.task import TaskConfig
@@ -141,7 +142,7 @@ class CollectorConfig:
     """The workers (asynchronous unless ``sync``)."""
 
     frames_per_batch: int = 30  # T (Table 2): decisions per batch, per worker
-    workers: int | None = None  # collector processes; None: one per training map
+    workers: int | None = None  # collector processes; None: one per training map (one with only the map stream)
     device: str = "cpu"  # where the workers' policy runs
     backend: str = "process"  # "process": worker processes on this machine (MultiAsyncCollector); "ray": torchrl's RayCollector on a local Ray or a cluster (collector.ray; needs pip install -e ".[distributed]")
     ray: RayConfig = field(default_factory=RayConfig)  # the Ray backend's settings (read with backend=ray)
@@ -183,7 +184,8 @@ class LoggerConfig:
 class TrainConfig:
     """A training run (LAGS or GS): what to train on, the task, the rule, the learner."""
 
-    maps: list[str] = field(default_factory=lambda: ["maps/train"])  # training maps (PNG files or folders)
+    maps: list[str] = field(default_factory=lambda: ["maps/train"])  # training maps (PNG files or folders); [] with map_stream.share=1
+    map_stream: MapStreamConfig = field(default_factory=MapStreamConfig)  # generated training maps (envs.map_stream, docs/maps.md): a fresh map for map_stream.share of the episodes, each worker its own stream
     env: TaskConfig = field(default_factory=TaskConfig)  # the exploration task (envs.task.TaskConfig)
     scoring: LagsScoring = field(default_factory=LagsScoring)  # the decision rule (eq. 10-14)
     model: ModelConfig = field(default_factory=ModelConfig)  # the network
@@ -197,6 +199,12 @@ class TrainConfig:
     def __post_init__(self) -> None:
         _require(self.time_limit_minutes is None or self.time_limit_minutes > 0, "time_limit_minutes",
                  "must be > 0 or null", self.time_limit_minutes)
+        if self.map_stream.share == 1.0 and self.maps:
+            raise ValueError(f"maps: with map_stream.share=1 every episode is on a generated map and the folders "
+                             f"are never used; set maps=[] (or map_stream.share below 1), got {self.maps!r}")
+        if not self.maps and self.map_stream.share < 1.0:
+            raise ValueError(f"maps: no training maps; name PNG files or folders, or set map_stream.share=1 (every "
+                             f"episode on a generated map), got maps=[] with map_stream.share={self.map_stream.share:g}")
         if self.env.robots > 1 and self.model.kind != "candidate":
             raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")
@@ -401,7 +409,8 @@ def config_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Tra
 def resolve_paths(config: TrainConfig) -> TrainConfig:
     """The config with every map path made absolute (a relative one may name a bundled
     folder, see :func:`envs.resources.resolve_path`), ConfigError naming a missing one; and
-    ``env.image_size`` fixed (None: the largest training map), as the network needs it."""
+    ``env.image_size`` fixed (None: the largest training map, or the largest map the map stream
+    draws if that is larger), as the network needs it."""
     def resolved(key: str, items: list[str]) -> list[str]:
         out = []
         for i, item in enumerate(items):
@@ -414,9 +423,11 @@ def resolve_paths(config: TrainConfig) -> TrainConfig:
     config.maps = resolved("maps", config.maps)
     if config.env.image_size is None:
         try:
-            shapes = [load_map(p).shape for p in find_maps(config.maps)]
+            shapes = [load_map(p).shape for p in find_maps(config.maps)] if config.maps else []
         except MapError as exc:
             raise ConfigError(f"maps: {exc}") from None
+        if config.map_stream.enabled:
+            shapes.append(config.map_stream.max_shape)
         config.env.image_size = (max(h for h, _ in shapes), max(w for _, w in shapes))
     if min(config.env.image_size) < MIN_IMAGE_SIZE:  # a training run builds the network from it
         raise ConfigError(f"env.image_size: the network (Table 3) needs at least {MIN_IMAGE_SIZE}x{MIN_IMAGE_SIZE}, "
@@ -444,7 +455,7 @@ def check_local_ray_cpus(config: TrainConfig) -> None:
     """ConfigError unless a local Ray (``collector.ray.address`` null: this machine's cores) can
     place every worker: Ray would wait forever for the missing CPUs. (On a cluster the trainer
     checks the cluster's CPUs when it connects.)"""
-    workers = config.collector.workers or len(find_maps(config.maps))
+    workers = config.collector.workers or (len(find_maps(config.maps)) if config.maps else 1)
     need, cores = workers * config.collector.ray.num_cpus, os.cpu_count() or 1
     if need > cores:
         raise ConfigError(f"collector.ray.num_cpus: {workers} workers x {config.collector.ray.num_cpus:g} CPUs need "

@@ -49,6 +49,7 @@ from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
 
 from envs import find_maps, load_map
+from envs.map_stream import MapStream
 from envs.resources import data_path
 
 from .checkpoint import (CheckpointError, config_of, export_checkpoint, is_resumable, load_checkpoint,
@@ -314,9 +315,12 @@ def training_maps(config: TrainConfig) -> list[str]:
 
 
 def worker_maps(config: TrainConfig) -> list[list[str]]:
-    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them."""
-    maps = training_maps(config)
-    workers = config.collector.workers or len(maps)
+    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them
+    (none with only the map stream: then one worker unless ``collector.workers`` says more)."""
+    maps = training_maps(config) if config.maps else []
+    workers = config.collector.workers or len(maps) or 1
+    if not maps:
+        return [[] for _ in range(workers)]
     if workers >= len(maps):
         return [[maps[i % len(maps)]] for i in range(workers)]
     return [maps[i::workers] for i in range(workers)]
@@ -331,9 +335,20 @@ def _dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | str |
             if not getattr(p, "_closed", False) and not p.is_alive()]
 
 
+def worker_map_sources(config: TrainConfig, frames_done: int = 0) -> list[list[str | MapStream]]:
+    """What each collector worker's env draws its maps from: its :func:`worker_maps` and, with
+    ``map_stream.share > 0``, its own :class:`envs.map_stream.MapStream` seeded by ``config.seed``
+    in lane (worker index, ``frames_done``): no two workers, and no resumed run, see the same
+    generated maps, and a rerun sees the same ones again."""
+    stream = config.map_stream
+    return [own + ([MapStream(stream, config.seed, (i, frames_done))] if stream.enabled else [])
+            for i, own in enumerate(worker_maps(config))]
+
+
 def _worker_labels(config: TrainConfig) -> list[str]:
-    """Each worker's maps, for messages: ``"a.png, b.png"``."""
-    return [", ".join(Path(m).name for m in own) for own in worker_maps(config)]
+    """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``)."""
+    stream = ["map stream"] if config.map_stream.enabled else []
+    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config)]
 
 
 def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
@@ -372,7 +387,7 @@ def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
         return make_ray_collector(config, learner, frames_done)
     env_fn = make_team_env if is_team_run(config) else make_env
     factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
-                 for i, own in enumerate(worker_maps(config))]
+                 for i, own in enumerate(worker_map_sources(config, frames_done))]
     if config.collector.sync and len(factories) > 1:
         factories = [functools.partial(_torch_seeded, factory, factory.keywords["seed"]) for factory in factories]
     per_update = frames_per_update(config)  # MultiSyncCollector counts frames_per_batch over all workers
@@ -408,17 +423,18 @@ def make_ray_collector(config: TrainConfig, learner: Learner, frames_done: int =
     from torchrl.collectors.distributed import RayCollector
 
     settings = config.collector.ray
-    groups = [[load_map(path) for path in own] for own in worker_maps(config)]
     env_fn = make_team_env if is_team_run(config) else make_env
     owns_ray = init_ray(settings.address)
 
     def build(frames: int) -> RayCollector:
+        done = frames_done + frames
+        groups = [[load_map(path) if isinstance(path, str) else path for path in own]
+                  for own in worker_map_sources(config, done)]
         need, have = len(groups) * settings.num_cpus, cluster_cpus()
         if need > have:  # Ray would wait for the missing CPUs forever
             raise ConfigError(f"collector.ray.num_cpus: {len(groups)} workers x {settings.num_cpus:g} CPUs need {need:g}, "
                               f"the Ray cluster has {have:g}: lower collector.ray.num_cpus or collector.workers, "
                               f"or add nodes")
-        done = frames_done + frames
         seeds = [config.seed * 1000 + i + done for i in range(len(groups))]
         return RayCollector(
             [functools.partial(env_fn, maps, config, seed=seed) for maps, seed in zip(groups, seeds)],
