@@ -60,11 +60,11 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
         "clutter": (1, 15), "clutter_size_max": (1, 3),
     },
     "dungeon": {
-        "rooms": (3, 16), "room_min": (5, 10), "room_extra": (0, 16), "gap": (2, 5),
+        "rooms": (5, 20), "room_min": (6, 10), "room_extra": (4, 20), "gap": (2, 5),
         "corridor_width": (2, 5), "loops": (0.0, 0.5), "column_spacing": (7, 12),
     },
     "cave": {
-        "scale": (1, 3), "fill": (0.42, 0.52), "iterations": (2, 5),
+        "scale": (2, 4), "fill": (0.42, 0.52), "iterations": (2, 5),
     },
 }
 # The share of maps of a style with a feature at all (its knobs are drawn from RANGES either way)
@@ -201,9 +201,12 @@ class MapStream:
     def max_shape(self) -> tuple[int, int]:
         return self.config.max_shape
 
+    def draw(self, index: int) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """Map ``index`` as :func:`draw_map` returns it: (occupancy, style, parameters)."""
+        return draw_map(np.random.default_rng(stream_seed(self.seed, self.lane, index)), self.config)
+
     def map_at(self, index: int) -> GridMap:
-        rng = np.random.default_rng(stream_seed(self.seed, self.lane, index))
-        occ, style, _ = draw_map(rng, self.config)
+        occ, style, _ = self.draw(index)
         lane = "_".join(str(v) for v in self.lane)
         name = f"stream_{style}_{occ.shape[0]}x{occ.shape[1]}_s{self.seed}" + (f"_l{lane}" if lane else "") + f"_{index}"
         return GridMap.from_array(occ, name=name)

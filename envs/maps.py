@@ -425,6 +425,7 @@ def _load_manifest(path: Path) -> dict[str, Any]:
 
 
 def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from envs.map_stream import MapStreamConfig, draw_map  # noqa: PLC0415
     from envs.mapgen import FloorPlanParams, generate_floor_plan  # noqa: PLC0415
 
     height, width = args.size
@@ -442,7 +443,14 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     entries: list[dict[str, Any]] = []
     for i in range(args.count):
         rng = np.random.default_rng([args.seed, i])
-        occ = generate_floor_plan(height, width, rng, params)
+        if args.generator == "floorplan":
+            occ, generator, drawn = generate_floor_plan(height, width, rng, params), "envs.mapgen.generate_floor_plan", \
+                params.as_dict()
+            style = {}
+        else:  # the training stream's distribution at this size (all its styles, or one)
+            occ, name, drawn = draw_map(rng, MapStreamConfig(), size=(height, width),
+                                        style=None if args.generator == "stream" else args.generator)
+            generator, style = "envs.map_stream.draw_map", {"style": name}
         fname = f"{args.prefix}_{height}x{width}_s{args.seed}_{i}.png"
         gmap = GridMap.from_array(occ, name=Path(fname).stem, source=str(out / fname))
         gmap.to_png(out / fname)
@@ -453,8 +461,9 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
             "seed": args.seed,
             "index": i,
             "rng": f"numpy.random.default_rng([{args.seed}, {i}])",
-            "generator": "envs.mapgen.generate_floor_plan",
-            "params": params.as_dict(),
+            "generator": generator,
+            **style,
+            "params": drawn,
             "free_cells": info["free_cells"],
             "free_fraction": info["free_fraction"],
             "components": info["components"],
@@ -492,6 +501,10 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0, help="map i uses default_rng([seed, i])")
     gen.add_argument("--out", required=True, help="output folder (manifest.json is updated there)")
     gen.add_argument("--prefix", default="gen", help="file name prefix (default 'gen')")
+    gen.add_argument("--generator", choices=("floorplan", "stream", "house", "dungeon", "cave"), default="floorplan",
+                     help="floorplan: envs.mapgen's fixed parameters (the maps/ folders); stream: the training "
+                          "stream's styles and parameter ranges at this size (envs.map_stream); house, dungeon, cave: "
+                          "one of its styles (default floorplan)")
     gen.set_defaults(func=_cmd_generate)
     info = sub.add_parser("info", help="print size, free cells and components of maps")
     info.add_argument("paths", nargs="+", help="map files (.png/.json) and/or folders of .png")

@@ -1,4 +1,5 @@
-"""Figures: ``python -m lags_rl.plots candidates --map PNG [--seed S] [--rate R] --out fig3.png``.
+"""Figures: ``python -m lags_rl.plots candidates --map PNG [--seed S] [--rate R] --out fig3.png``,
+``python -m lags_rl.plots maps-stream --seed 0 --count 24 --out docs/img/map_stream.png``.
 
 ``candidates`` draws paper Fig. 3 for one map state: (a) the belief with the robot and its
 local window, (b) the exact MI surface, (c) the GP mean after the Sobol samples, (d) after the
@@ -22,6 +23,7 @@ from envs import BeamSensor, ExplorationWorld, GridMap, MapError, load_map  # no
 from envs.atomic import atomic_path  # noqa: E402
 from envs.candidates import BOSource, mi_surface  # noqa: E402
 from envs.candidates.dense import surface_image  # noqa: E402
+from envs.map_stream import MapStream, MapStreamConfig  # noqa: E402
 from lags_rl.methods.nf import explore_until  # noqa: E402
 
 BELIEF_COLOURS = np.array([[1.0, 1.0, 1.0], [0.15, 0.15, 0.15], [0.62, 0.62, 0.62]])  # free, occupied, unknown
@@ -308,6 +310,41 @@ def team_paths_figure(grid_map: GridMap, methods: list[str], episodes: dict[str,
     return fig
 
 
+def map_stream_figure(stream: MapStream, count: int, cols: int = 6):
+    """The first ``count`` maps of ``stream``, all at one scale (a panel spans the largest size
+    the stream draws), each titled with its index, style and size; returns the figure."""
+    rows = -(-count // cols)
+    side = max(stream.max_shape)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.75 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for i, ax in zip(range(count), axes.ravel()):
+        occ, style, _ = stream.draw(i)
+        h, w = occ.shape
+        ax.imshow(np.where(occ, 0.15, 1.0), cmap="gray", vmin=0, vmax=1, interpolation="nearest",
+                  extent=(0, w, h, 0))
+        ax.add_patch(plt.Rectangle((0, 0), w, h, fill=False, lw=0.6, ec="0.5"))
+        ax.set_xlim(-1, side + 1)
+        ax.set_ylim(side + 1, -1)
+        ax.set_title(f"{i}: {style} {h}x{w}", fontsize=9)
+    lo, hi = stream.config.size_range
+    fig.suptitle(f"The training map stream (seed {stream.seed}, lane {stream.lane}): {count} maps, sides {lo}-{hi} "
+                 f"cells, one scale (the panel is {side} x {side})", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def _cmd_maps_stream(args: argparse.Namespace) -> int:
+    if args.count < 1 or args.cols < 1:
+        raise ValueError(f"--count and --cols must be >= 1, got {args.count}, {args.cols}")
+    stream = MapStream(MapStreamConfig(share=1.0, size_range=tuple(args.size_range)), seed=args.seed, lane=(0, 0))
+    fig = map_stream_figure(stream, args.count, args.cols)
+    save_figure_atomic(fig, args.out, dpi=args.dpi)
+    plt.close(fig)
+    print(f"wrote {args.out} ({args.count} maps of the stream, seed {args.seed})")
+    return 0
+
+
 def _cmd_candidates(args: argparse.Namespace) -> int:
     grid_map = load_map(args.map)
     world = ExplorationWorld(grid_map, sensor=BeamSensor(args.radius, args.beams), seed=args.seed)
@@ -329,10 +366,20 @@ def main(argv: list[str] | None = None) -> int:
     cand.add_argument("--radius", type=float, default=20.0)
     cand.add_argument("--beams", type=int, default=720)
     cand.add_argument("--out", type=Path, default=Path("fig3.png"))
+    cand.set_defaults(func=_cmd_candidates)
+    stream = sub.add_parser("maps-stream", help="a grid of the training map stream's first maps (envs.map_stream)")
+    stream.add_argument("--seed", type=int, default=0, help="the run seed of the stream (lane: worker 0 of a new run)")
+    stream.add_argument("--count", type=int, default=24, help="maps to draw (default 24)")
+    stream.add_argument("--cols", type=int, default=6, help="panels per row (default 6)")
+    stream.add_argument("--size-range", type=int, nargs=2, default=[40, 160], metavar=("LO", "HI"),
+                        help="map sides in cells (default 40 160, map_stream.size_range's default)")
+    stream.add_argument("--dpi", type=int, default=80)
+    stream.add_argument("--out", type=Path, default=Path("map_stream.png"))
+    stream.set_defaults(func=_cmd_maps_stream)
     args = parser.parse_args(argv)
     try:
-        return _cmd_candidates(args)
-    except MapError as exc:
+        return args.func(args)
+    except (MapError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
 
