@@ -425,7 +425,7 @@ def _load_manifest(path: Path) -> dict[str, Any]:
 
 
 def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from envs.map_stream import MapStreamConfig, draw_map  # noqa: PLC0415
+    from envs.map_styles import draw_map  # noqa: PLC0415
     from envs.mapgen import FloorPlanParams, generate_floor_plan  # noqa: PLC0415
 
     height, width = args.size
@@ -448,9 +448,9 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
                 params.as_dict()
             style = {}
         else:  # the training stream's distribution at this size (all its styles, or one)
-            occ, name, drawn = draw_map(rng, MapStreamConfig(), size=(height, width),
+            occ, name, drawn = draw_map(rng, size=(height, width),
                                         style=None if args.generator == "stream" else args.generator)
-            generator, style = "envs.map_stream.draw_map", {"style": name}
+            generator, style = "envs.map_styles.draw_map", {"style": name}
         fname = f"{args.prefix}_{height}x{width}_s{args.seed}_{i}.png"
         gmap = GridMap.from_array(occ, name=Path(fname).stem, source=str(out / fname))
         gmap.to_png(out / fname)
@@ -503,7 +503,7 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--prefix", default="gen", help="file name prefix (default 'gen')")
     gen.add_argument("--generator", choices=("floorplan", "stream", "house", "dungeon", "cave"), default="floorplan",
                      help="floorplan: envs.mapgen's fixed parameters (the maps/ folders); stream: the training "
-                          "stream's styles and parameter ranges at this size (envs.map_stream); house, dungeon, cave: "
+                          "stream's styles and parameter ranges at this size (envs.map_styles); house, dungeon, cave: "
                           "one of its styles (default floorplan)")
     gen.set_defaults(func=_cmd_generate)
     info = sub.add_parser("info", help="print size, free cells and components of maps")

@@ -406,6 +406,38 @@ def bench_decision(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+@benchmark("map_stream")
+def bench_map_stream(maps: list[GridMap], quick: bool) -> list[Record]:
+    """One generated map of the training stream (envs.map_stream) per style at the ends and the
+    middle of its default size range (drawing the parameters, building, checking, the GridMap),
+    beside one whole nearest-frontier episode to 95 % on a generated 120x160 house (the scale of
+    what an episode costs, generation excluded)."""
+    from envs.map_stream import MapStreamConfig, stream_map
+    from envs.map_styles import STYLES, draw_map
+
+    runs = 10 if quick else 40
+    out: list[Record] = []
+    for side in (40, 95, 160):
+        for style in STYLES:
+            config = MapStreamConfig(share=1.0, size_range=(side, side), styles={style: 1.0})
+            wall, cpu = [], []
+            for index in range(runs):
+                tic, cpu_tic = time.perf_counter(), time.process_time()
+                stream_map(config, 0, (0, 0), index)
+                wall.append((time.perf_counter() - tic) * 1e3)
+                cpu.append((time.process_time() - cpu_tic) * 1e3)  # this process's CPU: robust to shared cores
+            out.append({"name": f"map_{style}", "map": f"{side}x{side}", "runs": runs,
+                        "median_ms": statistics.median(wall), "cpu_ms": round(statistics.median(cpu), 3),
+                        "p90_ms": round(float(np.percentile(wall, 90)), 3)})
+    episodes = [GridMap.from_array(draw_map(np.random.default_rng([0, k]), size=(120, 160), style="house")[0],
+                                   name=f"house{k}")
+                for k in range(2 if quick else 4)]
+    worlds = iter([ExplorationWorld(m, m.random_start(np.random.default_rng(0)), BeamSensor()) for m in episodes])
+    ms = time_ms(lambda: explore_until(next(worlds), 0.95), len(episodes) - 1)
+    out.append({"name": "episode_nf", "map": "house 120x160", "runs": len(episodes) - 1, "median_ms": ms})
+    return out
+
+
 def policy_and_batch_bytes(config) -> dict[str, int]:
     """What the Ray backend moves for ``config``: one worker's batch (a real ``T``-step rollout's
     TensorDict, ``TensorDict.bytes()``) and one weight sync (the policy's parameters and buffers,

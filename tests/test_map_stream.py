@@ -12,8 +12,8 @@ import pytest
 from scipy import ndimage
 
 from envs import GridMap, TaskConfig
-from envs.map_stream import (FEATURES, MIN_SIDE, RANGES, STREAM_TAG, STYLES, MapStream, MapStreamConfig,
-                             close_diagonal_gaps, draw_map, stream_seed)
+from envs.map_stream import STREAM_TAG, MapStream, MapStreamConfig, stream_seed
+from envs.map_styles import FEATURES, MIN_SIDE, RANGES, STYLES, close_diagonal_gaps, draw_map
 from envs.task import ExplorationTask, team_starts
 from kit import MAPS, REPO
 from lags_rl.config import ConfigError, load_config, load_train_config
@@ -39,6 +39,37 @@ def test_same_seed_same_maps_and_map_i_depends_only_on_seed_lane_and_i():
     clone = pickle.loads(pickle.dumps(stream))  # a collector worker receives it pickled
     assert clone.index == 1
     assert np.array_equal(clone.next_map().occupied, first[1])
+
+
+def test_the_background_thread_hands_out_the_same_maps_in_the_same_order():
+    ahead = MapStream(MapStreamConfig(share=1.0, prefetch=3), 2, (1, 0))
+    inline = MapStream(MapStreamConfig(share=1.0, prefetch=0), 2, (1, 0))
+    got = [ahead.next_map() for _ in range(5)]
+    assert ahead._ahead is not None  # drawn by the thread
+    want = [inline.next_map() for _ in range(5)]
+    assert [m.name for m in got] == [m.name for m in want]
+    assert all(np.array_equal(a.occupied, b.occupied) for a, b in zip(got, want))
+    clone = pickle.loads(pickle.dumps(ahead))  # a worker's copy: position kept, no thread
+    assert clone._ahead is None and clone.index == 5
+    assert np.array_equal(clone.next_map().occupied, inline.next_map().occupied)
+    ahead.index = 1  # moved by hand: the thread restarts there
+    assert np.array_equal(ahead.next_map().occupied, want[1].occupied)
+    ahead.close()
+
+
+def test_an_error_in_the_background_thread_reaches_the_episode(monkeypatch):
+    import envs.map_stream as module
+
+    def broken(config, seed, lane, index):
+        if index == 1:
+            raise RuntimeError("generator failed on map 1")
+        return module.GridMap.from_array(np.pad(np.zeros((3, 3), dtype=bool), 1, constant_values=True))
+
+    monkeypatch.setattr(module, "stream_map", broken)
+    stream = MapStream(MapStreamConfig(share=1.0, prefetch=2), 0, (0, 0))
+    stream.next_map()
+    with pytest.raises(RuntimeError, match="generator failed on map 1"):
+        stream.next_map()
 
 
 @pytest.mark.parametrize("other", [dict(lane=(1, 0)), dict(lane=(0, 480)), dict(seed=1)])
@@ -124,10 +155,9 @@ def brute_force_diagonal_gaps(occ: np.ndarray) -> int:
 
 @pytest.mark.parametrize("style", STYLES)
 def test_every_map_is_walled_one_component_in_range_and_explorable(style):
-    config = MapStreamConfig(share=1.0, size_range=(MIN_SIDE, 160), styles={style: 1.0})
     for i in range(40 if style == "house" else 25):
         rng = np.random.default_rng([99, i])
-        occ, drawn_style, params = draw_map(rng, config)
+        occ, drawn_style, params = draw_map(rng, {style: 1.0}, size_range=(MIN_SIDE, 160))
         h, w = occ.shape
         assert drawn_style == style
         assert MIN_SIDE <= h <= 160 and MIN_SIDE <= w <= 160 and max(h, w) <= 2.0 * min(h, w)
@@ -187,6 +217,7 @@ def test_generation_is_fast_enough_to_need_no_pool():
     (["map_stream.styles={cave: -1}"], "map_stream.styles.cave: the weight must be a number >= 0"),
     (["map_stream.styles={cave: 0}"], "map_stream.styles: at least one weight must be > 0"),
     (["map_stream.sahre=1"], "unknown config key 'map_stream.sahre'"),
+    (["map_stream.prefetch=-1"], "map_stream.prefetch: must be an integer >= 0"),
     (["map_stream.share=1"], "maps: with map_stream.share=1 every episode is on a generated map"),
     (["maps=[]"], "maps: no training maps; name PNG files or folders, or set map_stream.share=1"),
 ])
