@@ -42,9 +42,14 @@ class MapStreamConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.share <= 1.0:
             raise ValueError(f"share: must be in [0, 1], got {self.share!r}")
-        lo, hi = (int(v) for v in self.size_range)
-        if not (tuple(self.size_range) == (lo, hi) and MIN_SIDE <= lo <= hi):
-            raise ValueError(f"size_range: expected [lo, hi] with {MIN_SIDE} <= lo <= hi, got {list(self.size_range)}")
+        try:
+            lo, hi = (int(v) for v in self.size_range)
+            ok = tuple(self.size_range) == (lo, hi) and MIN_SIDE <= lo <= hi
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            shown = list(self.size_range) if isinstance(self.size_range, (list, tuple)) else self.size_range
+            raise ValueError(f"size_range: expected [lo, hi] with {MIN_SIDE} <= lo <= hi, got {shown!r}")
         self.size_range = (lo, hi)
         if not self.max_aspect >= 1.0:
             raise ValueError(f"max_aspect: must be >= 1, got {self.max_aspect!r}")

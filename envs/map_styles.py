@@ -27,7 +27,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.sparse.csgraph import minimum_spanning_tree
 
-from .mapgen import FloorPlanParams, generate_floor_plan
+from .mapgen import FloorPlanParams, generate_floor_plan, keep_largest
 
 __all__ = ["STYLES", "RANGES", "FEATURES", "MIN_SIDE", "DEFAULT_STYLES", "draw_map", "draw_params", "draw_size",
            "close_diagonal_gaps", "house", "dungeon", "cave"]
@@ -122,16 +122,6 @@ def draw_map(rng: np.random.Generator, styles: dict[str, float] | None = None,
 
 
 # ----------------------------------------------------------------------------- shared steps
-def keep_largest(occ: np.ndarray) -> np.ndarray:
-    """``occ`` with every free 4-connected component but the largest filled with wall."""
-    labels, n = ndimage.label(~occ, structure=_FOUR)
-    if n <= 1:
-        return occ
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    return labels != int(np.argmax(sizes))
-
-
 def close_diagonal_gaps(occ: np.ndarray) -> np.ndarray:
     """Fill one free cell of every 2 x 2 block whose walls touch only at a corner (a beam could
     pass between them): the upper free cell of the block. Repeated until none is left (filling
@@ -181,9 +171,9 @@ def _columns(occ: np.ndarray, rng: np.random.Generator, spacing: int) -> np.ndar
     seeds = ((rows % spacing) == r0) & ((cols % spacing) == c0)
     room = ndimage.distance_transform_cdt(~occ, metric="chessboard") >= 4 + size  # 3 cells clear around
     seeds &= room
-    if size == 2:
-        seeds = ndimage.binary_dilation(seeds, structure=np.ones((2, 2), dtype=bool), origin=(-1, -1)) if seeds.any() else seeds
-        seeds = seeds & ~occ
+    if size == 2:  # grow each seed one cell down and one right (still 3 + free cells from any wall)
+        seeds[1:, :] |= seeds[:-1, :].copy()
+        seeds[:, 1:] |= seeds[:, :-1].copy()
     return occ | seeds
 
 

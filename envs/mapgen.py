@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["FloorPlanParams", "generate_floor_plan", "min_size"]
+__all__ = ["FloorPlanParams", "generate_floor_plan", "keep_largest", "min_size"]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
 
@@ -124,7 +124,7 @@ def generate_floor_plan(
     _remove_rooms(occ, house, rooms, rng, params)
     _add_stubs(occ, doors, rooms, rng, params)
     _add_pillars(occ, rooms, rng, params)
-    return _keep_largest(occ)
+    return keep_largest(occ)
 
 
 # --------------------------------------------------------------------------- partition
@@ -356,8 +356,8 @@ def _add_pillars(
         occ[r0:r0 + size, c0:c0 + size] = True
 
 
-def _keep_largest(occ: np.ndarray) -> np.ndarray:
-    """Safety net: fill every free component but the largest."""
+def keep_largest(occ: np.ndarray) -> np.ndarray:
+    """``occ`` with every free 4-connected component but the largest filled with wall."""
     labels, n = ndimage.label(~occ, structure=_FOUR)
     if n <= 1:
         return occ
