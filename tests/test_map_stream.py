@@ -279,18 +279,27 @@ def test_team_and_single_robot_envs_take_the_stream():
 
 
 # ------------------------------------------------------------------ command line
-def test_training_on_the_stream_from_the_command_line(tmp_path):
+def test_training_on_the_stream_from_the_command_line_is_reproducible(tmp_path):
+    """Two runs of the CLI with the same seed, one worker in step with the learner (the stream's
+    thread drawing ahead): the same weights bit for bit."""
+    import torch
+
     from lags_rl.checkpoint import load_checkpoint
     from lags_rl.train import main
 
-    argv = ["--config", "configs/lags_pointer.yaml", "--quiet", "maps=[]", "map_stream.share=1",
-            "map_stream.size_range=[30, 44]", "env.max_steps=6", "env.sensor_radius=6", "env.sensor_beams=120",
-            "env.max_candidates=6", "model.hidden=16", "collector.frames_per_batch=8", "collector.workers=1",
-            "optim.total_frames=24", f"logger.log_dir={tmp_path}", "logger.run_name=stream"]
-    assert main(argv) == 0
-    stored = load_checkpoint(tmp_path / "stream" / "checkpoint.pt")["config"]
+    argv = ["--config", "configs/lags_pointer_stream.yaml", "--quiet", "map_stream.size_range=[30, 44]",
+            "env.image_size=null", "env.max_steps=6", "env.sensor_radius=6", "env.sensor_beams=120",
+            "env.max_candidates=6", "model.hidden=16", "collector.frames_per_batch=8", "optim.total_frames=24",
+            f"logger.log_dir={tmp_path}"]
+    weights = []
+    for name in ("a", "b"):
+        assert main(argv + [f"logger.run_name={name}"]) == 0
+        checkpoint = load_checkpoint(tmp_path / name / "checkpoint.pt")
+        weights.append(checkpoint["model"])
+    stored = checkpoint["config"]
     assert stored["maps"] == [] and stored["map_stream"]["share"] == 1.0
-    assert stored["env"]["image_size"] == [44, 44]
+    assert stored["env"]["image_size"] == [44, 44]  # the largest map the stream draws
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
 def test_the_figure_command_draws_the_stream(tmp_path):
