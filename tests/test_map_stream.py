@@ -314,3 +314,20 @@ def test_the_figure_command_draws_the_stream(tmp_path):
         assert img.width > 100 and img.height > 100
     assert main(["maps-stream", "--count", "0", "--out", str(out)]) == 1
     assert (REPO / "docs" / "img" / "map_stream.png").is_file()
+
+
+def test_a_team_trains_on_the_stream_with_two_worker_processes(tmp_path):
+    """The team env in two collector processes, each on its own lane of the stream."""
+    from lags_rl.train import train
+
+    config = load_config(None, [
+        "maps=[]", "map_stream.share=1", "map_stream.size_range=[30, 40]", "env.robots=2", "env.max_steps=8",
+        "env.sensor_radius=6", "env.sensor_beams=120", "env.candidate_source=frontier", "env.max_candidates=6",
+        "model.kind=candidate", "model.hidden=16", "collector.frames_per_batch=8", "collector.workers=2",
+        "optim.total_frames=32", f"logger.log_dir={tmp_path}", "logger.run_name=team", "logger.eval_every=0",
+        "logger.image_every=0",
+    ])
+    from lags_rl.config import resolve_paths
+
+    result = train(resolve_paths(config), progress=False)
+    assert result["status"] == "finished" and result["updates"] == 4 and result["frames"] >= 32
