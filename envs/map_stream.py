@@ -138,8 +138,9 @@ class MapStream:
 
     def close(self) -> None:
         """Stop the background thread (if any); ``next_map`` starts a new one when needed."""
-        if self._ahead is not None:
-            self._ahead.stop()
+        ahead = getattr(self, "_ahead", None)  # None too when __init__ failed before setting it
+        if ahead is not None:
+            ahead.stop()
             self._ahead = None
 
     def __getstate__(self) -> dict[str, Any]:
