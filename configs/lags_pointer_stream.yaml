@@ -22,7 +22,7 @@ optim:
   decay_power: 0.25
   total_frames: 300000
 collector:
-  workers: 1  # in-process and in step with the learner: reproducible bit for bit; the stream's thread uses the idle core
+  workers: 1  # in-process and in step with the learner: reproducible bit for bit
   frames_per_batch: 128
 logger:
   run_name: lags_pointer_stream

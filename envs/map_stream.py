@@ -3,7 +3,8 @@ dungeon and cave), its config section and its seeds.
 
 Seeds. Map ``i`` of the stream of run seed ``s`` and lane ``(worker, start)`` is drawn from
 ``numpy.random.default_rng(SeedSequence(s, spawn_key=(STREAM_TAG, worker, start, i)))``
-(:func:`stream_seed`): a pure function of (s, lane, i). Map sets written to disk
+(:func:`stream_seed`): a pure function of (s, lane, i); an episode draws its ``i`` from its own
+generator (:meth:`MapStream.next_map`), so the env's seed decides its maps. Map sets written to disk
 (``python -m envs.maps generate``, the evaluation sets) use ``default_rng([seed, i])`` and
 evaluation episodes ``default_rng([seed, crc32(map), episode, ...])``: seed sequences without a
 spawn key, whose entropy words can never equal a stream's (see :func:`stream_seed`).
@@ -11,9 +12,6 @@ spawn key, whose entropy words can never equal a stream's (see :func:`stream_see
 
 from __future__ import annotations
 
-import functools
-import queue
-import threading
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -27,6 +25,7 @@ __all__ = ["STREAM_TAG", "MapStreamConfig", "MapStream", "stream_seed", "stream_
 # the first spawn-key word of every training-stream seed ("stream" in hex-speak); nothing else
 # in the project uses a spawn key, so no other seed sequence starts its key with it
 STREAM_TAG = 0x57BEA3
+INDEX_RANGE = 2**62  # an episode's map index is drawn uniformly from [0, INDEX_RANGE)
 
 
 @dataclass
@@ -37,7 +36,6 @@ class MapStreamConfig:
     size_range: tuple[int, int] = DEFAULT_SIZE_RANGE  # height and width, each drawn uniformly from [lo, hi] cells
     max_aspect: float = DEFAULT_MAX_ASPECT  # the longer side is at most this times the shorter (redrawn otherwise)
     styles: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_STYLES))  # relative weight of each generator style (house, dungeon, cave)
-    prefetch: int = 2  # maps each worker's background thread draws ahead (0: none, each map drawn when its episode starts); the same maps either way
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.share <= 1.0:
@@ -62,8 +60,6 @@ class MapStreamConfig:
                 raise ValueError(f"styles.{name}: the weight must be a number >= 0, got {weight!r}")
         if not sum(self.styles.values()) > 0:
             raise ValueError(f"styles: at least one weight must be > 0, got {self.styles!r}")
-        if isinstance(self.prefetch, bool) or not isinstance(self.prefetch, int) or self.prefetch < 0:
-            raise ValueError(f"prefetch: must be an integer >= 0, got {self.prefetch!r}")
 
     @property
     def enabled(self) -> bool:
@@ -93,19 +89,19 @@ def stream_seed(seed: int, lane: Sequence[int], index: int) -> np.random.SeedSeq
 class MapStream:
     """An endless stream of generated maps: map ``i`` is a pure function of (seed, lane, i).
 
-    ``next_map()`` returns the maps in order, one per call; ``map_at(i)`` any one of them. A
+    ``next_map(rng)`` returns map ``i`` for an index ``i`` drawn uniformly from
+    ``[0, 2**62)`` with the episode's generator ``rng``: a fresh map every episode (a repeat
+    is a 2**-62 chance), and the env's seed decides its maps, as it decides everything else of
+    an episode (``reset(seed=s)`` twice gives the same episode). ``map_at(i)`` gives any map. A
     collector worker gets its own lane (its index and the frame count the run started at), so
-    no two workers, and no resumed run, replay the same maps. With ``config.prefetch > 0`` a
-    background thread (started at the first ``next_map``) draws that many maps ahead, so a
-    spare core hides the generation; the maps and their order are the same either way. Pickles
-    as its settings and its position (what a collector worker receives), without the thread."""
+    no two workers, and no resumed run, draw from the same maps even where their episode seeds
+    meet. Pickles as its settings (what a collector worker receives)."""
 
     def __init__(self, config: MapStreamConfig, seed: int = 0, lane: Sequence[int] = ()) -> None:
         self.config = config
         self.seed = int(seed)
         self.lane = tuple(int(v) for v in lane)
-        self.index = 0
-        self._ahead: _Prefetcher | None = None
+        self.drawn = 0  # maps handed out by next_map
         stream_seed(self.seed, self.lane, 0)  # bad seeds fail here, not at the first episode
 
     @property
@@ -117,40 +113,19 @@ class MapStream:
         return self.config.max_shape
 
     def draw(self, index: int) -> tuple[np.ndarray, str, dict[str, Any]]:
-        """Map ``index`` as :func:`draw_map` returns it: (occupancy, style, parameters)."""
+        """Map ``index`` as :func:`envs.map_styles.draw_map` returns it: (occupancy, style, parameters)."""
         return _draw(self.config, self.seed, self.lane, index)
 
     def map_at(self, index: int) -> GridMap:
         return stream_map(self.config, self.seed, self.lane, index)
 
-    def next_map(self) -> GridMap:
-        """The next map of the stream (from the background thread with ``prefetch``)."""
-        if self.config.prefetch > 0:
-            if self._ahead is None or self._ahead.next_index != self.index:
-                self.close()
-                make = functools.partial(stream_map, self.config, self.seed, self.lane)  # no reference to self
-                self._ahead = _Prefetcher(make, self.index, self.config.prefetch)
-            grid_map = self._ahead.take()
-        else:
-            grid_map = self.map_at(self.index)
-        self.index += 1
-        return grid_map
-
-    def close(self) -> None:
-        """Stop the background thread (if any); ``next_map`` starts a new one when needed."""
-        ahead = getattr(self, "_ahead", None)  # None too when __init__ failed before setting it
-        if ahead is not None:
-            ahead.stop()
-            self._ahead = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_ahead": None}
-
-    def __del__(self) -> None:
-        self.close()
+    def next_map(self, rng: np.random.Generator) -> GridMap:
+        """A fresh map: map ``i`` for ``i`` drawn from ``rng``."""
+        self.drawn += 1
+        return self.map_at(int(rng.integers(INDEX_RANGE)))
 
     def __repr__(self) -> str:
-        return f"MapStream(seed={self.seed}, lane={self.lane}, index={self.index}, share={self.share})"
+        return f"MapStream(seed={self.seed}, lane={self.lane}, share={self.share})"
 
 
 def stream_map(config: MapStreamConfig, seed: int, lane: tuple[int, ...], index: int) -> GridMap:
@@ -165,41 +140,3 @@ def stream_map(config: MapStreamConfig, seed: int, lane: tuple[int, ...], index:
 def _draw(config: MapStreamConfig, seed: int, lane: tuple[int, ...], index: int) -> tuple[np.ndarray, str, dict[str, Any]]:
     rng = np.random.default_rng(stream_seed(seed, lane, index))
     return draw_map(rng, config.styles, config.size_range, config.max_aspect)
-
-
-class _Prefetcher:
-    """A daemon thread putting ``make(start)``, ``make(start + 1)``, ... into a queue of
-    ``depth``; ``take`` returns them in order (re-raising the thread's error, if any)."""
-
-    def __init__(self, make, start: int, depth: int) -> None:
-        self.next_index = start
-        self._queue: queue.Queue = queue.Queue(maxsize=depth)
-        self._halt = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(make, start), daemon=True, name="map-stream")
-        self._thread.start()
-
-    def _run(self, make, index: int) -> None:
-        while not self._halt.is_set():
-            try:
-                item: Any = make(index)
-            except BaseException as exc:  # handed to the consumer, which raises it
-                item = exc
-            while not self._halt.is_set():
-                try:
-                    self._queue.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if isinstance(item, BaseException):
-                return
-            index += 1
-
-    def take(self) -> GridMap:
-        item = self._queue.get()
-        if isinstance(item, BaseException):
-            raise item
-        self.next_index += 1
-        return item
-
-    def stop(self) -> None:
-        self._halt.set()

@@ -378,11 +378,11 @@ class ExplorationTask:
         return self.reset_team(rng)[0]
 
     def next_map(self, rng: np.random.Generator) -> GridMap:
-        """The next episode's map: one of the fixed maps, uniformly, or, with a map stream, the
-        stream's next map (every episode when there are no fixed maps, else with probability
-        ``stream.share``, drawn from ``rng``)."""
+        """The next episode's map, drawn with ``rng``: one of the fixed maps, uniformly, or, with
+        a map stream, a fresh generated map (every episode when there are no fixed maps, else
+        with probability ``stream.share``)."""
         if self.stream is not None and (not self.maps or rng.random() < self.stream.share):
-            return self.stream.next_map()
+            return self.stream.next_map(rng)
         return self.maps[int(rng.integers(len(self.maps)))]
 
     def step(self, action: int, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:

@@ -24,52 +24,37 @@ EVAL_SETS = ["test", "test_120x160", "stream_test/60x80", "stream_test/77x93", "
              "stream_test/120x160"]
 
 
-def stream_maps(seed=0, lane=(0, 0), count=5, config=STREAM):
-    stream = MapStream(config, seed, lane)
-    return [stream.next_map().occupied for _ in range(count)]
+def stream_maps(seed=0, lane=(0, 0), count=5, config=STREAM, episodes=0):
+    stream, rng = MapStream(config, seed, lane), np.random.default_rng(episodes)
+    return [stream.next_map(rng).occupied for _ in range(count)]
 
 
 # ------------------------------------------------------------------ reproducible
-def test_same_seed_same_maps_and_map_i_depends_only_on_seed_lane_and_i():
-    first, again = stream_maps(count=4), stream_maps(count=4)
-    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+def test_map_i_depends_only_on_seed_lane_and_i_and_the_episode_seed_picks_i():
     stream = MapStream(STREAM, 0, (0, 0))
-    assert np.array_equal(stream.map_at(3).occupied, first[3])  # random access = the sequence
-    stream.next_map()
+    assert all(np.array_equal(stream.map_at(i).occupied, MapStream(STREAM, 0, (0, 0)).map_at(i).occupied)
+               for i in range(3))
+    first, again = stream_maps(count=4), stream_maps(count=4)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))  # same episode seed, same maps
+    indices = np.random.default_rng(0).integers(2**62, size=4)  # what next_map draws
+    assert all(np.array_equal(stream.map_at(int(i)).occupied, m) for i, m in zip(indices, first))
+    other = stream_maps(count=4, episodes=1)
+    assert not any(a.shape == b.shape and np.array_equal(a, b) for a in first for b in other)
     clone = pickle.loads(pickle.dumps(stream))  # a collector worker receives it pickled
-    assert clone.index == 1
-    assert np.array_equal(clone.next_map().occupied, first[1])
+    assert np.array_equal(clone.map_at(7).occupied, stream.map_at(7).occupied)
 
 
-def test_the_background_thread_hands_out_the_same_maps_in_the_same_order():
-    ahead = MapStream(MapStreamConfig(share=1.0, prefetch=3), 2, (1, 0))
-    inline = MapStream(MapStreamConfig(share=1.0, prefetch=0), 2, (1, 0))
-    got = [ahead.next_map() for _ in range(5)]
-    assert ahead._ahead is not None  # drawn by the thread
-    want = [inline.next_map() for _ in range(5)]
-    assert [m.name for m in got] == [m.name for m in want]
-    assert all(np.array_equal(a.occupied, b.occupied) for a, b in zip(got, want))
-    clone = pickle.loads(pickle.dumps(ahead))  # a worker's copy: position kept, no thread
-    assert clone._ahead is None and clone.index == 5
-    assert np.array_equal(clone.next_map().occupied, inline.next_map().occupied)
-    ahead.index = 1  # moved by hand: the thread restarts there
-    assert np.array_equal(ahead.next_map().occupied, want[1].occupied)
-    ahead.close()
+def test_an_env_reset_with_one_seed_twice_gives_the_same_generated_map():
+    from envs.torchrl_env import ExplorationEnv
 
-
-def test_an_error_in_the_background_thread_reaches_the_episode(monkeypatch):
-    import envs.map_stream as module
-
-    def broken(config, seed, lane, index):
-        if index == 1:
-            raise RuntimeError("generator failed on map 1")
-        return module.GridMap.from_array(np.pad(np.zeros((3, 3), dtype=bool), 1, constant_values=True))
-
-    monkeypatch.setattr(module, "stream_map", broken)
-    stream = MapStream(MapStreamConfig(share=1.0, prefetch=2), 0, (0, 0))
-    stream.next_map()
-    with pytest.raises(RuntimeError, match="generator failed on map 1"):
-        stream.next_map()
+    env = ExplorationEnv(MapStream(MapStreamConfig(share=1.0, size_range=(30, 50)), 0, (0, 0)),
+                         TaskConfig(candidate_source="frontier", max_steps=3))
+    names = []
+    for seed in (4, 5, 4):
+        env.set_seed(seed)
+        env.reset()
+        names.append(env.task.world.map.name)
+    assert names[0] == names[2] != names[1]
 
 
 @pytest.mark.parametrize("other", [dict(lane=(1, 0)), dict(lane=(0, 480)), dict(seed=1)])
@@ -217,7 +202,6 @@ def test_generation_is_fast_enough_to_need_no_pool():
     (["map_stream.styles={cave: -1}"], "map_stream.styles.cave: the weight must be a number >= 0"),
     (["map_stream.styles={cave: 0}"], "map_stream.styles: at least one weight must be > 0"),
     (["map_stream.sahre=1"], "unknown config key 'map_stream.sahre'"),
-    (["map_stream.prefetch=-1"], "map_stream.prefetch: must be an integer >= 0"),
     (["map_stream.share=1"], "maps: with map_stream.share=1 every episode is on a generated map"),
     (["maps=[]"], "maps: no training maps; name PNG files or folders, or set map_stream.share=1"),
 ])
@@ -255,7 +239,7 @@ def test_the_task_draws_a_fresh_map_every_episode_or_a_share_of_them():
     task = ExplorationTask([str(MAPS / "train"), MapStream(half, 0, (0, 0))], TaskConfig(candidate_source="frontier"))
     picked = [task.next_map(rng).name for _ in range(40)]
     generated = sum(n.startswith("stream_") for n in picked)
-    assert 10 <= generated <= 30 and task.stream.index == generated
+    assert 10 <= generated <= 30 and task.stream.drawn == generated
 
 
 def test_team_and_single_robot_envs_take_the_stream():
@@ -272,16 +256,16 @@ def test_team_and_single_robot_envs_take_the_stream():
         assert obs["robot_0"]["image"].shape == (5, 40, 40)
         while team.agents:
             obs, *_ = team.step({a: int(np.flatnonzero(obs[a]["action_mask"])[0]) for a in team.agents})
-    assert team.task.stream.index == 3
+    assert team.task.stream.drawn == 3
     env = ExplorationEnv(MapStream(small, 1, (0, 0)), TaskConfig(candidate_source="frontier", max_steps=3), seed=0)
     rollout = env.rollout(8, break_when_any_done=False)
-    assert rollout.get("image").shape[-2:] == (40, 40) and env.task.stream.index >= 2
+    assert rollout.get("image").shape[-2:] == (40, 40) and env.task.stream.drawn >= 2
 
 
 # ------------------------------------------------------------------ command line
 def test_training_on_the_stream_from_the_command_line_is_reproducible(tmp_path):
-    """Two runs of the CLI with the same seed, one worker in step with the learner (the stream's
-    thread drawing ahead): the same weights bit for bit."""
+    """Two runs of the CLI with the same seed, one worker in step with the learner: the same
+    weights bit for bit."""
     import torch
 
     from lags_rl.checkpoint import load_checkpoint
@@ -331,3 +315,22 @@ def test_a_team_trains_on_the_stream_with_two_worker_processes(tmp_path):
 
     result = train(resolve_paths(config), progress=False)
     assert result["status"] == "finished" and result["updates"] == 4 and result["frames"] >= 32
+
+
+def test_the_envs_on_the_stream_pass_the_conformance_suites():
+    """Same seed, same rollout (the map included), the libraries' own checkers, bad actions."""
+    import gymnasium as gym
+
+    from envs.gym_env import ENV_ID
+    from envs.multi_robot import MultiRobotExplorationEnv
+    from envs.testing import check_gym_env, check_parallel_env, check_torchrl_env
+    from envs.torchrl_env import ExplorationEnv
+
+    def stream():
+        return MapStream(MapStreamConfig(share=1.0, size_range=(30, 50)), 0, (0, 0))
+
+    config = TaskConfig(max_candidates=5, max_steps=6, sensor_radius=4, sensor_beams=90)
+    check_gym_env(lambda: gym.make(ENV_ID, maps=stream(), config=config))
+    check_torchrl_env(lambda: ExplorationEnv([str(MAPS / "train"), stream()], config))
+    team = TaskConfig(robots=2, max_candidates=5, max_steps=6, sensor_radius=4, sensor_beams=90)
+    check_parallel_env(lambda **kw: MultiRobotExplorationEnv(stream(), team, **kw))
