@@ -148,7 +148,8 @@ on with the same generator.
 
 ``MultiRobotExplorationEnv(maps=EMBEDDED_MAPS / "train", config=None, render_mode=None, *,
 render_scale=None)``: ``maps`` (a map, a path to a PNG or a folder of them, or a list; one is
-drawn per episode), ``config`` (``envs.task.TaskConfig``; ``robots`` sets N, the other settings
+drawn per episode; an ``envs.map_stream.MapStream`` among them draws a fresh generated map for
+its share of the episodes, docs/maps.md), ``config`` (``envs.task.TaskConfig``; ``robots`` sets N, the other settings
 are those of the single-robot task plus ``starts``, ``start_spread``, ``allow_shared_starts``,
 ``teammate_radius`` and ``mask_teammate_targets``), ``render_mode`` (``None``,
 ``"human"`` or ``"rgb_array"``), ``render_scale`` (an integer >= 1).
