@@ -68,8 +68,7 @@ FEATURES: dict[str, dict[str, float]] = {
 }
 
 
-MIN_SIDE = 24  # the smallest side the three styles build (a house needs min_room + 2 <= 16)
-
+MIN_SIDE = 24  # the smallest side a style draws (a house there still gets two rooms: min_room is capped)
 
 
 # ----------------------------------------------------------------------------- drawing
@@ -125,9 +124,9 @@ def draw_map(rng: np.random.Generator, styles: dict[str, float] | None = None,
 def close_diagonal_gaps(occ: np.ndarray) -> np.ndarray:
     """Fill one free cell of every 2 x 2 block whose walls touch only at a corner (a beam could
     pass between them): the upper free cell of the block. Repeated until none is left (filling
-    can create a new one), at most a few passes."""
+    can create a new one; every pass fills a cell, so it ends, in practice after 1-3 passes)."""
     occ = occ.copy()
-    for _ in range(8):
+    while True:
         a, b, c, d = occ[:-1, :-1], occ[:-1, 1:], occ[1:, :-1], occ[1:, 1:]
         main = a & d & ~b & ~c  # walls on the main diagonal: fill b (upper right)
         anti = b & c & ~a & ~d  # walls on the anti-diagonal: fill a (upper left)
