@@ -205,6 +205,10 @@ class TrainConfig:
         if not self.maps and self.map_stream.share < 1.0:
             raise ValueError(f"maps: no training maps; name PNG files or folders, or set map_stream.share=1 (every "
                              f"episode on a generated map), got maps=[] with map_stream.share={self.map_stream.share:g}")
+        if self.map_stream.enabled and (self.env.start is not None or self.env.starts is not None):
+            key = "env.start" if self.env.start is not None else "env.starts"
+            raise ValueError(f"{key}: fixed start cells cannot fit every generated map of map_stream; set {key}=null "
+                             f"(random starts), got {getattr(self.env, key.split('.')[1])!r}")
         if self.env.robots > 1 and self.model.kind != "candidate":
             raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")

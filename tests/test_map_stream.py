@@ -204,6 +204,7 @@ def test_generation_is_fast_enough_to_need_no_pool():
     (["map_stream.sahre=1"], "unknown config key 'map_stream.sahre'"),
     (["map_stream.share=1"], "maps: with map_stream.share=1 every episode is on a generated map"),
     (["maps=[]"], "maps: no training maps; name PNG files or folders, or set map_stream.share=1"),
+    (["map_stream.share=0.5", "env.start=[5, 5]"], "env.start: fixed start cells cannot fit every generated map"),
 ])
 def test_bad_map_stream_settings_are_one_line_errors_naming_the_key(override, message):
     with pytest.raises(ConfigError) as info:
