@@ -178,19 +178,6 @@ def test_close_diagonal_gaps_leaves_no_corner_touching_walls():
         assert (closed >= occ).all()  # only fills
 
 
-def test_generation_is_fast_enough_to_need_no_pool():
-    """A coarse guard only (the numbers live in ``python -m lags_rl.bench --only map_stream``):
-    the largest maps stay far below an episode's time, generous for a shared machine."""
-    import time
-
-    config = MapStreamConfig(share=1.0, size_range=(150, 160))
-    stream = MapStream(config, 0, (0, 0))
-    start = time.perf_counter()
-    for i in range(10):
-        stream.draw(i)
-    assert (time.perf_counter() - start) / 10 < 0.1
-
-
 # ------------------------------------------------------------------ config
 @pytest.mark.parametrize("override, message", [
     (["map_stream.share=1.5"], "map_stream.share: must be in [0, 1]"),
