@@ -50,7 +50,7 @@ def test_yaml_file_round_trip(tmp_path):
         ("collector.workers=-1", "collector.workers: must be >= 1, or null for one per map"),
         ("collector.workers=0", "collector.workers: must be >= 1, or null for one per map"),
         ("env.max_steps=0", "env.max_steps: must be >= 1"),
-        ("env.candidate_source=foo", "env.candidate_source: expected one of bo, dense, frontier, got 'foo'"),
+        ("env.candidate_source=foo", "env.candidate_source: expected one of bo, dense, frontier, lattice, got 'foo'"),
         ("env.candidate_options={nope: 1}", "env.candidate_options: frontier: .*unexpected keyword argument 'nope'"),
         ("logger.run_name=a/b", "logger.run_name: must be a folder name"),
         ("loss.gamma=1.5", "loss.gamma: must be in"),
