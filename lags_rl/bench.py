@@ -337,7 +337,9 @@ def bench_candidate_sources(maps: list[GridMap], quick: bool) -> list[Record]:
 
 @benchmark("evaluate")
 def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
-    """Whole episodes of the baselines (NF, MI, LS, oracle) from seeded starts on every map."""
+    """Whole episodes of the baselines (NF, MI, LS, oracle) on every map, as the evaluation runs
+    them (:func:`lags_rl.evaluation.run_episode` of its jobs: its starts and random numbers)."""
+    from lags_rl.evaluation import make_jobs, run_episode
     from lags_rl.methods import METHODS, EpisodeSettings, make_method
 
     settings = EpisodeSettings()
@@ -346,8 +348,8 @@ def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
     for name in [m for m in ("nf", "mi", "ls", "oracle") if m in METHODS]:
         method = make_method(name)
         for m in maps:
-            starts = iter([m.random_start(np.random.default_rng(k)) for k in range(runs + 1)])
-            ms = time_ms(lambda: method.run(m, next(starts), settings, np.random.default_rng(0)), runs)
+            jobs = iter(make_jobs([(m.name, m)], [name], runs + 1, seed=0))  # the first one warms up
+            ms = time_ms(lambda: run_episode(method, next(jobs), m, settings), runs)
             out.append({"name": f"episode_{name}", "map": m.name, "runs": runs, "median_ms": ms})
     return out
 

@@ -1,51 +1,34 @@
-"""Evaluate exploration methods on maps: paper Table 4 and Figures 6-7.
+"""Evaluate exploration methods on maps: paper Table 4 and Figures 6-7, for one robot and for teams.
 
     python -m lags_rl.evaluate --methods nf,mi,ls,oracle --maps maps/test --episodes 50 \\
-        --seed 0 --out runs/eval [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
-        [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR] [--robots 1,2,4]
+        --seed 0 --out runs/eval [--robots 1,2,4] [--workers N] [--max-steps N] [--starts "r,c;r,c"] \\
+        [--checkpoint [METHOD=]PATH ...] [--omega W] [--tensorboard DIR] [--backend ray]
+
+The command line over the evaluation library :mod:`lags_rl.evaluation` (``docs/evaluation.md``):
+it parses and checks the arguments, then :func:`lags_rl.evaluation.run_evaluation` runs them.
 
 A method may carry options, ``NAME:key=value[:key=value]``, e.g. ``--methods
 nf,lags-fixed:omega=0,lags-fixed:omega=0.5`` sweeps the fixed weight in one run; the whole spec
-is the method's label in the outputs.
+is the method's label in the outputs. Every method runs with each robot count of ``--robots``
+(default 1) that is among its team sizes (``nf`` with 4 robots is the team rule that was called
+``mr-nf``); the old names (``mr-nf``, ``mr-learned``, ``lags-pointer``, ...) still run, as before,
+after one deprecation line each.
 
 Every method gets the same start cells: episode ``e`` on a map starts at a cell drawn uniformly
 from the map's largest free component with ``default_rng([seed, crc32(map name), e])`` (or the
-``--starts`` cells, in turn). A method's own random choices in that episode use
-``default_rng([seed, crc32(map name), e, crc32(method)])``, so results do not depend on the
-order or the process episodes run in, and ``--workers`` does not change them. With
-``--common-random-numbers`` the method's label is left out of that seed: every method then sees the
-same random draws in an episode (e.g. the same BO Sobol points while their choices agree), which
-removes the sampling noise from comparisons between close variants.
-
-``--backend ray`` runs every episode as a Ray task (the same per-episode function as the process
-pool, the maps sent as data) on a local Ray with ``--workers`` CPUs, or with ``--ray-address
-auto`` on a running cluster: the results are the same as with the process backend (only timing
-fields such as ``decision_ms`` differ), written in the same order, each as soon as it and the
-ones before it have finished. Needs ``pip install -e ".[distributed]"``; a checkpoint must be at
-its (absolute) path on every node.
+``--starts`` cells, in turn); with N > 1 robots robot 0 starts there and its teammates are drawn
+by :func:`envs.task.team_starts` with ``default_rng([seed, crc32(map name), e, N])``. A method's
+own random choices use ``default_rng([seed, crc32(map name), e, (N,) crc32(label)])``, so results
+do not depend on the order or the process episodes run in, and ``--workers`` / ``--backend ray``
+do not change them; ``--common-random-numbers`` leaves the label out of that key.
 
 Outputs in ``--out`` (checked to be writable before the first episode; a folder that already
-holds results needs ``--resume``, which skips the episodes recorded there, or ``--overwrite``):
-``episodes.jsonl`` (one object per episode, written and flushed as each finishes, with the
-figures' data beside it in ``figure_data.jsonl``; a method that fails on a map is reported in one
-line and the rest goes on, the exit status is then 1), ``summary.csv`` (one row
-per method and map, Table 4's columns plus path length to 95 % and its ratios to NF and to the
-oracle's 0.95 tour), ``summary_by_size.csv`` (the same per map size), ``coverage.png``
-(Figure 6), ``paths_<map>.png`` (Figure 7, the first episodes).
-
-Teams: ``--robots 1,2,4`` runs the team methods (``mr-nf``, ``mr-coordinated``, ``mr-assign``,
-``mr-lags``, ``mr-oracle``, :mod:`lags_rl.methods.team`) with each robot count. At robot count N
-every method gets the same start cells: robot 0 at the single-robot episode start above, its
-teammates drawn by :func:`envs.task.team_starts` (within ``TaskConfig.start_spread`` cells of
-robot 0) with ``default_rng([seed, crc32(map name), e, N])``; a team method's own draws add N to
-its key. Team methods listed without ``--robots`` run with one robot; a single-robot method in a
-run with N > 1 is an error (single-robot methods run as before when N = 1 is among the counts).
-Team episodes add to ``episodes.jsonl`` (robots, starts, makespan to 95 % / 99 % and at the end,
-total and per-robot path, stop reason) and write ``summary_team.csv`` (one row per method,
-robot count and map size, with the makespan-to-95 % ratio to the method's own 1-robot run and to
-``mr-nf`` with as many robots), ``scaling.png`` (makespan to 95 % against N) and
-``paths_<map>_<N>robots.png`` (one colour per robot); ``summary.csv``, ``summary_by_size.csv``,
-``coverage.png`` and ``paths_<map>.png`` hold the single-robot methods only, as without teams.
+holds results needs ``--resume`` or ``--overwrite``): ``episodes.jsonl`` and ``figure_data.jsonl``
+(each episode as it finishes), ``summary_by_robots.csv`` (one row per method, robot count and
+size class, every episode), ``summary.csv`` / ``summary_by_size.csv`` (the one-robot episodes:
+Table 4 per map / size class), ``summary_team.csv`` (the team episodes), ``coverage.png``
+(Figure 6), ``paths_<map>.png`` (Figure 7), ``scaling.png`` and ``paths_<map>_<N>robots.png``.
+A method that fails on a map is reported in one line and the rest goes on (exit status 1).
 """
 
 from __future__ import annotations
@@ -66,12 +49,13 @@ from lags_rl.evaluation import (
     EvaluationError,
     MethodSpecs,
     complete_specs,
+    deprecation_lines,
     markdown_table,
     parse_checkpoints,
     parse_method_specs,
     run_evaluation,
 )
-from lags_rl.methods import METHODS, EpisodeSettings, is_team_method
+from lags_rl.methods import DEPRECATED, METHODS, EpisodeSettings, describe_sizes, is_legacy_team_name, method_class, team_sizes
 
 
 def parse_robots(text: str | None) -> list[int] | None:
@@ -103,8 +87,10 @@ def parse_starts(text: str | None) -> list[Cell] | None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m lags_rl.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("--methods", default="nf,mi,ls,oracle",
-                        help=f"comma-separated, of: {', '.join(sorted(METHODS))}; options as NAME:key=value "
-                             "(e.g. lags-fixed:omega=0.25)")
+                        help="comma-separated, of (team sizes in brackets): " + ", ".join(
+                            f"{n} [{describe_sizes(team_sizes(n))}]" for n in sorted(METHODS) if n not in DEPRECATED)
+                             + "; options as NAME:key=value (e.g. lags-fixed:omega=0.25); old names still run: "
+                             + ", ".join(sorted(DEPRECATED)))
     parser.add_argument("--maps", nargs="+", default=[str(EMBEDDED_MAPS / "test")], help="PNG files and/or folders")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per map and method")
     parser.add_argument("--seed", type=int, default=0)
@@ -129,12 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="sensor range in cells, for every method")
     parser.add_argument("--sensor-beams", type=int, default=EpisodeSettings.sensor_beams, help="sensor beams")
     parser.add_argument("--starts", help="explicit start cells 'r,c;r,c' used in turn instead of random ones")
-    parser.add_argument("--robots", help="robot counts of the team methods (mr-*), e.g. 1,2,4 (default 1); "
-                                         "single-robot methods only with 1")
+    parser.add_argument("--robots", help="robot counts, e.g. 1,2,4 (default 1): every method runs with each, "
+                                         "and each must be among its team sizes")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="[METHOD=]PATH",
                         help="trained model for the learned methods (lags, gs; default: checkpoints/<method>.pt); "
                              "METHOD=PATH for one method and all its NAME:key=value variants, repeatable")
-    parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5) and mr-lags (default 0)")
+    parser.add_argument("--omega", type=float, help="the constant weight of lags-fixed (default 0.5; with any number "
+                                                    "of robots) and of the old name mr-lags (default 0)")
     parser.add_argument("--tensorboard", type=Path, help="also log the summary and figures to this TensorBoard folder")
     parser.add_argument("--figure-episodes", type=int, default=3, help="episodes drawn per map in paths_<map>.png")
     parser.add_argument("--no-figures", action="store_true", help="skip coverage.png, paths_<map>.png and the team figures")
@@ -173,21 +160,28 @@ def resolve(args: argparse.Namespace) -> tuple[list[str], list[Path], MethodSpec
         map_paths = find_maps([resolve_path(m) for m in args.maps])
     except MapError as exc:
         raise EvaluationError(f"--maps: {exc}") from None
-    complete_specs(specs, checkpoints, args.omega)
+    counts = robot_counts(args, specs)
+    complete_specs(specs, checkpoints, args.omega, {label: counts for label in specs})
     return methods, map_paths, specs, parse_starts(args.starts)
 
 
+def robot_counts(args: argparse.Namespace, specs: MethodSpecs) -> list[int]:
+    """``--robots`` (default one robot); EvaluationError naming a method that does not run one
+    of the counts, and the team sizes it runs."""
+    counts = parse_robots(getattr(args, "robots", None)) or [1]
+    for label, (name, _) in specs.items():
+        for n in counts:
+            try:
+                method_class(name, n)
+            except ValueError as exc:
+                raise EvaluationError(f"--robots {args.robots}: {label}: {exc}") from None
+    return counts
+
+
 def resolve_team(args: argparse.Namespace, specs: MethodSpecs) -> tuple[list[int], list[str]]:
-    """The robot counts and the labels of the team methods; EvaluationError for a single-robot
-    method with more than one robot."""
-    robots = parse_robots(getattr(args, "robots", None))
-    team = [label for label, (name, _) in specs.items() if is_team_method(METHODS[name])]
-    if robots is not None and max(robots) > 1:
-        single = [label for label in specs if label not in team]
-        if single:
-            raise EvaluationError(f"--methods: {', '.join(single)}: single-robot method(s) cannot run with "
-                                  f"--robots {args.robots}; use the team methods (mr-nf, mr-coordinated, ...)")
-    return (robots or [1]) if team else [], team
+    """The robot counts (``--robots``, default 1) and the labels under an old team name
+    (``mr-nf``, ...), which run a team job even with one robot, as they always did."""
+    return robot_counts(args, specs), [label for label, (name, _) in specs.items() if is_legacy_team_name(name)]
 
 
 def evaluate(args: argparse.Namespace) -> dict:
@@ -195,6 +189,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     (:func:`lags_rl.evaluation.run_evaluation`)."""
     methods, map_paths, specs, starts = resolve(args)
     robots, team = resolve_team(args, specs)
+    for line in deprecation_lines(specs):
+        print(line, file=sys.stderr)
     settings = EpisodeSettings(sensor_radius=args.sensor_radius, sensor_beams=args.sensor_beams,
                                max_steps=args.max_steps)
     return run_evaluation(
@@ -220,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     if summary["team"]:
         print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
         written += ["summary_team.csv"]
+    if summary["by_robots"]:
+        written += ["summary_by_robots.csv"]
     print(f"wrote {args.out}/" + ", ".join(written) + ("" if args.no_figures else ", figures"))
     if summary["capped"]:
         pairs = ", ".join(f"{m} on {name}" for m, name in summary["capped"][:4]) + (", ..." if len(summary["capped"]) > 4 else "")

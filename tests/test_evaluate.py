@@ -6,11 +6,13 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from envs import GridMap
+from kit import TRAIN_MAP
 from lags_rl.evaluate import build_parser, evaluate, main, resolve
 from lags_rl.evaluation import EvaluationError, episode_starts
 
@@ -356,7 +358,7 @@ def test_the_shipped_lags_and_gs_checkpoints_match_their_methods(tmp_path):
 
 
 @pytest.mark.parametrize("methods, message", [
-    ("nf", "--omega: no method of --methods (nf) takes it; it is the constant weight of lags-fixed and mr-lags"),
+    ("nf", "--omega: no method of --methods (nf) takes it; it is the constant weight of lags-fixed"),
     ("nf,mi,ls", "--omega: no method of --methods (nf, mi, ls) takes it"),
     ("nf,lags-fixed:omega=0", "--omega: every method of --methods that takes it sets its own (lags-fixed:omega=0)"),
 ])
@@ -375,3 +377,33 @@ def test_omega_reaches_every_method_that_takes_it(tmp_path):
     _, _, specs, _ = resolve(args)
     assert {label: options.get("omega") for label, (_, options) in specs.items()} == {
         "nf": None, "lags-fixed": 0.3, "lags-fixed:omega=1": 1, "mr-lags": 0.3}
+
+
+# ------------------------------------------------------------------ published numbers reproduce
+BEFORE = Path(__file__).parent / "data" / "evaluation_before_the_library"
+TEST_MAP = str(TRAIN_MAP.parents[1] / "test" / "gen_60x80_s1_0.png")
+
+
+def drop_column(text: str, name: str) -> str:
+    lines = [line.split(",") for line in text.splitlines()]
+    i = lines[0].index(name)
+    return "".join(",".join(cells[:i] + cells[i + 1:]) + "\n" for cells in lines)
+
+
+@pytest.mark.parametrize("kind, argv, files", [
+    ("single", ["--methods", "nf,ls,lags-fixed:omega=0,oracle-plain", "--episodes", "2"],
+     ["summary.csv", "summary_by_size.csv"]),
+    ("team", ["--robots", "1,2", "--methods", "mr-nf,mr-coordinated,mr-assign,mr-lags", "--episodes", "1"],
+     ["summary_team.csv"]),
+])
+def test_an_evaluation_gives_the_episodes_and_summaries_of_the_code_before_the_library(tmp_path, kind, argv, files):
+    """The stored files were written by the evaluation before it became a library and before the
+    team rules took their one names (``decision_ms``, a wall time, left out): the same command,
+    old method names included, gives the same episodes and summaries."""
+    out = tmp_path / kind
+    assert main([*argv, "--maps", TEST_MAP, "--seed", "3", "--workers", "1", "--quiet", "--no-figures",
+                 "--out", str(out)]) == 0
+    rows = [{k: v for k, v in r.items() if k != "decision_ms"} for r in read_rows(out)]
+    assert rows == [json.loads(line) for line in (BEFORE / f"{kind}_episodes.jsonl").read_text().splitlines()]
+    for name in files:
+        assert drop_column((out / name).read_text(), "decision_ms") == (BEFORE / f"{kind}_{name}").read_text(), name

@@ -282,7 +282,9 @@ def test_team_methods_without_robots_run_one_robot(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--methods", "nf,mr-nf", "--robots", "1,2"], "nf: single-robot method(s) cannot run with --robots 1,2"),
+    (["--methods", "nf,mi", "--robots", "1,2"], "--robots 1,2: mi: mi runs with one robot only (team sizes: 1), not 2"),
+    (["--methods", "lags-fixed:late_omega=0.5", "--robots", "2"],
+     "lags-fixed with 2 robot(s) has no option 'late_omega' (options: omega, source, teammate_penalty"),
     (["--methods", "mr-nf", "--robots", "0,2"], "--robots: expected robot counts from 1 to 8"),
     (["--methods", "mr-nf", "--robots", "two"], "--robots: expected robot counts"),
     (["--methods", "mr-coordinated:beta=-1"], "beta must be >= 0"),
@@ -310,3 +312,108 @@ def test_scaling_figure_has_one_line_per_method_and_one_panel_per_size(tmp_path)
     fig.savefig(tmp_path / "scaling.png")
     plt.close(fig)
     assert (tmp_path / "scaling.png").stat().st_size > 0
+
+
+# ------------------------------------------------------------------ one name, every team size
+def episode_rows(out):
+    return [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+
+
+def without(rows, *keys):
+    return [{k: v for k, v in r.items() if k not in keys} for r in rows]
+
+
+@pytest.mark.parametrize("new, old", [("nf", "mr-nf"), ("coordinated", "mr-coordinated"), ("assign", "mr-assign"),
+                                      ("lags-fixed:omega=0", "mr-lags"), ("oracle", "mr-oracle")])
+def test_a_rule_with_n_robots_under_its_one_name_is_its_old_team_method(tmp_path, new, old):
+    """``nf --robots 2,3`` runs the team rule that was ``mr-nf`` (the same episodes, step for step:
+    with common random numbers even a rule that draws, mr-lags, makes the same draws)."""
+    out = run_team_eval(tmp_path, "--no-figures", "--common-random-numbers", methods=f"{new},{old}", robots="2,3")
+    rows = episode_rows(out)
+    mine = [r for r in rows if r["method"] == new]
+    theirs = [r for r in rows if r["method"] == old]
+    assert len(mine) == len(theirs) == 2 * 2 * 2  # maps x robot counts x episodes
+    assert without(mine, "method", "decision_ms") == without(theirs, "method", "decision_ms")
+
+
+def test_one_robot_under_a_new_name_runs_alone_and_with_more_robots_as_a_team(tmp_path):
+    """``nf --robots 1,2``: the one-robot episodes are nf's own (as without --robots: the same rows
+    in summary.csv), the two-robot ones team episodes from the team starts."""
+    out = run_team_eval(tmp_path, "--no-figures", methods="nf,mr-nf", robots="1,2")
+    rows = episode_rows(out)
+    alone = [r for r in rows if r["method"] == "nf" and "robots" not in r]
+    assert len(alone) == 4 and {r["robots"] for r in rows if r["method"] == "nf" and "robots" in r} == {2}
+    plain = run_team_eval(tmp_path, "--no-figures", methods="nf", robots=None, out="plain")
+    assert without(alone, "decision_ms") == without(episode_rows(plain), "decision_ms")
+    team = {(r["map"], r["episode"]): r for r in rows if r["method"] == "mr-nf" and r["robots"] == 1}
+    for r in alone:  # nf with one robot is the old mr-nf with one robot, step for step
+        assert team[(r["map"], r["episode"])]["path_length"] == r["path_length"]
+    nf2 = without([r for r in rows if r["method"] == "nf" and r.get("robots") == 2], "method", "decision_ms")
+    assert nf2 == without([r for r in rows if r["method"] == "mr-nf" and r["robots"] == 2], "method", "decision_ms")
+
+
+def time_to_95(row):
+    """A row's makespan to 95 %; alone, its path to 95 %."""
+    return row.get("makespan_to_95", row["path_length_to_95"])
+
+
+def ratio(group, reference):
+    """Sum of the group's times to 95 % over the reference's, over the episodes where both reached
+    it after moving (a reference of 0: the first scan saw 95 %)."""
+    pairs = [(time_to_95(r), reference[(r["map"], r["episode"])]) for r in group]
+    pairs = [(a, b) for a, b in pairs if a is not None and b]
+    return sum(a for a, _ in pairs) / sum(b for _, b in pairs)
+
+
+def test_the_summary_by_robots_holds_every_episode_and_one_robot_makespan_is_the_path(tmp_path):
+    out = run_team_eval(tmp_path, "--no-figures", methods="nf,coordinated", robots="1,2")
+    rows = episode_rows(out)
+    with open(out / "summary_by_robots.csv") as fh:
+        table = {(r["method"], int(r["robots"]), r["size"]): r for r in csv.DictReader(fh)}
+    from envs import load_map
+
+    sizes = {p.stem: f"{m.height}x{m.width}" for p in (tmp_path / "maps").glob("*.png") for m in [load_map(p)]}
+    assert set(table) == {(m, n, s) for m in ("nf", "coordinated") for n in (1, 2) for s in sizes.values()}
+    for (method, robots, size), row in table.items():
+        group = [r for r in rows if r["method"] == method and r.get("robots", 1) == robots and sizes[r["map"]] == size]
+        assert int(row["episodes"]) == len(group) == 2
+        assert float(row["path_length"]) == pytest.approx(np.mean([r["path_length"] for r in group]), abs=1e-4)
+        if robots == 1:  # alone: time is path
+            assert row["makespan"] == row["path_length"]
+            assert row["makespan_to_95"] == row["path_length_to_95"]
+            assert float(row["ratio_to_1_robot_95"]) == pytest.approx(1.0)
+        else:  # the ratio to the method's own one-robot episodes, a ratio of sums
+            one = {(r["map"], r["episode"]): r["path_length_to_95"] for r in rows
+                   if r["method"] == method and "robots" not in r}
+            assert float(row["ratio_to_1_robot_95"]) == pytest.approx(ratio(group, one), abs=1e-4)
+        nf = {(r["map"], r["episode"]): time_to_95(r) for r in rows if r["method"] == "nf" and r.get("robots", 1) == robots}
+        assert float(row["ratio_to_nf_95"]) == pytest.approx(ratio(group, nf), abs=1e-4)
+    with open(out / "summary.csv") as fh:  # the one-robot episodes, as without --robots
+        assert {r["method"] for r in csv.DictReader(fh)} == {"nf", "coordinated"}
+    with open(out / "summary_team.csv") as fh:  # the team episodes
+        assert {int(r["robots"]) for r in csv.DictReader(fh)} == {2}
+
+
+def test_every_method_declares_its_team_sizes():
+    from lags_rl.methods import DEPRECATED, describe_sizes, method_class, team_sizes
+
+    expected = {"nf": "1-8", "coordinated": "1-8", "assign": "1-8", "lags-fixed": "1-8", "oracle": "1-8",
+                "pointer": "1-8", "mi": "1", "ls": "1", "lags": "1", "gs": "1", "oracle-plain": "1"}
+    assert {n: describe_sizes(team_sizes(n)) for n in METHODS if n not in DEPRECATED} == expected
+    assert method_class("nf", 1).__name__ == "NearestFrontier" and method_class("nf", 4).__name__ == "TeamNearestFrontier"
+    assert method_class("mr-nf", 1).__name__ == "TeamNearestFrontier"  # an old name runs as it always did
+    assert make_method("lags-fixed", 3).omega == 0.5  # the rule's own default with any team size
+    assert make_method("mr-lags").omega == 0.0
+    with pytest.raises(ValueError, match=r"^ls runs with one robot only \(team sizes: 1\), not 2$"):
+        make_method("ls", 2)
+
+
+def test_old_names_print_one_deprecation_line_each_naming_the_new_spelling(tmp_path, capsys):
+    run_team_eval(tmp_path, "--no-figures", methods="mr-nf,mr-assign:spacing=3,nf", robots="1")
+    lines = [line for line in capsys.readouterr().err.splitlines() if "old name" in line]
+    assert lines == [
+        "warning: --methods mr-nf: mr-nf is an old name, kept so that published commands run unchanged; its new "
+        "spelling is nf (with --robots N for a team)",
+        "warning: --methods mr-assign:spacing=3: mr-assign is an old name, kept so that published commands run "
+        "unchanged; its new spelling is assign:spacing=3 (with --robots N for a team)",
+    ]

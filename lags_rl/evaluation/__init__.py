@@ -20,11 +20,21 @@ from .jobs import (
 from .results import FIGURE_DATA, OUTPUTS, SETTINGS_FILE, EpisodeWriter, figure_record, prepare_out
 from .run import run_evaluation
 from .runner import run_episode, run_jobs
-from .specs import MethodSpecs, complete_specs, parse_checkpoints, parse_method_spec, parse_method_specs
+from .specs import (
+    MethodSpecs,
+    complete_specs,
+    deprecation_lines,
+    option_types,
+    parse_checkpoints,
+    parse_method_spec,
+    parse_method_specs,
+)
 from .summary import (
+    BY_ROBOTS_FIELDS,
     SUMMARY_FIELDS,
     TEAM_SUMMARY_FIELDS,
     add_sizes,
+    as_team_rows,
     csv_text,
     markdown_table,
     ratio_of_sums,
@@ -34,8 +44,9 @@ from .summary import (
 )
 
 __all__ = [
-    "FIGURE_DATA", "OUTPUTS", "SETTINGS_FILE", "SUMMARY_FIELDS", "TEAM_SUMMARY_FIELDS", "Cell", "EpisodeWriter",
-    "EvaluationError", "Job", "MethodSpecs", "add_sizes", "complete_specs", "csv_text", "episode_starts",
+    "BY_ROBOTS_FIELDS", "FIGURE_DATA", "OUTPUTS", "SETTINGS_FILE", "SUMMARY_FIELDS", "TEAM_SUMMARY_FIELDS", "Cell", "EpisodeWriter",
+    "EvaluationError", "Job", "MethodSpecs", "add_sizes", "as_team_rows", "complete_specs", "csv_text", "deprecation_lines",
+    "episode_starts", "option_types",
     "figure_record", "job_key", "log_to_tensorboard", "make_jobs", "markdown_table", "method_rng",
     "parse_checkpoints", "parse_method_spec", "parse_method_specs", "prepare_out", "ratio_of_sums", "row_key",
     "run_episode", "run_evaluation", "run_jobs", "size_of", "stable_id", "summarise", "summarise_team",

@@ -16,9 +16,21 @@ import numpy as np
 from .summary import SUMMARY_FIELDS, TEAM_SUMMARY_FIELDS, markdown_table, size_of
 
 
-def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:
-    """coverage.png and paths_<map>.png of the single-robot jobs into ``folder`` (nothing
-    without any); returns {tag: file name}."""
+def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int, by_robots=()) -> dict[str, str]:
+    """Every figure of an evaluation into ``folder``: coverage.png and paths_<map>.png of the
+    single-robot jobs, scaling.png (from the ``by_robots`` summary rows, :data:`~.summary.BY_ROBOTS_FIELDS`,
+    of the methods with team jobs, their one-robot point included) and paths_<map>_<N>robots.png
+    of the team jobs; nothing for a kind of job the run has none of. Returns {tag: file name}."""
+    written = _single_robot_figures(folder, maps, methods, jobs, results, figure_episodes)
+    team = [m for m in methods if any(job.robots and job.method == m for job in jobs)]
+    if team:
+        rows = [r for r in by_robots if r["method"] in team]
+        written.update(write_team_figures(folder, maps, team, jobs, results, rows, figure_episodes))
+    return written
+
+
+def _single_robot_figures(folder: Path, maps, methods, jobs, results, figure_episodes: int) -> dict[str, str]:
+    """coverage.png and paths_<map>.png of the single-robot jobs (nothing without any)."""
     from lags_rl.plots import coverage_figure, paths_figure, save_figure_atomic
 
     import matplotlib.pyplot as plt
@@ -51,7 +63,8 @@ def write_figures(folder: Path, maps, methods, jobs, results, figure_episodes: i
 
 
 def write_team_figures(folder: Path, maps, team: list[str], jobs, results, by_team, figure_episodes: int) -> dict[str, str]:
-    """scaling.png and paths_<map>_<N>robots.png of the team jobs into ``folder``."""
+    """scaling.png (from the summary rows ``by_team``) and paths_<map>_<N>robots.png (the ``team``
+    methods with jobs of N robots, one column each) of the team jobs into ``folder``."""
     from lags_rl.plots import save_figure_atomic, scaling_figure, team_paths_figure
 
     import matplotlib.pyplot as plt
@@ -62,11 +75,12 @@ def write_team_figures(folder: Path, maps, team: list[str], jobs, results, by_te
     written = {"scaling": "scaling.png"}
     for grid_map in maps:
         for n in sorted({job.robots for job in jobs if job.robots}):
+            columns = [m for m in team if any(job.robots == n and job.method == m for job in jobs)]
             episodes: dict[str, list[dict[str, Any]]] = defaultdict(list)
             for job, result in zip(jobs, results):
                 if job.robots == n and job.map_name == grid_map.name and job.episode < figure_episodes:
                     episodes[job.method].append({"starts": job.starts, **result})
-            fig = team_paths_figure(grid_map, team, episodes, n)
+            fig = team_paths_figure(grid_map, columns, episodes, n)
             name = f"paths_{grid_map.name}_{n}robots.png"
             save_figure_atomic(fig, folder / name)
             plt.close(fig)

@@ -88,19 +88,27 @@ def row_key(row: dict[str, Any]) -> tuple:
 def make_jobs(maps: Sequence[tuple[str, GridMap]], methods: Sequence[str], episodes: int, seed: int,
               starts: Sequence[Cell] | None = None, common_random_numbers: bool = False,
               robots: Sequence[int] = (), team: Sequence[str] = ()) -> list[Job]:
-    """Every (map, method, episode) of an evaluation, all methods from the same start cells; the
-    ``team`` methods once per robot count in ``robots``, all of them from the same team starts."""
+    """Every (map, method, robot count, episode) of an evaluation, all methods from the same start
+    cells. Each method runs with every count of ``robots`` (default: one robot): with one robot a
+    single-robot job (no team record, its draws keyed without the count), with N > 1 a team job
+    of N from the same team starts as every other method; the ``team`` methods (the old team
+    names, :func:`lags_rl.methods.is_legacy_team_name`) run a team job at every count, one robot
+    included, as they always did."""
+    counts = list(robots) or [1]
     jobs = []
     for path, grid_map in maps:
         cells = episode_starts(grid_map, episodes, seed, starts)
-        for method in methods:
+        for method in methods if 1 in counts else ():
             if method in team:
                 continue
             for e, start in enumerate(cells):
                 jobs.append(Job(method, str(path), grid_map.name, e, start, seed, common_random_numbers))
-        for n in robots if team else ():
+        for n in counts:
+            runs = [method for method in methods if method in team or n > 1]
+            if not runs:
+                continue
             team_cells = team_episode_starts(grid_map, n, episodes, seed, starts)
-            for method in team:
+            for method in runs:
                 for e, cells_e in enumerate(team_cells):
                     jobs.append(Job(method, str(path), grid_map.name, e, cells_e[0], seed, common_random_numbers,
                                     robots=n, starts=tuple(cells_e)))

@@ -12,12 +12,21 @@ from envs import MapError, load_map
 from envs.atomic import write_text_atomic
 from lags_rl.methods import EpisodeSettings
 
-from .figures import log_to_tensorboard, write_figures, write_team_figures
+from .figures import log_to_tensorboard, write_figures
 from .jobs import Cell, EvaluationError, job_key, make_jobs
 from .results import EpisodeWriter, prepare_out
 from .runner import run_jobs
 from .specs import MethodSpecs
-from .summary import SUMMARY_FIELDS, TEAM_SUMMARY_FIELDS, add_sizes, csv_text, summarise, summarise_team
+from .summary import (
+    BY_ROBOTS_FIELDS,
+    SUMMARY_FIELDS,
+    TEAM_SUMMARY_FIELDS,
+    add_sizes,
+    as_team_rows,
+    csv_text,
+    summarise,
+    summarise_team,
+)
 
 
 def run_evaluation(
@@ -43,11 +52,11 @@ def run_evaluation(
     tensorboard: Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate the methods of ``specs`` (label -> (method, options)) on the maps and write the
-    outputs into ``out``; the ``team`` labels run once per robot count of ``robots``. Returns the
-    summaries (``by_map``, ``by_size``, ``team``), the failed episodes' one-line errors
-    (``failures``) and the (method, map) pairs with an episode cut off at the decision cap
-    (``capped``)."""
+    """Evaluate the methods of ``specs`` (label -> (method, options)) on the maps with every robot
+    count of ``robots`` (default one robot; :func:`~.jobs.make_jobs`, the ``team`` labels a team
+    job at every count) and write the outputs into ``out``. Returns the summaries (``by_map``,
+    ``by_size``, ``team``, ``by_robots``), the failed episodes' one-line errors (``failures``) and
+    the (method, map) pairs with an episode cut off at the decision cap (``capped``)."""
     methods = list(specs)
     try:
         maps = [load_map(p) for p in map_paths]
@@ -86,15 +95,17 @@ def run_evaluation(
     by_map = summarise(single_rows, "map", reference)
     by_size = summarise(add_sizes(single_rows, maps), "size", reference)
     by_team = summarise_team(team_rows, maps)
+    by_robots = summarise_team(as_team_rows(results), maps)
     if single_rows:
         write_text_atomic(out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
         write_text_atomic(out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))
     if team_rows:
         write_text_atomic(out / "summary_team.csv", csv_text(by_team, TEAM_SUMMARY_FIELDS))
-    written = write_figures(out, maps, methods, jobs, results, figure_episodes) if figures and rows else {}
-    if team_rows and figures:
-        written.update(write_team_figures(out, maps, list(team), jobs, results, by_team, figure_episodes))
+    if rows:
+        write_text_atomic(out / "summary_by_robots.csv", csv_text(by_robots, BY_ROBOTS_FIELDS))
+    written = write_figures(out, maps, methods, jobs, results, figure_episodes, by_robots) if figures and rows else {}
     if tensorboard is not None:
         log_to_tensorboard(tensorboard, by_map, by_size, {k: out / v for k, v in written.items()}, by_team)
     capped = sorted({(r["method"], r["map"]) for r in rows if r["stop_reason"] == "max_steps"})
-    return {"by_map": by_map, "by_size": by_size, "team": by_team, "failures": failures, "capped": capped}
+    return {"by_map": by_map, "by_size": by_size, "team": by_team, "by_robots": by_robots, "failures": failures,
+            "capped": capped}

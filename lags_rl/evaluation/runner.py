@@ -15,27 +15,30 @@ import numpy as np
 
 from envs import GridMap, load_map
 from lags_rl.episode import TEAM_METRICS
-from lags_rl.methods import EpisodeSettings, make_method
+from lags_rl.methods import EpisodeSettings, is_team_method, make_method
 
 from .jobs import Job, method_rng
 from .specs import MethodSpecs
 
 _MAP_CACHE: dict[str, GridMap] = {}
-_METHOD_CACHE: dict[str, Any] = {}
+_METHOD_CACHE: dict[tuple[str, int], Any] = {}  # (label, robots) -> the method
 _WORKER_STATE: dict[str, Any] = {}
 
 
 def run_episode(method, job: Job, grid_map: GridMap, settings: EpisodeSettings) -> dict[str, Any]:
     """One episode of ``method`` as ``job`` describes it: the ``episodes.jsonl`` row, and the
-    targets, trace and driven cells for the figures."""
+    targets, trace and driven cells for the figures. A team method (``run(grid_map, starts, ...)``)
+    gets the list of start cells, one robot's ``[start]`` in a single-robot job; a single-robot
+    method gets one cell, robot 0's in a team job of one."""
     rng = method_rng(job.seed, job.map_name, job.episode, job.method, job.common_random_numbers, job.robots)
+    starts = [tuple(s) for s in job.starts] if job.robots else [tuple(job.start)]
     if job.robots:
-        result = method.run(grid_map, [tuple(s) for s in job.starts], settings, rng)
+        result = method.run(grid_map, starts if is_team_method(method) else starts[0], settings, rng)
         row = {"method": job.method, "map": job.map_name, "episode": job.episode, "robots": job.robots,
                "start": list(job.start), "starts": [list(s) for s in job.starts], "seed": job.seed,
                **result.metrics()}
     else:  # the record of a run without teams, as it always was (no team keys)
-        result = method.run(grid_map, job.start, settings, rng)
+        result = method.run(grid_map, starts if is_team_method(method) else job.start, settings, rng)
         row = {"method": job.method, "map": job.map_name, "episode": job.episode, "start": list(job.start),
                "seed": job.seed, **{k: v for k, v in result.metrics().items() if k not in TEAM_METRICS}}
     out = {"row": row, "targets": [list(t) for t in result.targets], "trace": result.trace,
@@ -69,10 +72,10 @@ def _run_job(job: Job) -> dict[str, Any]:
         grid_map = _MAP_CACHE.get(job.map_path)
         if grid_map is None:
             grid_map = _MAP_CACHE[job.map_path] = load_map(job.map_path)
-        method = _METHOD_CACHE.get(job.method)
+        method = _METHOD_CACHE.get((job.method, job.robots))
         if method is None:
             name, options = _WORKER_STATE["options"][job.method]
-            method = _METHOD_CACHE[job.method] = make_method(name, **options)
+            method = _METHOD_CACHE[(job.method, job.robots)] = make_method(name, job.robots or 1, **options)
         return run_episode(method, job, grid_map, _WORKER_STATE["settings"])
     except Exception as exc:  # noqa: BLE001 - reported per method and map; the other episodes go on
         detail = str(exc).splitlines()[0] if str(exc) else ""

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 from envs.resources import resolve_path
 from lags_rl.checkpoint import CheckpointError
 from lags_rl.config import ConfigError, check_type, parse_override
-from lags_rl.methods import METHODS, make_method
+from lags_rl.methods import DEPRECATED, METHODS, TEAM_VARIANTS, make_method
 
 from .jobs import EvaluationError
 
@@ -26,8 +26,7 @@ def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
     name, *parts = spec.split(":")
     if name not in METHODS:
         raise EvaluationError(f"--methods: unknown method {name!r} (known: {', '.join(sorted(METHODS))})")
-    params = list(inspect.signature(METHODS[name]).parameters)
-    hints = typing.get_type_hints(METHODS[name])
+    params, hints = option_types(name)
     options: dict[str, Any] = {}
     for part in parts:
         try:
@@ -39,6 +38,38 @@ def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
         except ConfigError as exc:
             raise EvaluationError(f"--methods: {spec!r}: {exc}") from None
     return name, options
+
+
+def method_classes(name: str) -> list:
+    """The classes that run ``name``: its own and, for a rule with a team variant, that one."""
+    return [METHODS[name]] + ([TEAM_VARIANTS[name]] if name in TEAM_VARIANTS else [])
+
+
+def option_types(name: str) -> tuple[list[str], dict[str, Any]]:
+    """The options of the method ``name`` (its classes' constructor parameters, in order) and
+    their type hints."""
+    params: dict[str, None] = {}
+    hints: dict[str, Any] = {}
+    for cls in reversed(method_classes(name)):
+        hints.update(typing.get_type_hints(cls))
+    for cls in method_classes(name):
+        params.update(dict.fromkeys(inspect.signature(cls).parameters))
+    return list(params), hints
+
+
+def takes_option(name: str, option: str) -> bool:
+    return option in option_types(name)[0]
+
+
+def deprecation_lines(specs: "MethodSpecs") -> list[str]:
+    """One line per label that uses an old method name, naming its new spelling."""
+    lines = []
+    for label, (name, _) in specs.items():
+        if name in DEPRECATED:
+            new = DEPRECATED[name] + label[len(name):]
+            lines.append(f"warning: --methods {label}: {name} is an old name, kept so that published commands run "
+                         f"unchanged; its new spelling is {new} (with --robots N for a team)")
+    return lines
 
 
 def parse_method_specs(labels: Sequence[str]) -> MethodSpecs:
@@ -65,15 +96,19 @@ def parse_checkpoints(items: Sequence[str], specs: MethodSpecs) -> dict[str | No
     return checkpoints
 
 
-def complete_specs(specs: MethodSpecs, checkpoints: dict[str | None, Path], omega: float | None) -> MethodSpecs:
+def complete_specs(specs: MethodSpecs, checkpoints: dict[str | None, Path], omega: float | None,
+                   robots: dict[str, Sequence[int]] | None = None) -> MethodSpecs:
     """Fill in each learned method's checkpoint (its spec's, else ``checkpoints``' for its label,
     its method or all, else its default) and ``omega`` where a method takes it and its spec does
-    not set it; build every method (loading its checkpoint), so that a bad option value or a
-    checkpoint the method cannot use fails here, before any episode runs. An ``omega`` that no
+    not set it; build every method for each of its robot counts (``robots``: label -> counts,
+    default one robot; loading its checkpoint), so that a bad option value, an option the class
+    for a count does not take or a checkpoint the method cannot use fails here, before any
+    episode runs. An ``omega`` that no
     method takes is an error, not a flag that changes nothing. Changes ``specs`` in place."""
     omega_used = False
     for label, (name, options) in specs.items():
-        params = inspect.signature(METHODS[name]).parameters
+        params = {key: param for cls in reversed(method_classes(name))
+                  for key, param in inspect.signature(cls).parameters.items()}
         if "checkpoint" in options:  # from the spec (lags:checkpoint=PATH): compare checkpoints in one run
             options["checkpoint"] = str(resolve_path(options["checkpoint"]))
             if not Path(options["checkpoint"]).is_file():
@@ -90,14 +125,15 @@ def complete_specs(specs: MethodSpecs, checkpoints: dict[str | None, Path], omeg
         if "omega" in params and omega is not None and "omega" not in options:
             options["omega"] = omega
             omega_used = True
-        try:
-            method = make_method(name, **options)
-            if "checkpoint" in options and hasattr(method, "load"):
-                method.load()
-        except (TypeError, ValueError, CheckpointError) as exc:
-            raise EvaluationError(f"--methods: {label}: {exc}") from None
+        for n in (robots or {}).get(label, [1]):
+            try:
+                method = make_method(name, n, **options)
+                if "checkpoint" in options and hasattr(method, "load"):
+                    method.load()
+            except (TypeError, ValueError, CheckpointError) as exc:
+                raise EvaluationError(f"--methods: {label}: {exc}") from None
     if omega is not None and not omega_used:
-        takers = sorted(n for n, method in METHODS.items() if "omega" in inspect.signature(method).parameters)
+        takers = sorted(n for n in METHODS if n not in DEPRECATED and takes_option(n, "omega"))
         own = [label for label, (name, _) in specs.items() if name in takers]
         why = (f"every method of --methods that takes it sets its own ({', '.join(own)})" if own else
                f"no method of --methods ({', '.join(specs)}) takes it")

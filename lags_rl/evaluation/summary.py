@@ -1,6 +1,11 @@
 """Summaries of ``episodes.jsonl`` rows: paper Table 4 per method and map (or size class), the
 team table per (method, robots, size class), and their CSV / Markdown text.
 
+``summary_by_robots.csv`` is the one table of every run: one row per (method, robot count, size
+class), single-robot and team episodes alike (:func:`as_team_rows`: with one robot the makespan is
+the path length). ``summary.csv`` / ``summary_by_size.csv`` (the single-robot episodes) and
+``summary_team.csv`` (the team episodes) are written beside it as they always were.
+
 Every ratio is a ratio of sums over the episodes where both sides reached the rate (the sum of
 the method's path to 95 % over the sum of the reference's), never a mean of per-episode ratios.
 """
@@ -14,6 +19,7 @@ from collections import defaultdict
 from typing import Any, Iterable, Sequence
 
 from envs import GridMap
+from lags_rl.episode import path_length_to
 
 SUMMARY_FIELDS = [
     "method", "map", "episodes", "path_length", "explored_rate", "efficiency",
@@ -24,6 +30,13 @@ SUMMARY_FIELDS = [
 TEAM_SUMMARY_FIELDS = [
     "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
     "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_mr_nf_95", "decision_ms",
+]
+
+
+# summary_by_robots.csv: the team table's columns with the path to 95 % and the ratio to nf beside
+BY_ROBOTS_FIELDS = [
+    "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
+    "path_length_to_95", "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_nf_95", "decision_ms",
 ]
 
 
@@ -86,12 +99,32 @@ def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None
     return out
 
 
-def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap]) -> list[dict[str, Any]]:
+def as_team_rows(results: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of episode results (``{"row": ..., "trace": ...}``) with the team fields: a team
+    episode's row as it is, a single-robot one's as a team of one: ``robots`` 1, the makespan its
+    path length, the makespan to 95 % its path to 95 % (for the oracle its 0.95 tour, as the team
+    oracle's) and to 99 % the path length at which its trace first reached 0.99."""
+    out = []
+    for result in results:
+        row = result["row"]
+        if "robots" not in row:
+            trace = result.get("trace") or []
+            row = {**row, "robots": 1, "makespan": row["path_length"],
+                   "makespan_to_95": row["path_length_to_95"], "makespan_to_99": path_length_to(trace, 0.99)}
+        out.append(row)
+    return out
+
+
+def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str = "nf") -> list[dict[str, Any]]:
     """One row per (method, robot count, map size) of team episodes: means over episodes (the
     makespans over those that reached the rate), the share that reached 95 %, and the ratios of
-    makespan to 95 %: to the same method with one robot and to ``mr-nf`` with as many robots,
-    each over the episodes where both reached 95 % (sum of the method's / sum of the reference's).
+    makespan to 95 %: to the same method with one robot (``ratio_to_1_robot_95``), to ``mr-nf``
+    (``ratio_to_mr_nf_95``) and to ``nf`` (``ratio_to_nf_95``; its old name ``mr-nf`` where the
+    rows hold no ``nf``) with as many robots, each over the episodes where both reached 95 % (sum
+    of the method's / sum of the reference's).
     """
+    if not any(r["method"] == nf for r in rows):
+        nf = "mr-nf"
     sizes = {m.name: size_of(m) for m in maps}
     groups: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
@@ -117,22 +150,25 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap]) -> list[
             "makespan_to_99": _mean(r["makespan_to_99"] for r in group),
             "makespan": _mean(r["makespan"] for r in group),
             "path_length": _mean(r["path_length"] for r in group),
+            "path_length_to_95": _mean(r["path_length_to_95"] for r in group),
             "explored_rate": _mean(r["explored_rate"] for r in group),
             "reached_95": sum(r["makespan_to_95"] is not None for r in group) / len(group),
             "ratio_to_1_robot_95": ratio(group, None, 1),
             "ratio_to_mr_nf_95": ratio(group, "mr-nf", None),
+            "ratio_to_nf_95": ratio(group, nf, None),
             "decision_ms": _mean(r["decision_ms"] for r in group),
         })
     return out
 
 
 def csv_text(rows: list[dict[str, Any]], fields: list[str]) -> str:
-    """The rows as CSV (floats with 4 decimals, None empty)."""
+    """The ``fields`` of the rows as CSV (floats with 4 decimals, None empty)."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) else ("" if v is None else v)) for k, v in row.items()})
+        writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) else ("" if v is None else v))
+                         for k, v in ((k, row[k]) for k in fields)})
     return buffer.getvalue()
 
 

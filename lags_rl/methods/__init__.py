@@ -1,6 +1,22 @@
-"""Exploration methods (policies over the simulator), registered by name in ``METHODS``."""
+"""Exploration methods (policies over the simulator), registered by name in ``METHODS``, each
+running the team sizes it declares (``team_sizes``; :func:`method_class`)."""
 
-from .base import METHODS, EpisodeResult, EpisodeSettings, Explorer, make_method, register_method
+from .base import (
+    ANY_TEAM,
+    DEPRECATED,
+    METHODS,
+    ONE_ROBOT,
+    TEAM_VARIANTS,
+    EpisodeResult,
+    EpisodeSettings,
+    Explorer,
+    describe_sizes,
+    is_legacy_team_name,
+    make_method,
+    method_class,
+    register_method,
+    team_sizes,
+)
 from .lags import FixedOmegaLags, GSMethod, LagsMethod
 from .ls import LocalStrategy
 from .mi import MaxMI
@@ -18,7 +34,15 @@ from .team import (
 from .team_learned import PointerMethod, TeamLearned
 
 __all__ = [
+    "ANY_TEAM",
+    "DEPRECATED",
     "METHODS",
+    "ONE_ROBOT",
+    "TEAM_VARIANTS",
+    "describe_sizes",
+    "is_legacy_team_name",
+    "method_class",
+    "team_sizes",
     "EpisodeResult",
     "EpisodeSettings",
     "Explorer",
@@ -30,6 +54,9 @@ __all__ = [
     "NearestFrontier",
     "Oracle",
     "PlainOracle",
+    "PointerMethod",
+    "TeamLearned",
+    "TeamOracle",
     "AssignedFrontiers",
     "CoordinatedFrontiers",
     "TeamExplorer",

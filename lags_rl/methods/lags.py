@@ -24,7 +24,7 @@ from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weigh
 from ..config import TrainConfig, load_config
 from ..models import make_agent
 from ..rollout import run_policy_episode
-from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+from .base import ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
 SHIPPED = data_path("checkpoints")
 
@@ -38,6 +38,7 @@ class LagsMethod:
     ignores the learned stop, to separate what the two heads contribute.
     """
 
+    team_sizes = ONE_ROBOT
     checkpoint: str = str(SHIPPED / "lags.pt")
     learned_stop: bool = True
     _policy: Any = field(default=None, init=False, repr=False)
@@ -117,6 +118,7 @@ class FixedOmegaLags:
     the best constant one.
     """
 
+    team_sizes = ONE_ROBOT  # with more robots: team.TeamLags, with this omega
     omega: float = 0.5
     source: str = "bo"
     late_omega: float | None = None

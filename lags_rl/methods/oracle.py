@@ -52,7 +52,7 @@ from scipy.sparse.csgraph import dijkstra
 from envs import BeamSensor, GridMap
 from envs.world import truth_visibility
 
-from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+from .base import ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 from .oracle_problem import CoverProblem, build_problem, greedy_cover, needed_cells
 from .oracle_tours import EPS, cheapest_update, nearest_neighbour_order, open_path_length, or_opt, tour_cells, two_opt
 _DIJKSTRA_BATCH = 32  # sources per Dijkstra call (bounds its (sources x H x W) output)
@@ -380,6 +380,7 @@ class Oracle:
     whole path; the improved one is not, on the repo's test maps.)
     """
 
+    team_sizes = ONE_ROBOT  # with more robots: oracle_team.TeamOracle
     coverages: tuple[float, ...] = (0.95, 1.0)  # tours to compute; 1.0 and 0.95 are reported
     stride: int = 3  # candidate viewpoints: component cells on a stride x stride subgrid
     two_opt_rounds: int = 50  # cap on 2-opt improvement passes

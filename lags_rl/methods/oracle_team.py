@@ -17,13 +17,14 @@ from envs import GridMap
 from envs.planning import free_space_graph
 from envs.world import truth_visibility
 
-from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+from .base import ANY_TEAM, Cell, EpisodeResult, EpisodeSettings, register_method
 from .oracle import MAX_CELLS, Oracle
 from .oracle_tours import nearest_neighbour_order, open_path_length, or_opt, tour_cells, two_opt
 from .team import as_starts
 
 
-@register_method("mr-oracle")
+@register_method("mr-oracle", deprecated="oracle")
+@register_method("oracle", team_variant=True)
 @dataclass
 class TeamOracle:
     """Known-map lower reference for a team: the single-robot oracle's viewpoints (its tours
@@ -42,6 +43,7 @@ class TeamOracle:
     """
 
     team = True
+    team_sizes = ANY_TEAM
     restarts: int = 6
     rebalance_rounds: int = 200
     max_cells: int = MAX_CELLS  # the oracle's budget (OracleBudgetError above it; 0 = no limit)

@@ -35,7 +35,7 @@ from envs.candidates import make_candidate_source
 from envs.task import TaskConfig
 
 from ..agent import LagsScoring, fused_scores
-from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+from .base import ANY_TEAM, Cell, EpisodeResult, EpisodeSettings, register_method
 from .nf import nearest_frontier
 
 __all__ = ["AssignedFrontiers", "CoordinatedFrontiers", "TeamExplorer", "TeamLags", "TeamNearestFrontier",
@@ -78,6 +78,7 @@ class TeamExplorer:
 
     name = "team-explorer"
     team = True
+    team_sizes = ANY_TEAM
     hook: Callable[[ExplorationWorld, Targets], None] | None = None
 
     def reset(self, world: ExplorationWorld, rng: np.random.Generator) -> None:
@@ -111,7 +112,8 @@ class TeamExplorer:
         return EpisodeResult.from_world(world, steps, stop_reason, decide_s, settings.rho)
 
 
-@register_method("mr-nf")
+@register_method("mr-nf", deprecated="nf")
+@register_method("nf", team_variant=True)
 @dataclass
 class TeamNearestFrontier(TeamExplorer):
     """Every robot to its own nearest reachable frontier cell, re-chosen at every decision;
@@ -121,7 +123,8 @@ class TeamNearestFrontier(TeamExplorer):
         return [nearest_frontier(world, i) for i in range(len(world.robots))]
 
 
-@register_method("mr-coordinated")
+@register_method("mr-coordinated", deprecated="coordinated")
+@register_method("coordinated")
 @dataclass
 class CoordinatedFrontiers(TeamExplorer):
     """Coordinated exploration of Burgard et al. (IEEE T-RO 21(3), 2005).
@@ -178,7 +181,8 @@ class CoordinatedFrontiers(TeamExplorer):
         return out
 
 
-@register_method("mr-assign")
+@register_method("mr-assign", deprecated="assign")
+@register_method("assign")
 @dataclass
 class AssignedFrontiers(TeamExplorer):
     """Optimal assignment of robots to frontier clusters by path cost, at every decision.
@@ -250,7 +254,8 @@ class AssignedFrontiers(TeamExplorer):
         return [(int(rows[a]), int(cols[b])) for a, b in zip(r, c) if np.isfinite(sub[a, b])]
 
 
-@register_method("mr-lags")
+@register_method("mr-lags", deprecated="lags-fixed:omega=0")
+@register_method("lags-fixed", team_variant=True)
 @dataclass
 class TeamLags(TeamExplorer):
     """Every robot runs the LAGS decision rule (eq. 10-14, :func:`lags_rl.agent.fused_scores`)

@@ -29,7 +29,7 @@ from envs.resources import data_path
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import MIN_IMAGE_SIZE, TrainConfig
 from ..team_env import make_team_agent, make_team_env, team_key
-from .base import Cell, EpisodeResult, EpisodeSettings, register_method
+from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
 SHIPPED = data_path("checkpoints")
 
@@ -42,7 +42,7 @@ def load_team_agent(config: TrainConfig):
     return agent
 
 
-@register_method("mr-learned")
+@register_method("mr-learned", deprecated="pointer:checkpoint=checkpoints/multi_robot.pt")
 @dataclass
 class TeamLearned:
     """A trained shared-parameter team policy (``--methods mr-learned:checkpoint=PATH``).
@@ -54,6 +54,7 @@ class TeamLearned:
     checkpoint: str = str(SHIPPED / "multi_robot.pt")
     learned_stop: bool = True
     team = True
+    team_sizes = ANY_TEAM
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
 
@@ -118,7 +119,8 @@ class TeamLearned:
             env.close()
 
 
-@register_method("mr-pointer")
+@register_method("mr-pointer", deprecated="pointer")
+@register_method("pointer")
 @dataclass
 class TeamPointer(TeamLearned):
     """The single-robot candidate-pointer policy (``lags-pointer``) driving every robot of a team
@@ -129,7 +131,7 @@ class TeamPointer(TeamLearned):
     checkpoint: str = str(SHIPPED / "lags_pointer.pt")
 
 
-@register_method("lags-pointer")
+@register_method("lags-pointer", deprecated="pointer")
 @dataclass
 class PointerMethod(TeamLearned):
     """The single-robot candidate-pointer policy (issue 12): the network scores every candidate
@@ -139,6 +141,7 @@ class PointerMethod(TeamLearned):
 
     checkpoint: str = str(SHIPPED / "lags_pointer.pt")
     team = False
+    team_sizes = ONE_ROBOT
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings,
             rng: np.random.Generator) -> EpisodeResult:
