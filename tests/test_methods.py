@@ -115,3 +115,32 @@ def test_shipped_checkpoints_load_and_explore(name, checkpoint):
     result = method.run(grid_map, grid_map.random_start(np.random.default_rng(0)), EpisodeSettings(max_steps=3),
                         np.random.default_rng(0))
     assert 1 <= result.steps <= 3 and result.explored_rate > 0.1 and result.path_length_to_95 is None
+
+
+@pytest.mark.parametrize("new, old, robots", [
+    (("pointer", {}), ("lags-pointer", {}), 1),
+    (("pointer", {}), ("mr-pointer", {}), 2),
+    (("pointer", {"checkpoint": "multi_robot.pt"}), ("mr-learned", {}), 2),
+    (("pointer", {"checkpoint": "multi_robot.pt"}), ("mr-learned", {}), 1),
+])
+def test_the_shipped_pointer_checkpoints_give_the_same_episodes_under_their_new_name(new, old, robots):
+    """``pointer`` (with ``checkpoint=multi_robot.pt``, the old ``mr-learned``) drives one robot or a
+    team exactly as the old names did."""
+    from envs import load_map
+    from envs.task import EMBEDDED_MAPS, team_starts
+    from lags_rl.methods.lags import SHIPPED
+
+    grid_map = load_map(EMBEDDED_MAPS / "test" / "gen_60x80_s1_0.png")
+    starts = team_starts(grid_map, robots, np.random.default_rng(5))
+    settings = EpisodeSettings(max_steps=12)
+
+    def run(name, options):
+        options = {k: str(SHIPPED / v) for k, v in options.items()}
+        method = make_method(name, robots, **options)
+        team = getattr(method, "team", False)
+        return method.run(grid_map, starts if team else starts[0], settings, np.random.default_rng(1))
+
+    a, b = run(*new), run(*old)
+    assert a.steps == b.steps >= 2
+    assert a.robot_targets == b.robot_targets and a.time_trace == b.time_trace
+    assert (a.path_length, a.makespan, a.stop_reason) == (b.path_length, b.makespan, b.stop_reason)

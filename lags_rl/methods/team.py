@@ -1,4 +1,4 @@
-"""Team methods: several robots exploring one map with one shared belief.
+"""Team rules: several robots exploring one map with one shared belief.
 
 A team method has ``team = True`` and ``run(grid_map, starts, settings, rng) -> EpisodeResult``
 with one start cell per robot. The explorers among them (:class:`TeamExplorer`) drive an
@@ -8,17 +8,23 @@ then every robot advances along its shortest path at one cell per unit of time u
 one arrives (:meth:`envs.ExplorationWorld.advance`), then every robot is decided for again. The
 episode ends when no robot has a target left (``no_candidates``) or after
 ``settings.max_steps`` team decisions (``max_steps``). Two robots never get the same target
-cell from one decision in any method but ``mr-nf``.
+cell from one decision in any rule but nearest frontier's.
 
-* ``mr-nf`` — every robot to its own nearest reachable frontier cell, re-chosen at every
-  decision, no coordination (the naive team). With one robot it is ``nf`` step for step.
-* ``mr-coordinated`` — Burgard et al. 2005 (:class:`CoordinatedFrontiers`).
-* ``mr-assign`` — optimal assignment of robots to frontier clusters by path cost
+Each rule runs under one name with 1 to 8 robots (the old ``mr-*`` name beside it runs it as it
+always did, :data:`lags_rl.methods.DEPRECATED`):
+
+* ``nf`` with more than one robot (old name ``mr-nf``, :class:`TeamNearestFrontier`) — every robot
+  to its own nearest reachable frontier cell, re-chosen at every decision, no coordination (the
+  naive team). With one robot it is nearest frontier step for step.
+* ``coordinated`` (``mr-coordinated``) — Burgard et al. 2005 (:class:`CoordinatedFrontiers`).
+* ``assign`` (``mr-assign``) — optimal assignment of robots to frontier clusters by path cost
   (:class:`AssignedFrontiers`, ``scipy.optimize.linear_sum_assignment``).
-* ``mr-lags`` — every robot runs the LAGS decision rule on its own candidates, teammates'
-  targets discounted (:class:`TeamLags`).
-* ``mr-oracle`` — known map, the lower reference: the oracle's viewpoints split among the
-  robots, one tour each (:class:`~lags_rl.methods.oracle_team.TeamOracle`); not an explorer.
+* ``lags-fixed`` with more than one robot (``mr-lags``, whose omega defaults to 0) — every robot
+  runs the LAGS decision rule on its own candidates, teammates' targets discounted
+  (:class:`TeamLags`).
+* ``oracle`` with more than one robot (``mr-oracle``) — known map, the lower reference: the
+  oracle's viewpoints split among the robots, one tour each
+  (:class:`~lags_rl.methods.oracle_team.TeamOracle`); not an explorer.
 """
 
 from __future__ import annotations
@@ -148,7 +154,7 @@ class CoordinatedFrontiers(TeamExplorer):
 
     def __post_init__(self) -> None:
         if self.beta < 0 or (self.radius is not None and self.radius <= 0):
-            raise ValueError(f"mr-coordinated: beta must be >= 0 and radius > 0, got {self.beta}, {self.radius}")
+            raise ValueError(f"coordinated: beta must be >= 0 and radius > 0, got {self.beta}, {self.radius}")
 
     def decide(self, world: ExplorationWorld, targets: Targets, rng: np.random.Generator) -> Targets:
         cells, cost = _reachable_frontier(world)
@@ -282,9 +288,9 @@ class TeamLags(TeamExplorer):
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.omega <= 1.0:
-            raise ValueError(f"mr-lags: omega must be in [0, 1], got {self.omega!r}")
+            raise ValueError(f"lags-fixed with a team: omega must be in [0, 1], got {self.omega!r}")
         if self.teammate_penalty < 0:
-            raise ValueError(f"mr-lags: teammate_penalty must be >= 0, got {self.teammate_penalty}")
+            raise ValueError(f"lags-fixed with a team: teammate_penalty must be >= 0, got {self.teammate_penalty}")
         self._source = make_candidate_source(self.source)
         self.scoring = LagsScoring()
         self.max_candidates = TaskConfig.max_candidates
