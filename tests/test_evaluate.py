@@ -217,7 +217,7 @@ def test_common_random_numbers_remove_the_label_from_the_seed(tmp_path):
     assert a == b
 
 
-# ------------------------------------------------------------------ nothing is lost (issue 11)
+# ------------------------------------------------------------------ nothing is lost
 from lags_rl.methods import METHODS, register_method  # noqa: E402
 from lags_rl.methods.nf import NearestFrontier  # noqa: E402
 
@@ -306,7 +306,7 @@ def test_episodes_cut_off_at_the_decision_cap_are_warned_about(tmp_path, capsys)
     assert "decision cap" not in capsys.readouterr().err
 
 
-# ------------------------------------------------------------------ options that would be ignored (issue 11)
+# ------------------------------------------------------------------ options that would be ignored
 def tiny_checkpoint(tmp_path, use_local: bool):
     """A 40x40, hidden-32 LAGS network (``scoring.use_local=true``) or GS one (false), untrained."""
     from lags_rl.config import load_config

@@ -134,7 +134,7 @@ class TeamPointer(TeamLearned):
 @register_method("lags-pointer", deprecated="pointer")
 @dataclass
 class PointerMethod(TeamLearned):
-    """The single-robot candidate-pointer policy (issue 12): the network scores every candidate
+    """The single-robot candidate-pointer policy: the network scores every candidate
     and stop itself (``--methods lags-pointer[:checkpoint=PATH]``, default the shipped
     ``checkpoints/lags_pointer.pt``, trained by ``configs/lags_pointer.yaml``). A team checkpoint
     (``model.kind=candidate``, ``env.robots > 1``) also runs, on one robot."""
