@@ -1,5 +1,6 @@
-# The paper's LAGS (its action, network, candidates and reward: configs/lags.yaml) with the training
-# setup of issue 12, section 3. Only what differs from the defaults (--show-config prints them all).
+# The paper's LAGS (its action, network, candidates and reward: configs/lags.yaml) with an improved
+# training setup: synchronous workers, a larger step, masked omega, a lower initial stop rate.
+# Only what differs from the defaults (--show-config prints them all).
 # Advantages: loss.normalize_advantage stays "batch" (the default), which with collector.sync means
 # one standardisation over the combined [3 workers, 30 steps] batch (90 decisions, 3 episodes'
 # worth) instead of over each worker's 30; loss.normalize_advantage=none is the alternative.

@@ -1,4 +1,4 @@
-# The candidate-pointer policy (issue 12): one robot, the network scores every candidate and stop
+# The candidate-pointer policy: one robot, the network scores every candidate and stop
 # itself, trained on the metric (python -m lags_rl.train --config configs/lags_pointer.yaml).
 # Only what differs from the defaults (--show-config prints them all; candidates: frontier, the default).
 maps: [maps/train, maps/train_sizes]  # 60x80, 77x93 and 95x95: one network for every size (adaptive pooling)
@@ -22,4 +22,4 @@ collector:
   frames_per_batch: 128  # decisions per update (several episodes)
 logger:
   run_name: lags_pointer
-  eval_every: 0  # evaluate checkpoints with python -m lags_rl.evaluate --methods lags-pointer:checkpoint=...
+  eval_every: 0  # off here (logger.eval_every=N: every N updates against mr-nf with one robot, eval/ curves)

@@ -1,4 +1,4 @@
-# Shared-parameter multi-robot training (issue 10, section 4): two robots on one map, one
+# Shared-parameter multi-robot training: two robots on one map, one
 # candidate-pointer network for both (python -m lags_rl.train --config configs/multi_robot.yaml).
 # Only what differs from the defaults (--show-config prints them all; candidates: frontier, the default).
 # A frame is one team decision.
@@ -12,4 +12,4 @@ collector:
   workers: 2  # two asynchronous workers sharing the seven training maps
 logger:
   run_name: multi_robot
-  eval_every: 0  # no periodic evaluation for team runs yet: evaluate the checkpoint with mr-learned
+  eval_every: 0  # off here (logger.eval_every=20: mr-learned against mr-nf with env.robots robots, eval/ curves)

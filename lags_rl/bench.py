@@ -448,13 +448,12 @@ def policy_and_batch_bytes(config) -> dict[str, int]:
     from tensordict import TensorDict
 
     from envs import find_maps
-    from lags_rl.lags_env import make_env
-    from lags_rl.team_env import make_team_env
-    from lags_rl.train import build_learner, is_team_run
+    from lags_rl.collect import env_factory
+    from lags_rl.train import build_learner
 
     learner = build_learner(config)
     policy = learner.agent.get_policy_operator()
-    env = (make_team_env if is_team_run(config) else make_env)([str(find_maps(config.maps)[0])], config, seed=0)
+    env = env_factory(config)([str(find_maps(config.maps)[0])], config, seed=0)
     with torch.no_grad():
         batch = env.rollout(config.collector.frames_per_batch, policy, break_when_any_done=False)
     env.close()

@@ -5,7 +5,13 @@ A checkpoint is a ``torch.save``'d dict: ``model`` (the agent's state dict), ``o
 episodes), ``config`` (the run's :class:`~lags_rl.config.TrainConfig` as plain data),
 ``config_version`` and ``torch_rng``: tensors and plain data only, so :func:`load_checkpoint`
 reads it with ``torch.load(weights_only=True)`` and a file that holds code is refused. Checkpoints written before the config tree was unified
-(version 1) load too: :func:`lags_rl.config.config_from_dict` upgrades their config.
+(config version 1) load too: :func:`lags_rl.config.config_from_dict` upgrades their config.
+
+``version`` is the layout of the weights. Version 1 candidate pointers trained with one robot read
+3 image planes and had K + 1 actions; since version 2 the network has the team layout at every
+team size (5 planes, K + 2 actions, :mod:`lags_rl.team_env`), and :func:`upgrade_model` brings an
+older one to it on load with outputs unchanged: zero weights for the two teammate planes (empty
+with one robot) and a zero "continue" logit (masked with one robot).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from envs.atomic import atomic_path
 from .config import CONFIG_VERSION, TrainConfig, config_from_dict, to_dict
 
 REQUIRED_KEYS = ("model", "optimizer", "scheduler", "counters", "config")
+CHECKPOINT_VERSION = 2  # 2: the candidate pointer has the team layout at every team size (upgrade_model)
+TEAM_PLANES, TEAM_EXTRA_ACTIONS = 5, 2  # image planes and extra actions (stop, continue) of the team layout
 
 
 class CheckpointError(RuntimeError):
@@ -37,7 +45,7 @@ def save_checkpoint(path: str | Path, agent: torch.nn.Module, optimizer, schedul
                     counters: dict[str, int]) -> None:
     """Everything a run needs to continue, written atomically."""
     save_atomic({
-        "version": 1,
+        "version": CHECKPOINT_VERSION,
         "config_version": CONFIG_VERSION,
         "model": agent.state_dict(),
         "optimizer": optimizer.state_dict(),
@@ -67,7 +75,55 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     missing = set(REQUIRED_KEYS) - set(state)
     if missing:
         raise CheckpointError(f"{path}: not a lags-rl checkpoint (missing {', '.join(sorted(missing))})")
-    return state
+    return upgrade_model(state)
+
+
+def upgrade_model(state: dict[str, Any]) -> dict[str, Any]:
+    """``state`` with its weights in the layout of :data:`CHECKPOINT_VERSION` (see the module
+    docstring): a version-1 candidate pointer's first convolution gets zero weights for the
+    missing image planes and its extra-action layer a zero "continue" row, so every output it
+    gave is unchanged. Other networks are unchanged; the optimiser state is kept as it is (Adam's
+    moments of a padded tensor restart at zero for the new entries)."""
+    if state.get("version", 1) >= CHECKPOINT_VERSION:
+        return state
+    model = dict(state["model"]) if isinstance(state["model"], dict) else state["model"]
+    config = state.get("config")
+    kind = config.get("model", {}).get("kind", "lags") if isinstance(config, dict) else None
+    if kind == "candidate" and isinstance(model, dict):
+        for key, value in list(model.items()):
+            if key.endswith("conv.0.weight") and value.ndim == 4 and value.shape[1] < TEAM_PLANES:
+                model[key] = torch.cat([value, value.new_zeros(value.shape[0], TEAM_PLANES - value.shape[1],
+                                                               *value.shape[2:])], 1)
+            elif key.endswith("extra.weight") and value.shape[0] < TEAM_EXTRA_ACTIONS:
+                model[key] = torch.cat([value, value.new_zeros(TEAM_EXTRA_ACTIONS - value.shape[0], value.shape[1])])
+            elif key.endswith("extra.bias") and value.shape[0] < TEAM_EXTRA_ACTIONS:
+                model[key] = torch.cat([value, value.new_zeros(TEAM_EXTRA_ACTIONS - value.shape[0])])
+        if state.get("optimizer"):
+            state = {**state, "optimizer": _padded_adam_state(state["optimizer"], state["model"], model)}
+    return {**state, "model": model, "version": CHECKPOINT_VERSION}
+
+
+def _padded_adam_state(optimizer: dict[str, Any], before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """The optimiser state for ``after``'s weights: parameter i of the optimiser is entry i of the
+    state dict (the candidate pointer has no buffers), and each moment of a padded weight is
+    padded with zeros as the weight was."""
+    keys = list(after)
+    groups = [i for group in optimizer.get("param_groups", ()) for i in group.get("params", ())]
+    if len(groups) != len(keys):
+        return optimizer  # not the layout this upgrade knows: left for load_state_dict to judge
+    out = {**optimizer, "state": {}}
+    for index, entry in optimizer.get("state", {}).items():
+        key = keys[groups.index(index)] if index in groups else None
+        grown = key is not None and before[key].shape != after[key].shape
+        padded = {}
+        for name, value in entry.items():
+            if grown and torch.is_tensor(value) and value.shape == before[key].shape:
+                fresh = value.new_zeros(after[key].shape)
+                fresh[tuple(slice(0, n) for n in value.shape)] = value
+                value = fresh
+            padded[name] = value
+        out["state"][index] = padded
+    return out
 
 
 def load_weights(module: torch.nn.Module, weights: Any, path: str | Path, network: str) -> None:

@@ -215,9 +215,6 @@ class TrainConfig:
         if self.model.kind != "lags" and self.loss.mask_omega:
             raise ValueError(f"loss.mask_omega: only model.kind=lags has an omega head, "
                              f"got model.kind={self.model.kind!r}")
-        if self.model.kind == "candidate" and self.logger.eval_every > 0:
-            raise ValueError(f"logger.eval_every: no periodic evaluation for model.kind=candidate yet (evaluate a "
-                             f"checkpoint with the mr-learned method); set logger.eval_every=0, got {self.logger.eval_every}")
 
 
 def _require(ok: bool, name: str, rule: str, value: Any) -> None:

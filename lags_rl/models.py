@@ -20,10 +20,10 @@ or its mode where the support is enumerable, and a Beta has no ``deterministic_s
 own. The Beta's mode ``(c1 - 1) / (c1 + c0 - 2)`` is not used.
 
 :func:`make_candidate_agent` is the other policy (``model.kind=candidate``): it picks a candidate
-slot itself (a pointer over the candidates, plus stop and, for a team, "continue"), through a
+slot itself (a pointer over the candidates, plus stop and "continue"), through a
 ``MaskedCategorical`` with the action mask. Its convolutions end in ``AdaptiveAvgPool2d``, so one
 set of weights runs on any map size; it has no LSTM. With the agent dimension of torchrl's
-PettingZoo group as a batch dimension it is the shared-parameter team policy of issue 10.
+PettingZoo group as a batch dimension it is the shared-parameter team policy (one network for 1..8 robots).
 """
 
 from __future__ import annotations

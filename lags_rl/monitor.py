@@ -1,22 +1,31 @@
-"""What a training run writes to TensorBoard (``runs/<name>/``).
+"""What a training run writes to TensorBoard (``runs/<name>/``): one logger for every model kind
+and team size.
 
 Every update (``train/...``): each loss term, the total, the entropy and each head's
 (``entropy_omega``, ``entropy_stop``; the candidate pointer has one head, ``entropy``), the policy
 lag ``log_ratio`` (mean of log pi_current(a) - the stored log-prob, before the step), the learning
-rate, the gradient norm, frames/s; and (``policy/...``) the omega distribution, the stop rate and
-the share of steps where omega mattered (``omega_matters_rate``, the steps whose omega term
-``loss.mask_omega`` keeps). Every finished episode: its
-return, path length, explored rate, efficiency, steps and whether it ended by the stop action.
-Every ``image_every`` updates: a picture of the batch's last belief with the robot's path and the
-candidates. Every ``eval_every`` updates: the deterministic policy on the evaluation maps,
-computed as ``python -m lags_rl.evaluate`` computes ``summary_by_size.csv`` (path length to 95 %
-against nearest frontier from the same starts, a ratio of sums), per map size
-(``eval/<HxW>/...``) and over all evaluation maps (``eval/...``). Once: the config as text
-and hparams.
+rate, the gradient norm, frames/s (a frame is one decision of the team). ``policy/...``: with
+the (omega, stop) head the omega distribution, the stop rate and the share of steps where omega
+mattered (``omega_matters_rate``, the steps whose omega term ``loss.mask_omega`` keeps); with the
+candidate pointer the share of robot decisions that chose stop, "continue" and a candidate.
+
+Every finished episode (``episode/...``): with one robot on the (omega, stop) env its return,
+path length, explored rate, efficiency, steps and whether it ended by the stop action; on the
+group env the team return (the sum of the robots' returns), the mean robot return, the makespan
+(the team's elapsed time, info ``elapsed``), the total path of all robots, the explored rate at
+the end, whether every robot stopped (``stopped``) and the team decisions (``steps``).
+
+Every ``image_every`` updates: a picture of the batch's last belief with every robot's driven
+path, its cell and its candidates or current target. Every ``eval_every`` updates: the
+deterministic policy on the evaluation maps, computed as ``python -m lags_rl.evaluate`` computes
+``summary_by_size.csv`` (path length to 95 % against nearest frontier from the same starts, a
+ratio of sums), per map size (``eval/<HxW>/...``) and over all evaluation maps (``eval/...``).
+Once: the config as text and hparams.
 """
 
 from __future__ import annotations
 
+import types
 from typing import Any
 
 import numpy as np
@@ -24,10 +33,14 @@ import torch
 from tensordict import TensorDictBase
 
 from envs import find_maps, load_map
+from envs.multi_robot import ROBOT_COLOURS
 
 from .config import TrainConfig, dump_config, to_dict
-from .evaluation import add_sizes, make_jobs, run_episode, summarise
-from .methods import EpisodeSettings, LagsMethod, make_method
+from .evaluation import add_sizes, make_jobs, run_episode, summarise, summarise_team
+from .methods import EpisodeSettings, LagsMethod, TeamLearned, make_method
+from .team_env import GROUP, team_key
+
+TERMINAL = 1  # envs.task.STOP_REASONS.index("terminal")
 
 # summary_by_size.csv column -> TensorBoard tag under eval/ (and eval/<size>/)
 EVAL_SCALARS = {
@@ -37,6 +50,48 @@ EVAL_SCALARS = {
     "reached_95": "reached_95",
     "ratio_to_nf_95": "path_to_95_vs_nf",
 }
+# the team summary's column -> TensorBoard tag, for the candidate pointer (any team size)
+TEAM_EVAL_SCALARS = {
+    "makespan_to_95": "makespan_to_95",
+    "makespan": "makespan",
+    "path_length": "path_length",
+    "explored_rate": "explored_rate",
+    "reached_95": "reached_95",
+    "ratio_to_mr_nf_95": "makespan_to_95_vs_mr_nf",
+}
+
+
+def episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """Per finished episode of a batch ``[T]`` (or ``[workers, T]``): the ``episode/`` values of
+    the module docstring, the team's on the group env."""
+    done = batch.get(("next", "done")).reshape(-1)
+    if not done.any():
+        return {}
+    nxt = batch.get("next")
+    if GROUP not in batch.keys():
+        pick = lambda key: nxt.get(key).reshape(len(done), -1)[done, 0].float()  # noqa: E731
+        return {
+            "return": pick("episode_reward"),
+            "path_length": pick("path_length"),
+            "explored_rate": pick("explored_rate"),
+            "efficiency": pick("efficiency"),
+            "stopped": (pick("stop_reason") == TERMINAL).float(),
+            "steps": pick("step_count"),
+        }
+    returns = nxt.get(team_key("episode_reward")).reshape(len(done), -1)[done].float()
+
+    def info(name: str) -> torch.Tensor:  # a team value: every robot holds the same, take robot 0's
+        return nxt.get(team_key("info", name)).reshape(len(done), -1)[done, 0].float()
+
+    return {
+        "team_return": returns.sum(-1),
+        "robot_return": returns.mean(-1),
+        "makespan": info("elapsed"),
+        "total_path": info("path_length"),
+        "explored_rate": info("explored_rate"),
+        "stopped": (info("stop_reason") == TERMINAL).float(),
+        "steps": nxt.get("step_count").reshape(len(done), -1)[done, 0].float(),
+    }
 
 
 class RunLogger:
@@ -77,6 +132,13 @@ class RunLogger:
         step = counters["frames"]
         for name, value in stats.items():
             self.logger.log_scalar(f"train/{name}", value, step=step)
+        if GROUP in batch.keys():
+            self._log_pointer_actions(batch, step)
+        else:
+            self._log_omega_stop(batch, step)
+        self.log_progress(counters, episodes)
+
+    def _log_omega_stop(self, batch: TensorDictBase, step: int) -> None:
         omega = batch.get(("action", "omega")).reshape(-1)
         stop = batch.get(("action", "stop")).reshape(-1)
         self.writer.add_histogram("policy/omega", omega, step)
@@ -85,9 +147,26 @@ class RunLogger:
         matters = batch.get(("next", "omega_matters"), None)
         if matters is not None:
             self.logger.log_scalar("policy/omega_matters_rate", float(matters.float().mean()), step=step)
-        self.log_progress(counters, episodes)
+
+    def _log_pointer_actions(self, batch: TensorDictBase, step: int) -> None:
+        action = batch.get(team_key("action")).reshape(-1)
+        k = self.config.env.max_candidates  # K candidates, then stop and (teams) continue
+        self.logger.log_scalar("policy/stop_rate", float((action == k).float().mean()), step=step)
+        self.logger.log_scalar("policy/continue_rate", float((action == k + 1).float().mean()), step=step)
+        self.logger.log_scalar("policy/candidate_rate", float((action < k).float().mean()), step=step)
 
     def log_rollout_image(self, counters: dict[str, int], batch: TensorDictBase, size: int = 480) -> None:
+        """A picture of the batch's last steps (one worker's ``[T]``): :meth:`_team_picture` on
+        the group env, else :meth:`_robot_picture`."""
+        if GROUP in batch.keys():
+            picture = self._team_picture(batch, size)
+            self.writer.add_image("rollout/team_belief_robots_targets", picture, counters["frames"], dataformats="HWC")
+        else:
+            picture = self._robot_picture(batch, size)
+            self.writer.add_image("rollout/belief_path_candidates", picture, counters["frames"], dataformats="HWC")
+
+    @staticmethod
+    def _robot_picture(batch: TensorDictBase, size: int) -> np.ndarray:
         """The batch's last belief (free white, unknown grey, wall black) cropped to the map, the
         last episode's driven path (red line, :func:`driven_path`) through its decision positions
         (dark red cells), its start cyan, the robot magenta, the last candidates blue; upscaled by an
@@ -105,8 +184,32 @@ class RunLogger:
         rgb[candidates[:, 0], candidates[:, 1]] = blue
         rgb[stops[0, 0], stops[0, 1]] = cyan
         rgb[stops[-1, 0], stops[-1, 1]] = magenta
-        picture = upscaled_with_paths(rgb, [(driven, (220, 30, 30))], size)
-        self.writer.add_image("rollout/belief_path_candidates", picture, counters["frames"], dataformats="HWC")
+        return upscaled_with_paths(rgb, [(driven, (220, 30, 30))], size)
+
+    @staticmethod
+    def _team_picture(batch: TensorDictBase, size: int) -> np.ndarray:
+        """The batch's last shared belief (free white, unknown grey, wall black) cropped to the map,
+        and in each robot's colour (:data:`envs.multi_robot.ROBOT_COLOURS`) the path it drove in
+        the last episode (:func:`lags_rl.monitor.driven_path`), its cell, and a square around its
+        current target; upscaled by an integer factor to about ``size`` pixels."""
+        image = batch.get(team_key("observation", "image"))
+        images = image.reshape(-1, *image.shape[-4:])  # (T, N, C, H, W): every robot sees the same belief
+        first = last_episode_start(batch)
+        rgb = belief_rgb(images[-1, 0, 0].numpy())
+        robots = images.shape[1]
+        positions = batch.get(team_key("observation", "position")).reshape(-1, robots, 2).numpy()[first:]
+        colours = [ROBOT_COLOURS[i % len(ROBOT_COLOURS)] for i in range(robots)]
+        paths = [(driven_path(images[first:, 0, 0].numpy(), positions[:, i]), colours[i]) for i in range(robots)]
+        boxes = []
+        if robots > 1:  # robot i's target is in a teammate's teammate_targets (robot 0's, or robot 1's for robot 0)
+            mates = batch.get(team_key("observation", "teammate_targets")).reshape(-1, robots, robots - 1, 2)[-1].numpy()
+            for i in range(robots):
+                target = mates[1, 0] if i == 0 else mates[0, i - 1]
+                if (target >= 0).all():
+                    boxes.append((tuple(target), colours[i]))
+        for (r, c), colour in zip(positions[-1], colours):
+            rgb[r, c] = colour
+        return upscaled_with_paths(rgb, paths, size, boxes)
 
     def log_progress(self, counters: dict[str, int], episodes: dict[str, torch.Tensor]) -> None:
         """The counters, and every finished episode's values under ``episode/``."""
@@ -118,33 +221,60 @@ class RunLogger:
                 self.logger.log_scalar(f"episode/{name}", value, step=step)
 
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
-        """The deterministic policy on the evaluation maps, computed exactly as
-        ``python -m lags_rl.evaluate --methods nf,<lags|gs> --maps <eval_maps> --episodes
-        <eval_episodes> --seed <seed>`` computes ``summary_by_size.csv`` (same starts, same random
-        numbers, same ratio of sums to NF), per map size and over all evaluation maps."""
-        label = "lags" if self.config.scoring.use_local else "gs"
-        env = self.config.env
-        settings = EpisodeSettings(sensor_radius=env.sensor_radius, sensor_beams=env.sensor_beams, rho=env.rho)
-        if self._eval is None:  # the starts and the NF reference episodes, computed once
-            maps = [(path, load_map(path)) for path in find_maps(self.config.logger.eval_maps)]
-            jobs = make_jobs(maps, ["nf", label], self.config.logger.eval_episodes, self.config.seed)
-            nf, by_name = make_method("nf"), {m.name: m for _, m in maps}
-            reference = [run_episode(nf, job, by_name[job.map_name], settings)["row"] for job in jobs if job.method == "nf"]
-            self._eval = ([m for _, m in maps], [job for job in jobs if job.method == label], reference)
+        """The deterministic policy on the evaluation maps, per map size (``eval/<HxW>/...``) and
+        over all evaluation maps (``eval/...``), computed as ``python -m lags_rl.evaluate`` computes
+        its summaries (same starts, same random numbers): for ``model.kind=lags``
+        ``--methods nf,<lags|gs> --maps <eval_maps> --episodes <eval_episodes> --seed <seed>``
+        (``summary_by_size.csv``: path length to 95 % against nearest frontier); for the candidate
+        pointer ``--methods mr-nf,mr-learned --robots <env.robots>`` (the team summary: makespan
+        to 95 % against ``mr-nf`` with as many robots; with one robot the makespan is the path)."""
+        if self._eval is None:  # the starts and the reference episodes, computed once
+            self._eval = self._evaluation_plan()
         grid_maps, jobs, reference = self._eval
         by_name = {m.name: m for m in grid_maps}
-        method = LagsMethod.from_policy(agent.get_policy_operator(), self.config)
-        rows = reference + [run_episode(method, job, by_name[job.map_name], settings)["row"] for job in jobs]
-        rows = add_sizes(rows, grid_maps)
+        policy = agent.get_policy_operator()
+        method = (TeamLearned.from_policy(policy, self.config) if self.config.model.kind == "candidate"
+                  else LagsMethod.from_policy(policy, self.config))
+        rows = reference + [run_episode(method, job, by_name[job.map_name], self._settings())["row"] for job in jobs]
         step = counters["frames"]
-        for group, key in ((rows, "size"), ([{**r, "all": "all"} for r in rows], "all")):
-            for summary in summarise(group, key):
-                if summary["method"] != label:
-                    continue
-                prefix = "eval" if key == "all" else f"eval/{summary['map']}"  # summarise keeps the group in "map"
-                for field, tag in EVAL_SCALARS.items():
-                    if summary[field] is not None:
-                        self.logger.log_scalar(f"{prefix}/{tag}", float(summary[field]), step=step)
+        for prefix, summary in self._summaries(rows, grid_maps):
+            for field, tag in (TEAM_EVAL_SCALARS if "robots" in summary else EVAL_SCALARS).items():
+                if summary[field] is not None:
+                    self.logger.log_scalar(f"{prefix}/{tag}", float(summary[field]), step=step)
+
+    def _settings(self) -> EpisodeSettings:
+        env = self.config.env
+        return EpisodeSettings(sensor_radius=env.sensor_radius, sensor_beams=env.sensor_beams, rho=env.rho)
+
+    def _labels(self) -> tuple[str, str]:
+        """(reference method, learned method) of the run's evaluation."""
+        if self.config.model.kind == "candidate":
+            return "mr-nf", "mr-learned"
+        return "nf", "lags" if self.config.scoring.use_local else "gs"
+
+    def _evaluation_plan(self) -> tuple[list, list, list]:
+        """The evaluation maps, the learned method's jobs and the reference's result rows."""
+        reference, label = self._labels()
+        maps = [(path, load_map(path)) for path in find_maps(self.config.logger.eval_maps)]
+        team = dict(robots=[self.config.env.robots], team=[reference, label]) if reference == "mr-nf" else {}
+        jobs = make_jobs(maps, [reference, label], self.config.logger.eval_episodes, self.config.seed, **team)
+        method, by_name = make_method(reference), {m.name: m for _, m in maps}
+        rows = [run_episode(method, job, by_name[job.map_name], self._settings())["row"]
+                for job in jobs if job.method == reference]
+        return [m for _, m in maps], [job for job in jobs if job.method == label], rows
+
+    def _summaries(self, rows: list[dict], grid_maps: list) -> list[tuple[str, dict]]:
+        """(tag prefix, summary row) of the learned method: per map size and over all maps."""
+        label = self._labels()[1]
+        if "robots" in rows[0]:  # the team summary, keyed by size; "all": every map as one size
+            everything = [types.SimpleNamespace(name=m.name, height=0, width=0) for m in grid_maps]
+            pairs = [(f"eval/{s['size']}", s) for s in summarise_team(rows, grid_maps)]
+            pairs += [("eval", s) for s in summarise_team(rows, everything)]
+        else:
+            rows = add_sizes(rows, grid_maps)
+            pairs = [(f"eval/{s['map']}", s) for s in summarise(rows, "size")]  # summarise keeps the group in "map"
+            pairs += [("eval", s) for s in summarise([{**r, "all": "all"} for r in rows], "all")]
+        return [(prefix, s) for prefix, s in pairs if s["method"] == label]
 
     def close(self) -> None:
         self.writer.flush()

@@ -1,11 +1,12 @@
 """The team exploration env for torchrl: :class:`envs.multi_robot.MultiRobotExplorationEnv` in a
-``torchrl.envs.PettingZooWrapper`` (issue 10, section 4).
+``torchrl.envs.PettingZooWrapper``: one env for every team size, one robot being a team of one.
 
 All robots form one group ``"robot"``: every per-robot tensor has the robot dimension first after
 the batch dimensions, ``[..., N, ...]``. Keys (K = ``env.max_candidates``):
 
-* ``("robot", "observation", <key>)``: each robot's observation (``image``, ``candidate_*``,
-  ``position``, ``teammate_*``, ``explored_rate``; see :mod:`envs.multi_robot`);
+* ``("robot", "observation", <key>)``: each robot's observation (``image`` (N, 5, H, W),
+  ``candidate_*`` including ``candidate_near_teammate``, ``position``, ``teammate_*``,
+  ``explored_rate``; see :mod:`envs.multi_robot`);
 * ``("robot", "action_mask")`` (N, K + 2) bool, ``("robot", "action")`` (N,) int64;
 * ``("robot", "reward")``, ``("robot", "done" | "terminated" | "truncated")`` (N, 1) and the same
   three at the root (the team's episode, which ends for every robot at once);
@@ -13,6 +14,11 @@ the batch dimensions, ``[..., N, ...]``. Keys (K = ``env.max_candidates``):
   ``elapsed`` (the team's time: the makespan), ``robot_path_length``, ``stop_reason``, ...;
 * added by the transforms: ``("robot", "episode_reward")`` (N, 1), each robot's return so far
   (RewardSum), and ``step_count`` (1,) team decisions (StepCounter).
+
+The shapes a policy reads do not depend on N: with one robot, :class:`TeamOfOne` adds the two
+teammate planes (empty), the ``candidate_near_teammate`` flags (none) and the "continue" action
+(masked: a robot alone always reaches its target before it decides again), so one network runs
+with 1..8 robots.
 
 Every robot stays in the group until the episode ends (the team task's absorbing stop): the group
 never changes size. The same ``seed`` gives the same episodes (the PettingZoo env's own seeding).
@@ -22,7 +28,10 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from torchrl.envs import Compose, PettingZooWrapper, RewardSum, StepCounter, TransformedEnv
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Categorical
+from torchrl.envs import Compose, PettingZooWrapper, RewardSum, StepCounter, Transform, TransformedEnv
 
 from envs import BeamSensor, GridMap
 from envs.multi_robot import MultiRobotExplorationEnv
@@ -31,11 +40,55 @@ from .config import TrainConfig
 from .models import make_candidate_agent
 
 GROUP = "robot"
+IMAGE_PLANES = 5  # belief, own cell, candidates, teammates' cells, teammates' targets (envs.multi_robot)
 
 
 def team_key(*names: str) -> tuple[str, ...]:
     """A key of the robot group, e.g. ``team_key("observation", "image")``."""
     return (GROUP, *names)
+
+
+class TeamOfOne(Transform):
+    """The observation and action layout of a team for a group of one robot: the image gets the
+    two teammate planes (zero: no teammate), ``candidate_near_teammate`` is all zero, and the
+    action gets the "continue" slot (K + 1), an ordinary action that is never valid alone (masked):
+    the single-robot task drives to the target before the next decision, so there is nothing to
+    keep, and choosing it wastes the decision (the robot stays, ``-invalid_action_penalty``), as
+    "continue" without a target does in a team (:meth:`envs.task.ExplorationTask.step_team`)."""
+
+    IMAGE, MASK = team_key("observation", "image"), team_key("action_mask")
+    NEAR, MI, ACTION = (team_key("observation", "candidate_near_teammate"), team_key("observation", "candidate_mi"),
+                        team_key("action"))
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        image = tensordict.get(self.IMAGE)
+        planes = image.new_zeros(*image.shape[:-3], IMAGE_PLANES - image.shape[-3], *image.shape[-2:])
+        tensordict.set(self.IMAGE, torch.cat([image, planes], -3))
+        tensordict.set(self.NEAR, torch.zeros(tensordict.get(self.MI).shape, dtype=torch.int8))
+        mask = tensordict.get(self.MASK)
+        tensordict.set(self.MASK, torch.cat([mask, mask.new_zeros(*mask.shape[:-1], 1)], -1))
+        return tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, spec):
+        image = spec[self.IMAGE]
+        spec[self.IMAGE] = Bounded(0.0, 1.0, shape=(*image.shape[:-3], IMAGE_PLANES, *image.shape[-2:]),
+                                   dtype=image.dtype, device=image.device)
+        spec[self.NEAR] = spec[team_key("observation", "candidate_is_local")].clone()  # as with a team: int8 flags
+        mask = spec[self.MASK]
+        spec[self.MASK] = Categorical(2, shape=(*mask.shape[:-1], mask.shape[-1] + 1), dtype=mask.dtype,
+                                      device=mask.device)
+        return spec
+
+    def transform_action_spec(self, spec):
+        action = spec[self.ACTION]
+        spec[self.ACTION] = Categorical(action.n + 1, shape=action.shape, dtype=action.dtype, device=action.device)
+        return spec
 
 
 def make_team_env(
@@ -44,7 +97,8 @@ def make_team_env(
     seed: int | None = None,
 ) -> TransformedEnv:
     """The team task of ``config.env`` on ``maps`` as a torchrl env (group ``"robot"``), with
-    RewardSum (each robot's return) and StepCounter (team decisions).
+    :class:`TeamOfOne` for one robot, StepCounter (team decisions) and RewardSum (each robot's
+    return).
 
     Importable and picklable as ``functools.partial(make_team_env, ...)`` for collector workers.
     """
@@ -55,17 +109,16 @@ def make_team_env(
         return_state=False,  # decentralised critic (lags_rl.models.make_candidate_agent)
         seed=seed,
     )
-    return TransformedEnv(base, Compose(StepCounter(), RewardSum()))
+    alone = [TeamOfOne()] if config.env.robots == 1 else []
+    return TransformedEnv(base, Compose(*alone, StepCounter(), RewardSum()))
 
 
 def make_team_agent(config: TrainConfig):
     """The shared-parameter candidate-pointer actor-critic for ``config`` (``model.kind=candidate``)
-    on this env's keys: 5 image planes, K + 2 actions and the teammate flags with a team, 3 planes
-    and K + 1 actions with one robot; features normalised by the config's sensor."""
+    on this env's keys: 5 image planes, K + 2 actions and the teammate flags at every team size
+    (the team size is not a network setting); features normalised by the config's sensor."""
     env = config.env
-    team = env.robots > 1
-    return make_candidate_agent(5 if team else 3, config.model.hidden,
+    return make_candidate_agent(IMAGE_PLANES, config.model.hidden,
                                 max_gain=float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
-                                radius=float(env.sensor_radius), group=GROUP, n_extra=2 if team else 1,
-                                teammates=team, stop_bias=config.model.stop_bias,
-                                privileged_critic=config.model.privileged_critic)
+                                radius=float(env.sensor_radius), group=GROUP, n_extra=2, teammates=True,
+                                stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic)

@@ -3,23 +3,21 @@
     python -m lags_rl.train [--config configs/lags.yaml] [key=value ...]
     python -m lags_rl.train --resume PATH [key=value ...]   # the checkpoint's config, then the overrides
 
-One collector worker per training map (paper section 6.3: three agents on training maps 1-3,
-random starts every episode) collects T = 30 steps at a time with the current policy
-(``MultiAsyncCollector``: whichever worker is ready delivers); one shared-parameter A2C loss
-(policy gradient + alpha * value loss - beta * entropy, eq. 16-19) is computed on each batch
-with recurrent GAE advantages, Adam takes a step with polynomially decaying learning rate, and
-the new weights go back to the workers through shared memory (atomic) before they continue.
-This is the GA3C form of A3C: asynchronous actors, one learner.
+One loop for every model kind and team size. The collector workers (:mod:`lags_rl.collect`: one
+per training map, paper section 6.3, asynchronous unless ``collector.sync``, on processes or
+Ray) deliver batches of T = ``collector.frames_per_batch`` decisions collected with the current
+policy; the A2C loss with entropy and the GAE advantages of the run's model kind
+(:mod:`lags_rl.loss`, eq. 16-19) are computed on each batch, Adam takes a step with polynomially
+decaying learning rate, and the new weights go back to the workers before they continue (GA3C:
+asynchronous actors, one learner). One run logger (:mod:`lags_rl.monitor`) writes every run's
+TensorBoard curves.
 
-Team runs (``model.kind=candidate``, ``configs/multi_robot.yaml``): the same loop, collectors,
-checkpoints, signals and time limit, on the PettingZoo team env (:mod:`lags_rl.team_env`), with
-one candidate-pointer network shared by every robot (:func:`build_team_learner`) and the team's
-TensorBoard curves (:mod:`lags_rl.team_monitor`). A frame is then one team decision.
-
-``collector.backend=ray`` (:func:`make_ray_collector`, :mod:`lags_rl.distributed`): the workers are
-torchrl's ``RayCollector`` on a local Ray or a cluster (``collector.ray``); the loop is the same,
-and a worker that dies is restarted from the learner's weights up to ``collector.ray.max_restarts``
-times (``train/worker_restarts`` in TensorBoard) before the run stops as it does with processes.
+Model kinds (:func:`make_network`): ``model.kind=lags`` the (omega, stop) network of Table 3 on
+the single-robot env (:mod:`lags_rl.lags_env`); ``model.kind=candidate`` the candidate pointer
+shared by every robot of the group env (:mod:`lags_rl.team_env`, ``configs/multi_robot.yaml``,
+``configs/lags_pointer.yaml``), where a frame is one team decision. With ``collector.backend=ray``
+a worker that dies is restarted from the learner's weights up to ``collector.ray.max_restarts``
+times (``train/worker_restarts``) before the run stops as it does with processes.
 
 TensorBoard logs go to ``<logger.log_dir>/<logger.run_name>/``; checkpoints (atomic, with the
 model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C saves and exits.
@@ -29,7 +27,6 @@ A non-finite loss stops the run with a message and leaves the last good checkpoi
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import signal
 import sys
@@ -41,27 +38,23 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import CompositeDistribution
-from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
 from torchrl.modules import set_recurrent_mode
-from torchrl.modules.distributions.utils import composite_entropy
-from torchrl.objectives import A2CLoss
 from torchrl.objectives.value import GAE
 
-from envs import find_maps, load_map
-from envs.map_stream import MapStream
 from envs.resources import data_path
 
 from .checkpoint import (CheckpointError, config_of, export_checkpoint, is_resumable, load_checkpoint,
                          load_weights, save_checkpoint)
-from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config, ray_missing
-from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
-from .lags_env import make_env
+# worker_maps and worker_map_sources stay importable from here, as before the collectors had their module
+from .collect import (dead_workers, frames_per_update, make_collector, worker_failure,  # noqa: F401
+                      worker_map_sources, worker_maps)
+from .config import ConfigError, OptimConfig, TrainConfig, describe_config, dump_config, load_train_config
+from .distributed import RestartingRayCollector
+from .loss import DiagnosedA2CLoss, a2c_objective
 from .models import make_agent
+from .monitor import RunLogger, episode_stats
 from .progress import Progress
-from .monitor import RunLogger
-from .team_env import make_team_agent, make_team_env, team_key
-from .team_monitor import TeamRunLogger, team_episode_stats
+from .team_env import GROUP, make_team_agent
 from .threads import single_threaded
 
 DEFAULT_CONFIG = data_path("configs", "lags.yaml")
@@ -138,75 +131,6 @@ def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
         path.unlink()
 
 
-class DiagnosedA2CLoss(A2CLoss):
-    """torchrl's A2CLoss that also returns, detached and for logging only, ``log_ratio``: the
-    mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
-    for a batch collected with the current weights, negative for an asynchronous worker's batch
-    collected with older ones). It comes from the objective's own forward pass, so before the
-    optimiser step. The loss terms are torchrl's, unchanged."""
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        self._diagnostics: dict[str, torch.Tensor] = {}
-        out = super().forward(tensordict)
-        for name, value in self._diagnostics.items():
-            out.set(name, value)
-        return out
-
-    def _log_probs(self, tensordict: TensorDictBase):
-        log_prob, dist = super()._log_probs(tensordict)  # the joint log-prob of the stored action, [*batch, 1]
-        keys = self.tensor_keys.sample_log_prob
-        keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)  # one key, or one per head
-        stored = sum(tensordict.get(key).reshape(log_prob.shape) for key in keys)
-        self._diagnostics["log_ratio"] = (log_prob.detach() - stored).mean()
-        return log_prob, dist
-
-
-class CompositeA2CLoss(DiagnosedA2CLoss):
-    """A2CLoss for the composite (omega, stop) action: the entropy is analytic per head, and
-    omega's log-probability can be masked where omega did not matter.
-
-    The stock Monte-Carlo entropy needs ``rsample``, which a Bernoulli does not have (torchrl
-    0.15); PPOLoss uses ``composite_entropy`` for this, and so do we: H = H(Beta) + H(Bernoulli).
-    Each head's entropy is also returned (``entropy_omega``, ``entropy_stop``, for logging).
-
-    With ``omega_matters_key`` (``loss.mask_omega``) the policy-gradient term is
-    ``-A (log p(stop) + m log p(omega))`` with ``m`` the boolean the env recorded
-    (:class:`lags_rl.lags_env.LagsEnv`: not a stop, and some omega in [0, 1] picks another
-    candidate). Where m = 0 the candidate, hence everything that follows, does not depend on
-    omega, and omega is sampled independently of stop given the state, so that step's
-    ``A grad log p(omega)`` has expectation zero: dropping it keeps the gradient unbiased and
-    removes its variance. Without the key: torchrl's joint log-prob, unchanged.
-    """
-
-    OMEGA, STOP = ("action", "omega"), ("action", "stop")
-
-    def __init__(self, *args, omega_matters_key: tuple[str, ...] | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.omega_matters_key = omega_matters_key
-        self._diagnostics = {}
-
-    def get_entropy_bonus(self, dist: torch.distributions.Distribution) -> torch.Tensor:
-        if not isinstance(dist, CompositeDistribution):
-            return super().get_entropy_bonus(dist)
-        entropy = composite_entropy(dist)
-        if isinstance(entropy, TensorDictBase):
-            leaves = {key: v.reshape(*dist.batch_shape, -1).sum(-1) for key, v in entropy.items(True, True)}
-            for key, value in leaves.items():  # ("action", "omega_entropy") -> entropy_omega
-                name = (key[-1] if isinstance(key, tuple) else key).removesuffix("_entropy")
-                self._diagnostics[f"entropy_{name}"] = value.detach().mean()
-            entropy = torch.stack(list(leaves.values()), -1).sum(-1)
-        return entropy.unsqueeze(-1)
-
-    def _log_probs(self, tensordict: TensorDictBase):
-        joint, dist = super()._log_probs(tensordict)  # also records the log-ratio of the joint action
-        if self.omega_matters_key is None or not isinstance(dist, CompositeDistribution):
-            return joint, dist
-        omega = dist.dists[self.OMEGA].log_prob(tensordict.get(self.OMEGA))
-        stop = dist.dists[self.STOP].log_prob(tensordict.get(self.STOP))
-        matters = tensordict.get(self.omega_matters_key).reshape(omega.shape)
-        return stop + torch.where(matters, omega, torch.zeros_like(omega)), dist  # [*batch, 1], as the joint
-
-
 @dataclass
 class Learner:
     """The model and everything that updates it."""
@@ -219,248 +143,44 @@ class Learner:
     total_updates: int
 
 
-def is_team_run(config: TrainConfig) -> bool:
-    """Whether the run trains the candidate-pointer policy on the PettingZoo team env
-    (``model.kind=candidate``, required for ``env.robots > 1``)."""
-    return config.model.kind == "candidate"
-
-
 def build_learner(config: TrainConfig) -> Learner:
-    """Network (Table 3), A2C loss (eq. 16-19), recurrent GAE, Adam with polynomial decay.
-    With ``model.kind=candidate``: :func:`build_team_learner`.
-
-    The advantages are standardised over each update's batch with ``loss.normalize_advantage=batch``
-    (torchrl's ``average_gae``: over one worker's ``[T]`` batch, or the ``[workers, T]`` batch of
-    ``collector.sync``), left raw with ``none``; ``loss.mask_omega`` masks omega's log-probability
-    where omega did not matter (:class:`CompositeA2CLoss`)."""
-    if is_team_run(config):
-        return build_team_learner(config)
+    """The run's actor-critic (:func:`make_network`), its A2C loss and advantage estimator
+    (:func:`lags_rl.loss.a2c_objective`, the heads and keys of its model kind), and Adam with
+    polynomially decaying learning rate."""
     torch.manual_seed(config.seed)
-    agent, _ = make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)
-    loss = CompositeA2CLoss(
-        agent.get_policy_operator(),
-        agent.get_value_operator(),
-        entropy_coeff=config.loss.entropy_coeff,
-        critic_coeff=config.loss.critic_coeff,
-        loss_critic_type="l2",
-        omega_matters_key=("next", "omega_matters") if config.loss.mask_omega else None,  # the step's own record
-    )
-    loss.set_keys(action="action")  # the composite action lives at the root key
-    advantage = GAE.for_recurrent(
-        gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(),
-        average_gae=config.loss.normalize_advantage == "batch",
-    )
+    agent = make_network(config)
+    pointer = config.model.kind == "candidate"
+    loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
-    scheduler, total_updates = _polynomial_schedule(config, optimizer)
+    scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
 
 
-def frames_per_update(config: TrainConfig) -> int:
-    """Decisions in one update's batch: T (``collector.frames_per_batch``), or with
-    ``collector.sync`` T x the number of workers (one ``[workers, T]`` batch)."""
-    if config.collector.sync:
-        return config.collector.frames_per_batch * len(worker_maps(config))
-    return config.collector.frames_per_batch
+def make_network(config: TrainConfig):
+    """The actor-critic ``config.model`` describes: ``kind=lags`` the (omega, stop) network of
+    Table 3 (:func:`lags_rl.models.make_agent`), ``kind=candidate`` the shared-parameter candidate
+    pointer on the robot group (:func:`lags_rl.team_env.make_team_agent`)."""
+    if config.model.kind == "candidate":
+        return make_team_agent(config)
+    return make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)[0]
 
 
-def _polynomial_schedule(config: TrainConfig, optimizer: torch.optim.Optimizer):
+def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.optim.Optimizer):
     """The learning rate decays polynomially from ``optim.lr`` to ``optim.lr_end`` over the run's
-    updates; returns the scheduler and the number of updates."""
-    total_updates = max(1, math.ceil(config.optim.total_frames / frames_per_update(config)))
-    floor = config.optim.lr_end / config.optim.lr
+    updates (``per_update`` frames each); returns the scheduler and the number of updates."""
+    total_updates = max(1, math.ceil(optim.total_frames / per_update))
+    floor = optim.lr_end / optim.lr
 
     def polynomial(update: int) -> float:
         progress = min(update / total_updates, 1.0)
-        return floor + (1.0 - floor) * (1.0 - progress) ** config.optim.decay_power
+        return floor + (1.0 - floor) * (1.0 - progress) ** optim.decay_power
 
     return torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial), total_updates
 
 
-def build_team_learner(config: TrainConfig) -> Learner:
-    """The shared-parameter candidate pointer (:func:`lags_rl.models.make_candidate_agent`) on the
-    robot group of :mod:`lags_rl.team_env`: A2C (policy gradient, ``critic_coeff`` x l2 value loss,
-    ``entropy_coeff`` x the masked categorical's entropy), GAE per robot over the time dimension
-    (each robot's own reward and value, the team's done), Adam with the same polynomial decay.
-    The loss and the advantage read the group keys, as torchrl's multiagent ``mappo_ippo.py``;
-    ``loss.normalize_advantage`` and ``collector.sync`` act as for :func:`build_learner`."""
-    torch.manual_seed(config.seed)
-    agent = make_team_agent(config)
-    keys = dict(
-        reward=team_key("reward"),
-        done=team_key("done"),
-        terminated=team_key("terminated"),
-        value=team_key("state_value"),
-        advantage=team_key("advantage"),
-        value_target=team_key("value_target"),
-    )
-    loss = DiagnosedA2CLoss(
-        agent.get_policy_operator(),
-        agent.get_value_operator(),
-        entropy_coeff=config.loss.entropy_coeff,
-        critic_coeff=config.loss.critic_coeff,
-        loss_critic_type="l2",
-    )
-    loss.set_keys(action=team_key("action"), sample_log_prob=team_key("action_log_prob"), **keys)
-    advantage = GAE(gamma=config.loss.gamma, lmbda=config.loss.lmbda, value_network=agent.get_value_operator(),
-                    average_gae=config.loss.normalize_advantage == "batch")
-    advantage.set_keys(**keys)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
-    scheduler, total_updates = _polynomial_schedule(config, optimizer)
-    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
-
-
-def training_maps(config: TrainConfig) -> list[str]:
-    """The training map files (``config.maps``, resolved when the config was loaded)."""
-    return [str(p) for p in find_maps(config.maps)]
-
-
-def worker_maps(config: TrainConfig) -> list[list[str]]:
-    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them
-    (none with only the map stream: then one worker unless ``collector.workers`` says more)."""
-    maps = training_maps(config) if config.maps else []
-    workers = config.collector.workers or len(maps) or 1
-    if not maps:
-        return [[] for _ in range(workers)]
-    if workers >= len(maps):
-        return [[maps[i % len(maps)]] for i in range(workers)]
-    return [maps[i::workers] for i in range(workers)]
-
-
-def _dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | str | None]]:
-    """(index, exit code) of the collector's worker processes that are no longer running; with
-    ``backend=ray``, (index, what happened) of the worker that stopped the run."""
-    if hasattr(collector, "dead_workers"):
-        return collector.dead_workers()
-    return [(i, p.exitcode) for i, p in enumerate(getattr(collector, "procs", ()))
-            if not getattr(p, "_closed", False) and not p.is_alive()]
-
-
-def worker_map_sources(config: TrainConfig, frames_done: int = 0) -> list[list[str | MapStream]]:
-    """What each collector worker's env draws its maps from: its :func:`worker_maps` and, with
-    ``map_stream.share > 0``, its own :class:`envs.map_stream.MapStream` seeded by ``config.seed``
-    in lane (worker index, ``frames_done``): no two workers, and no resumed run, see the same
-    generated maps, and a rerun sees the same ones again."""
-    stream = config.map_stream
-    return [own + ([MapStream(stream, config.seed, (i, frames_done))] if stream.enabled else [])
-            for i, own in enumerate(worker_maps(config))]
-
-
-def _worker_labels(config: TrainConfig) -> list[str]:
-    """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``)."""
-    stream = ["map stream"] if config.map_stream.enabled else []
-    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config)]
-
-
-def _worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
-    labels = _worker_labels(config)
-    names = "; ".join(f"worker {i} on {labels[i] if 0 <= i < len(labels) else '?'} "
-                      f"({code if isinstance(code, str) else f'exit code {code}'})" for i, code in dead)
-    return f"a collector worker died: {names or detail}; its traceback is printed above"
-
-
-def _torch_seeded(factory, seed: int):
-    """``factory()`` after seeding this process's torch generator: run in a collector worker, it
-    makes the worker's action sampling reproducible (its episodes are seeded by ``factory``)."""
-    torch.manual_seed(seed)
-    return factory()
-
-
-def make_collector(config: TrainConfig, learner: Learner, frames_done: int = 0):
-    """The workers: one asynchronous process per training map (or ``collector.workers`` over
-    all maps, ``MultiAsyncCollector``). With ``collector.workers=1`` the one worker runs in this
-    process, in step with the learner (``Collector``): such a run is reproducible bit for bit on
-    the CPU. Asynchronous runs are not (which batch arrives next, and with which weights it was
-    collected, depends on timing), though every worker's episodes are seeded.
-
-    ``collector.sync``: the workers collect in step (``MultiSyncCollector``, results stacked): each
-    batch is ``[workers, T]``, worker i's T steps in row i, all collected with the weights of the
-    last update (no worker steps between a batch and the next request). Each worker's torch
-    generator (the policy's sampling) is seeded like its episodes (:func:`_torch_seeded`), so such
-    a run is reproducible bit for bit on the CPU too.
-
-    ``collector.backend=ray``: the same workers as remote collectors on Ray
-    (:func:`make_ray_collector`), asynchronous, restarted when one dies."""
-    from torchrl.collectors import Collector
-    from torchrl.weight_update import SharedMemWeightSyncScheme
-
-    if config.collector.backend == "ray":
-        return make_ray_collector(config, learner, frames_done)
-    env_fn = make_team_env if is_team_run(config) else make_env
-    factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
-                 for i, own in enumerate(worker_map_sources(config, frames_done))]
-    if config.collector.sync and len(factories) > 1:
-        factories = [functools.partial(_torch_seeded, factory, factory.keywords["seed"]) for factory in factories]
-    per_update = frames_per_update(config)  # MultiSyncCollector counts frames_per_batch over all workers
-    common = dict(
-        policy=learner.agent.get_policy_operator(),
-        frames_per_batch=per_update,
-        total_frames=max(config.optim.total_frames - frames_done, per_update),
-        device=config.collector.device,
-    )
-    if len(factories) == 1:
-        return Collector(create_env_fn=factories[0], **common)
-    if config.collector.sync:
-        common["cat_results"] = "stack"  # [workers, T], time last (the recurrent GAE and LSTM need it)
-    return (MultiSyncCollector if config.collector.sync else MultiAsyncCollector)(
-        create_env_fn=factories,
-        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
-        auto_register_policy_transforms=False,
-        num_sub_threads=1,
-        **common,
-    )
-
-
-def make_ray_collector(config: TrainConfig, learner: Learner, frames_done: int = 0) -> RestartingRayCollector:
-    """``collector.backend=ray``: torchrl's ``RayCollector`` with one remote ``Collector`` per
-    entry of :func:`worker_maps` (each reserving ``collector.ray.num_cpus``), on the Ray that
-    ``collector.ray.address`` names. The maps are loaded here and sent as data (a worker on
-    another node needs no map files); the env factories are ``functools.partial`` of
-    :func:`make_env` / :func:`make_team_env`, seeded as with the process backend. A worker that
-    dies is restarted with the learner's current weights (:class:`RestartingRayCollector`)."""
-    missing = ray_missing("collector.backend=ray")
-    if missing:
-        raise ConfigError(missing)
-    from torchrl.collectors.distributed import RayCollector
-
-    settings = config.collector.ray
-    env_fn = make_team_env if is_team_run(config) else make_env
-    owns_ray = init_ray(settings.address)
-
-    def build(frames: int) -> RayCollector:
-        done = frames_done + frames
-        groups = [[load_map(path) if isinstance(path, str) else path for path in own]
-                  for own in worker_map_sources(config, done)]
-        need, have = len(groups) * settings.num_cpus, cluster_cpus()
-        if need > have:  # Ray would wait for the missing CPUs forever
-            raise ConfigError(f"collector.ray.num_cpus: {len(groups)} workers x {settings.num_cpus:g} CPUs need {need:g}, "
-                              f"the Ray cluster has {have:g}: lower collector.ray.num_cpus or collector.workers, "
-                              f"or add nodes")
-        seeds = [config.seed * 1000 + i + done for i in range(len(groups))]
-        return RayCollector(
-            [functools.partial(env_fn, maps, config, seed=seed) for maps, seed in zip(groups, seeds)],
-            policy=learner.agent.get_policy_operator(),
-            frames_per_batch=config.collector.frames_per_batch,
-            total_frames=max(config.optim.total_frames - done, config.collector.frames_per_batch),
-            device=config.collector.device,
-            collector_class=RayWorkerCollector,
-            collector_kwargs=[{"auto_register_policy_transforms": False,  # as the process backend: the env has them
-                               "torch_seed": seed} for seed in seeds],  # each worker's sampling, seeded as its env
-            remote_configs={"num_cpus": settings.num_cpus},
-            update_after_each_batch=True,  # the worker that delivered gets the new weights before its next batch
-        )
-
-    try:
-        return RestartingRayCollector(build, _worker_labels(config), settings.max_restarts, owns_ray=owns_ray)
-    except BaseException:
-        if owns_ray:
-            import ray
-
-            ray.shutdown()
-        raise
-
-
-# the settings that shape the network: a resumed run that changes one cannot load its weights
-NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "env.image_size", "env.robots")
+# the settings that shape the network: a resumed run that changes one cannot load its weights (not
+# env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
+NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "env.image_size")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:
@@ -480,8 +200,7 @@ def resume_state(path: str | Path, config: TrainConfig, agent: Any | None = None
     if not is_resumable(state):
         raise CheckpointError(f"{path}: an exported checkpoint (model only) cannot be resumed")
     if agent is None:
-        agent = (make_team_agent(config) if is_team_run(config)
-                 else make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)[0])
+        agent = make_network(config)
     try:
         stored = config_of(state)
     except ConfigError:
@@ -506,23 +225,6 @@ def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, 
 
 
 # ------------------------------------------------------------------------------- the loop
-def _episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    done = batch.get(("next", "done")).reshape(-1)
-    if not done.any():
-        return {}
-    nxt = batch.get("next")
-    pick = lambda key: nxt.get(key).reshape(len(done), -1)[done, 0].float()  # noqa: E731
-    stop_terminal = pick("stop_reason") == 1
-    return {
-        "return": pick("episode_reward"),
-        "path_length": pick("path_length"),
-        "explored_rate": pick("explored_rate"),
-        "efficiency": pick("efficiency"),
-        "stopped": stop_terminal.float(),
-        "steps": pick("step_count"),
-    }
-
-
 def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dict[str, float]:
     """One A2C step on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``);
     raises TrainingError on a non-finite loss. Returns every loss term, the total, the entropy
@@ -573,13 +275,10 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
         if "torch_rng" in state:
             torch.set_rng_state(state["torch_rng"])
     checkpoint = run_dir / "checkpoint.pt"
-    team = is_team_run(config)
-    episode_stats = team_episode_stats if team else _episode_stats
-    logger = (TeamRunLogger if team else RunLogger)(
-        TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
+    logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
     if counters["updates"] == 0:
         logger.log_config()
-    collector = make_collector(config, learner, counters["frames"])
+    collector = make_collector(config, learner.agent.get_policy_operator(), counters["frames"])
     bar = Progress(config.optim.total_frames, counters["frames"], desc=config.logger.run_name, enabled=progress,
                    every_s=config.logger.progress_every_s)  # a bar on a terminal, else a line every N s
     started, frames_at_start = time.perf_counter(), counters["frames"]
@@ -593,7 +292,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             except StopIteration:
                 break
             except RuntimeError as exc:  # torchrl: "At least one process failed: worker i ..."
-                failure = _worker_failure(config, _dead_workers(collector), str(exc).splitlines()[0])
+                failure = worker_failure(config, dead_workers(collector), str(exc).splitlines()[0])
                 break
             tic = time.perf_counter()
             try:
@@ -604,9 +303,9 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                 ) from None
             if isinstance(collector, RestartingRayCollector):
                 stats["worker_restarts"] = collector.restarts  # TensorBoard train/worker_restarts
-            dead = _dead_workers(collector)
+            dead = dead_workers(collector)
             if dead:  # checked first: sending weights to a dead worker waits for its acknowledgement
-                failure = _worker_failure(config, dead, "")
+                failure = worker_failure(config, dead, "")
             else:
                 collector.update_policy_weights_()
             learner_s += time.perf_counter() - tic

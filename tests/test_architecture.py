@@ -17,14 +17,14 @@ from kit import REPO
 LAYERS = [
     ["envs"],
     ["lags_rl", "lags_rl.threads", "lags_rl.config", "lags_rl.distributed", "lags_rl.progress"],
-    ["lags_rl.models", "lags_rl.agent", "lags_rl.episode"],
+    ["lags_rl.models", "lags_rl.agent", "lags_rl.episode", "lags_rl.loss"],
     ["lags_rl.lags_env", "lags_rl.team_env"],
-    ["lags_rl.rollout", "lags_rl.checkpoint"],
+    ["lags_rl.rollout", "lags_rl.checkpoint", "lags_rl.collect"],
     ["lags_rl.methods"],
     ["lags_rl.plots"],
     ["lags_rl.evaluation"],
     ["lags_rl.evaluate"],
-    ["lags_rl.monitor", "lags_rl.team_monitor"],
+    ["lags_rl.monitor"],
     ["lags_rl.train"],
     ["lags_rl.bench"],
 ]

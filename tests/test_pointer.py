@@ -1,4 +1,4 @@
-"""The single-robot candidate-pointer policy (issue 12): training it on one robot with the
+"""The single-robot candidate-pointer policy: training it on one robot with the
 metric's reward, the ``lags-pointer`` method (checked against a replay through the plain
 :class:`envs.task.ExplorationTask`), its ``learned_stop=false`` option, and ``mr-pointer``, the
 same weights driving every robot of a team."""
@@ -192,3 +192,42 @@ def test_resume_that_turns_on_the_privileged_critic_names_it_in_one_line(pointer
                           f"model.privileged_critic=True (the checkpoint has False): ")
     assert err.endswith("a resumed run keeps its network: drop the override")
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_outputs(pointer_config, tmp_path):
+    """Version-1 pointer checkpoints of one robot read 3 image planes and had K + 1 actions; on
+    load they get the team layout (zero weights for the teammate planes, a zero "continue" row),
+    and the upgraded network gives the old network's logits on every old action and its action."""
+    from tensordict import TensorDict
+
+    from envs import BeamSensor
+    from lags_rl.checkpoint import load_checkpoint, load_weights, save_atomic
+    from lags_rl.config import to_dict
+    from lags_rl.models import make_candidate_agent
+    from lags_rl.team_env import GROUP, make_team_agent, make_team_env, team_key
+
+    env = pointer_config.env
+    torch.manual_seed(7)
+    old = make_candidate_agent(3, pointer_config.model.hidden, float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
+                               float(env.sensor_radius), group=GROUP, n_extra=1, teammates=False)
+    with torch.no_grad():
+        next(m for m in old.modules() if isinstance(m, CandidateHead)).extra.bias.fill_(0.3)
+    path = tmp_path / "v1.pt"
+    save_atomic({"version": 1, "config_version": 2, "model": old.state_dict(), "optimizer": None, "scheduler": None,
+                 "counters": {"updates": 1, "frames": 1, "episodes": 0}, "config": to_dict(pointer_config)}, path)
+    state = load_checkpoint(path)
+    assert state["version"] == 2
+    new = make_team_agent(pointer_config)
+    load_weights(new, state["model"], path, "the team layout")
+    td = make_team_env(find_maps(pointer_config.maps), pointer_config, seed=0).reset()
+    image = td.get(team_key("observation", "image"))
+    assert image.shape[-3] == 5 and not image[..., 3:, :, :].any()
+    view = TensorDict({GROUP: td.get(GROUP).clone()}, batch_size=[])
+    view.set(team_key("observation", "image"), image[..., :3, :, :])
+    view.set(team_key("action_mask"), td.get(team_key("action_mask"))[..., :-1])
+    with torch.no_grad():
+        before = old.get_policy_operator()(view).get(team_key("logits"))
+        after = new.get_policy_operator()(td.clone()).get(team_key("logits"))
+    k = env.max_candidates
+    assert after.shape[-1] == k + 2 and torch.allclose(after[..., : k + 1], before, atol=1e-6)
+    assert not td.get(team_key("action_mask"))[..., k + 1].any()  # "continue" is masked with one robot

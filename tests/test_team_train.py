@@ -1,4 +1,4 @@
-"""Shared-parameter team training (issue 10, section 4): the candidate-pointer policy on the
+"""Shared-parameter team training: the candidate-pointer policy on the
 PettingZoo team env through torchrl, a short run, and the mr-learned method."""
 
 from __future__ import annotations
@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from envs import find_maps, load_map
 from kit import write_training_maps
 from lags_rl.checkpoint import load_checkpoint
 from lags_rl.config import ConfigError, load_config
 from lags_rl.methods import EpisodeSettings, make_method
-from lags_rl.team_env import make_team_env, team_key
+from lags_rl.team_env import GROUP, make_team_env, team_key
 from lags_rl.train import build_learner, train, update
 
 
@@ -33,11 +34,10 @@ def rollout(config, learner, steps=24, seed=0):
         return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
 
 
-def test_team_configs_need_the_candidate_model_and_no_periodic_evaluation(tmp_path):
+def test_team_configs_need_the_candidate_model_and_may_evaluate_periodically(tmp_path):
     with pytest.raises(ConfigError, match="model.kind"):
         load_config(None, ["env.robots=2", "logger.eval_every=0"])
-    with pytest.raises(ConfigError, match="logger.eval_every"):
-        load_config(None, ["env.robots=2", "model.kind=candidate"])
+    assert load_config(None, ["env.robots=2", "model.kind=candidate"]).logger.eval_every == 200
     config = load_config("configs/multi_robot.yaml")
     assert config.env.robots == 2 and config.model.kind == "candidate" and config.logger.eval_every == 0
 
@@ -146,3 +146,73 @@ def test_the_shipped_team_checkpoint_loads_and_explores():
     starts = team_starts(grid_map, 2, np.random.default_rng(0))
     result = method.run(grid_map, starts, EpisodeSettings(max_steps=6), np.random.default_rng(0))
     assert result.robots == 2 and result.steps >= 1 and result.explored_rate > 0.1
+
+
+def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_path):
+    """A team run's eval/ curves are summary_team.csv of ``python -m lags_rl.evaluate --methods
+    mr-nf,mr-learned --robots 2`` for the same weights: same starts, same random numbers."""
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from lags_rl.evaluate import main
+
+    maps = team_config.maps[0]
+    team_config.logger.eval_maps = [maps]
+    team_config.logger.eval_every = 4  # the last of the 4 updates, whose weights the final checkpoint holds
+    team_config.seed = 3
+    result = train(team_config, progress=False)
+    assert result["updates"] == 4
+    events = EventAccumulator(str(tmp_path / "runs" / "team"))
+    events.Reload()
+    logged = {tag: events.Scalars(tag)[-1].value for tag in events.Tags()["scalars"] if tag.startswith("eval/")}
+    assert "eval/makespan" in logged and "eval/explored_rate" in logged
+    out = tmp_path / "evaluation"
+    assert main(["--methods", "mr-nf,mr-learned", "--checkpoint", f"mr-learned={result['checkpoint']}", "--maps", maps,
+                 "--robots", "2", "--episodes", "2", "--seed", "3", "--sensor-radius", "6", "--sensor-beams", "120",
+                 "--out", str(out), "--quiet", "--workers", "1", "--no-figures"]) == 0
+    with open(out / "summary_team.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["method"] == "mr-learned"]
+    assert rows
+    for row in rows:
+        for column, tag in (("makespan", "makespan"), ("explored_rate", "explored_rate"), ("path_length", "path_length"),
+                            ("reached_95", "reached_95"), ("makespan_to_95", "makespan_to_95"),
+                            ("ratio_to_mr_nf_95", "makespan_to_95_vs_mr_nf")):
+            if row[column] == "":
+                assert f"eval/{row['size']}/{tag}" not in logged
+                continue
+            assert logged[f"eval/{row['size']}/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column
+    if len(rows) == 1:  # one map size: all = that size
+        assert logged["eval/makespan"] == pytest.approx(float(rows[0]["makespan"]), abs=1e-4)
+
+
+@pytest.mark.parametrize("robots", [1, 2, 4, 8])
+def test_a_network_built_for_two_robots_runs_with_any_team_size(team_config, tmp_path, robots):
+    """The team size is not a network setting: a checkpoint of a 2-robot run evaluates with 1, 2,
+    4 and 8 robots, and at every size each robot's action is the network applied to that robot's
+    observation alone (the robot dimension is a batch dimension, parameters shared)."""
+    from envs.task import team_starts
+    from lags_rl.train import save
+
+    learner = build_learner(team_config)
+    path = tmp_path / "two_robots.pt"
+    save(path, learner, team_config, {"updates": 1, "frames": 8, "episodes": 0})
+    grid_map = load_map(find_maps(team_config.maps)[0])
+    settings = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=8)
+    starts = team_starts(grid_map, robots, np.random.default_rng(robots))
+    result = make_method("mr-learned", checkpoint=str(path)).run(grid_map, starts, settings, np.random.default_rng(0))
+    assert result.robots == robots and len(result.robot_path_lengths) == robots and result.steps >= 1
+
+    config = load_config(None, [f"maps=[{team_config.maps[0]}]", f"env.robots={robots}", "env.image_size=[40, 40]",
+                                "env.sensor_radius=6", "env.sensor_beams=120", "env.candidate_source=frontier",
+                                "env.max_candidates=6", "model.kind=candidate", "model.hidden=32", "logger.eval_every=0"])
+    policy = learner.agent.get_policy_operator()
+    with torch.no_grad():
+        td = make_team_env(config.maps[0], config, seed=0).reset()
+        assert td.get(team_key("observation", "image")).shape[-3] == 5 and td.get(team_key("action_mask")).shape[-1] == 8
+        logits = policy(td.clone()).get(team_key("logits"))
+        assert logits.shape == (robots, 8)
+        for i in range(robots):
+            alone = TensorDict({GROUP: td.get(GROUP)[i : i + 1].clone()}, batch_size=[])
+            mine = policy(alone).get(team_key("logits"))
+            assert torch.allclose(mine[0], logits[i], atol=1e-6)

@@ -58,7 +58,7 @@ def test_loss_decreases_on_a_fixed_batch(tiny_config):
 def test_new_weights_reach_the_workers(tiny_config):
     tiny_config.optim.total_frames = 1000
     learner = build_learner(tiny_config)
-    collector = make_collector(tiny_config, learner)
+    collector = make_collector(tiny_config, learner.agent.get_policy_operator())
     try:
         batches = iter(collector)
         next(batches)
@@ -376,7 +376,7 @@ def test_single_worker_training_is_reproducible_bit_for_bit(tiny_config, tmp_pat
     assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
 
 
-# ------------------------------------------------------------------------------- issue 12, section 3
+# ------------------------------------------------------------------------ synchronous workers, masked omega
 def _advantages(learner, batch):
     with torch.no_grad(), set_recurrent_mode(True):
         learner.advantage(batch)
@@ -425,7 +425,7 @@ def test_sync_workers_deliver_one_on_policy_batch_of_every_worker(tiny_config):
     tiny_config.optim.total_frames = 1000
     learner = build_learner(tiny_config)
     assert learner.total_updates == math.ceil(1000 / (2 * 8))
-    collector = make_collector(tiny_config, learner)
+    collector = make_collector(tiny_config, learner.agent.get_policy_operator())
     try:
         batches = iter(collector)
         first = next(batches)
@@ -588,7 +588,7 @@ def test_training_setup_settings_are_checked_when_read(overrides, message):
         load_config(None, overrides)
 
 
-# ------------------------------------------------------------------ --resume: one line, nothing written (issue 11)
+# ------------------------------------------------------------------------- --resume: one line, nothing written
 def _resumable(tiny_config, tmp_path):
     path = tmp_path / "ck.pt"
     save_checkpoint(path, build_learner(tiny_config), tiny_config, {"updates": 1, "frames": 8, "episodes": 0})

@@ -6,9 +6,10 @@ Every robot runs the same network on its own observation of the team task
 deterministically: the mode of its masked categorical (a candidate, stop, or keep its target).
 The task is the checkpoint's (candidates, reward settings), with the evaluation's sensor and
 decision cap (:class:`EpisodeSettings`), the given starts, and an image as large as the map (the
-network pools adaptively, so it runs on any map size). With one start the team policy runs the
-single-robot task: the teammate planes and flags are zero and "continue" is masked (a robot drives
-all the way to its target there).
+network pools adaptively, so it runs on any map size). The observation and action shapes are
+the same at every team size (:class:`lags_rl.team_env.TeamOfOne`), so a checkpoint trained with
+any number of robots runs with 1..8: with one start it runs the single-robot task (the teammate
+planes and flags are zero and "continue" is masked, a robot drives all the way to its target).
 """
 
 from __future__ import annotations
@@ -96,14 +97,13 @@ class TeamLearned:
         if solo:  # it cannot see teammates: candidates near a teammate's target are masked instead
             config = dataclasses.replace(config, env=dataclasses.replace(config.env, mask_teammate_targets=True))
         env = make_team_env(grid_map, config, seed=int(rng.integers(2**31)))
-        single = len(starts) == 1 and self._config.env.robots > 1  # a team policy on one robot
         decide_s, steps = 0.0, 0
         try:
             with torch.no_grad(), set_interaction_type(InteractionType.MODE):
                 td = env.reset()
                 while True:
                     tic = time.perf_counter()
-                    view = _as_team_view(td) if single else _as_solo_view(td) if solo else td.clone(False)
+                    view = _as_solo_view(td) if solo else td.clone(False)
                     if not self.learned_stop:
                         _forbid_stop_while_moving(view, self._config.env.max_candidates)
                     td.set(team_key("action"), self._policy(view).get(team_key("action")))
@@ -149,13 +149,19 @@ class PointerMethod(TeamLearned):
 
 
 def _as_solo_view(td):
-    """A team observation as a single-robot policy reads it: the belief, own cell and candidate
-    planes only, and no "continue" (so each robot decides anew at every team decision)."""
+    """A team observation as a policy trained alone reads it: what it saw alone, a team of one
+    (:class:`lags_rl.team_env.TeamOfOne`): the belief, own cell and candidate planes, empty
+    teammate planes, no candidate near a teammate, and "continue" masked (so each robot decides
+    anew at every team decision)."""
     view = td.clone(False)
-    image = view.get(team_key("observation", "image"))
-    view.set(team_key("observation", "image"), image[..., :3, :, :])
-    mask = view.get(team_key("action_mask"))
-    view.set(team_key("action_mask"), mask[..., :-1])
+    image = view.get(team_key("observation", "image")).clone()
+    image[..., 3:, :, :] = 0.0
+    view.set(team_key("observation", "image"), image)
+    near = team_key("observation", "candidate_near_teammate")
+    view.set(near, torch.zeros_like(view.get(near)))
+    mask = view.get(team_key("action_mask")).clone()
+    mask[..., -1] = False
+    view.set(team_key("action_mask"), mask)
     return view
 
 
@@ -167,16 +173,3 @@ def _forbid_stop_while_moving(view, stop: int) -> None:
     others[..., stop] = False
     valid[..., stop] &= ~others.any(-1)
     view.set(team_key("action_mask"), valid.to(mask.dtype))
-
-
-def _as_team_view(td):
-    """A one-robot observation as a team policy reads it: no teammates (two zero image planes, no
-    flags) and "continue" masked."""
-    view = td.clone(False)
-    image = view.get(team_key("observation", "image"))
-    view.set(team_key("observation", "image"), torch.cat([image, image.new_zeros(*image.shape[:-3], 2, *image.shape[-2:])], -3))
-    mi = view.get(team_key("observation", "candidate_mi"))
-    view.set(team_key("observation", "candidate_near_teammate"), torch.zeros(mi.shape, dtype=torch.int8))
-    mask = view.get(team_key("action_mask"))
-    view.set(team_key("action_mask"), torch.cat([mask, mask.new_zeros(*mask.shape[:-1], 1)], -1))
-    return view

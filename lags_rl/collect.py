@@ -1,0 +1,191 @@
+"""The collector workers of a training run: which maps each worker explores, the torchrl
+collector that runs them (processes, or Ray), and which of them died.
+
+One collector worker per training map (paper section 6.3: three agents on training maps 1-3,
+random starts every episode) collects T = ``collector.frames_per_batch`` steps at a time with the
+current policy; ``MultiAsyncCollector`` delivers whichever worker is ready, and the new weights go
+back to the workers through shared memory (atomic) before they continue (GA3C: asynchronous
+actors, one learner). ``collector.sync``: ``MultiSyncCollector``, one ``[workers, T]`` batch.
+``collector.backend=ray``: torchrl's ``RayCollector`` (:mod:`lags_rl.distributed`), restarted
+from the learner's weights when a worker dies.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import torch
+from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
+
+from envs import find_maps, load_map
+from envs.map_stream import MapStream
+
+from .config import ConfigError, TrainConfig, ray_missing
+from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
+from .lags_env import make_env
+from .team_env import make_team_env
+
+
+def env_factory(config: TrainConfig):
+    """The env constructor of a run, ``(maps, config, seed=...) -> env``, picklable for workers:
+    the group env for the candidate pointer, the (omega, stop) env for the network of Table 3."""
+    return make_team_env if config.model.kind == "candidate" else make_env
+
+
+def frames_per_update(config: TrainConfig) -> int:
+    """Decisions in one update's batch: T (``collector.frames_per_batch``), or with
+    ``collector.sync`` T x the number of workers (one ``[workers, T]`` batch)."""
+    if config.collector.sync:
+        return config.collector.frames_per_batch * len(worker_maps(config))
+    return config.collector.frames_per_batch
+
+
+def training_maps(config: TrainConfig) -> list[str]:
+    """The training map files (``config.maps``, resolved when the config was loaded)."""
+    return [str(p) for p in find_maps(config.maps)]
+
+
+def worker_maps(config: TrainConfig) -> list[list[str]]:
+    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them
+    (none with only the map stream: then one worker unless ``collector.workers`` says more)."""
+    maps = training_maps(config) if config.maps else []
+    workers = config.collector.workers or len(maps) or 1
+    if not maps:
+        return [[] for _ in range(workers)]
+    if workers >= len(maps):
+        return [[maps[i % len(maps)]] for i in range(workers)]
+    return [maps[i::workers] for i in range(workers)]
+
+
+def dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | str | None]]:
+    """(index, exit code) of the collector's worker processes that are no longer running; with
+    ``backend=ray``, (index, what happened) of the worker that stopped the run."""
+    if hasattr(collector, "dead_workers"):
+        return collector.dead_workers()
+    return [(i, p.exitcode) for i, p in enumerate(getattr(collector, "procs", ()))
+            if not getattr(p, "_closed", False) and not p.is_alive()]
+
+
+def worker_map_sources(config: TrainConfig, frames_done: int = 0) -> list[list[str | MapStream]]:
+    """What each collector worker's env draws its maps from: its :func:`worker_maps` and, with
+    ``map_stream.share > 0``, its own :class:`envs.map_stream.MapStream` seeded by ``config.seed``
+    in lane (worker index, ``frames_done``): no two workers, and no resumed run, see the same
+    generated maps, and a rerun sees the same ones again."""
+    stream = config.map_stream
+    return [own + ([MapStream(stream, config.seed, (i, frames_done))] if stream.enabled else [])
+            for i, own in enumerate(worker_maps(config))]
+
+
+def _worker_labels(config: TrainConfig) -> list[str]:
+    """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``)."""
+    stream = ["map stream"] if config.map_stream.enabled else []
+    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config)]
+
+
+def worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
+    labels = _worker_labels(config)
+    names = "; ".join(f"worker {i} on {labels[i] if 0 <= i < len(labels) else '?'} "
+                      f"({code if isinstance(code, str) else f'exit code {code}'})" for i, code in dead)
+    return f"a collector worker died: {names or detail}; its traceback is printed above"
+
+
+def _torch_seeded(factory, seed: int):
+    """``factory()`` after seeding this process's torch generator: run in a collector worker, it
+    makes the worker's action sampling reproducible (its episodes are seeded by ``factory``)."""
+    torch.manual_seed(seed)
+    return factory()
+
+
+def make_collector(config: TrainConfig, policy, frames_done: int = 0):
+    """The workers: one asynchronous process per training map (or ``collector.workers`` over
+    all maps, ``MultiAsyncCollector``). With ``collector.workers=1`` the one worker runs in this
+    process, in step with the learner (``Collector``): such a run is reproducible bit for bit on
+    the CPU. Asynchronous runs are not (which batch arrives next, and with which weights it was
+    collected, depends on timing), though every worker's episodes are seeded.
+
+    ``collector.sync``: the workers collect in step (``MultiSyncCollector``, results stacked): each
+    batch is ``[workers, T]``, worker i's T steps in row i, all collected with the weights of the
+    last update (no worker steps between a batch and the next request). Each worker's torch
+    generator (the policy's sampling) is seeded like its episodes (:func:`_torch_seeded`), so such
+    a run is reproducible bit for bit on the CPU too.
+
+    ``collector.backend=ray``: the same workers as remote collectors on Ray
+    (:func:`make_ray_collector`), asynchronous, restarted when one dies."""
+    from torchrl.collectors import Collector
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    if config.collector.backend == "ray":
+        return make_ray_collector(config, policy, frames_done)
+    env_fn = env_factory(config)
+    factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
+                 for i, own in enumerate(worker_map_sources(config, frames_done))]
+    if config.collector.sync and len(factories) > 1:
+        factories = [functools.partial(_torch_seeded, factory, factory.keywords["seed"]) for factory in factories]
+    per_update = frames_per_update(config)  # MultiSyncCollector counts frames_per_batch over all workers
+    common = dict(
+        policy=policy,
+        frames_per_batch=per_update,
+        total_frames=max(config.optim.total_frames - frames_done, per_update),
+        device=config.collector.device,
+    )
+    if len(factories) == 1:
+        return Collector(create_env_fn=factories[0], **common)
+    if config.collector.sync:
+        common["cat_results"] = "stack"  # [workers, T], time last (the recurrent GAE and LSTM need it)
+    return (MultiSyncCollector if config.collector.sync else MultiAsyncCollector)(
+        create_env_fn=factories,
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+        auto_register_policy_transforms=False,
+        num_sub_threads=1,
+        **common,
+    )
+
+
+def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> RestartingRayCollector:
+    """``collector.backend=ray``: torchrl's ``RayCollector`` with one remote ``Collector`` per
+    entry of :func:`worker_maps` (each reserving ``collector.ray.num_cpus``), on the Ray that
+    ``collector.ray.address`` names. The maps are loaded here and sent as data (a worker on
+    another node needs no map files); the env factories are ``functools.partial`` of
+    :func:`make_env` / :func:`make_team_env`, seeded as with the process backend. A worker that
+    dies is restarted with the learner's current weights (:class:`RestartingRayCollector`)."""
+    missing = ray_missing("collector.backend=ray")
+    if missing:
+        raise ConfigError(missing)
+    from torchrl.collectors.distributed import RayCollector
+
+    settings = config.collector.ray
+    env_fn = env_factory(config)
+    owns_ray = init_ray(settings.address)
+
+    def build(frames: int) -> RayCollector:
+        done = frames_done + frames
+        groups = [[load_map(path) if isinstance(path, str) else path for path in own]
+                  for own in worker_map_sources(config, done)]
+        need, have = len(groups) * settings.num_cpus, cluster_cpus()
+        if need > have:  # Ray would wait for the missing CPUs forever
+            raise ConfigError(f"collector.ray.num_cpus: {len(groups)} workers x {settings.num_cpus:g} CPUs need {need:g}, "
+                              f"the Ray cluster has {have:g}: lower collector.ray.num_cpus or collector.workers, "
+                              f"or add nodes")
+        seeds = [config.seed * 1000 + i + done for i in range(len(groups))]
+        return RayCollector(
+            [functools.partial(env_fn, maps, config, seed=seed) for maps, seed in zip(groups, seeds)],
+            policy=policy,
+            frames_per_batch=config.collector.frames_per_batch,
+            total_frames=max(config.optim.total_frames - done, config.collector.frames_per_batch),
+            device=config.collector.device,
+            collector_class=RayWorkerCollector,
+            collector_kwargs=[{"auto_register_policy_transforms": False,  # as the process backend: the env has them
+                               "torch_seed": seed} for seed in seeds],  # each worker's sampling, seeded as its env
+            remote_configs={"num_cpus": settings.num_cpus},
+            update_after_each_batch=True,  # the worker that delivered gets the new weights before its next batch
+        )
+
+    try:
+        return RestartingRayCollector(build, _worker_labels(config), settings.max_restarts, owns_ray=owns_ray)
+    except BaseException:
+        if owns_ray:
+            import ray
+
+            ray.shutdown()
+        raise

@@ -1,0 +1,131 @@
+"""The A2C objective of every model kind: torchrl's ``A2CLoss`` with entropy (eq. 16-19) and GAE.
+
+:func:`a2c_objective` builds the loss and the advantage estimator for an actor-critic, reading
+the keys of its action head: the paper's composite ``(omega, stop)`` action at the root with a
+recurrent GAE (:class:`CompositeA2CLoss`, the LSTM network of Table 3), or a categorical action
+of the robot group with GAE per robot over the time dimension (:class:`DiagnosedA2CLoss`, the
+candidate pointer). As torchrl's multiagent ``mappo_ippo.py``, the loss and the advantage read
+the group keys (each robot's reward and value, the team's done); the agent dimension is a
+batch dimension (shared parameters).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import CompositeDistribution
+from torchrl.modules.distributions.utils import composite_entropy
+from torchrl.objectives import A2CLoss
+from torchrl.objectives.value import GAE
+
+from .config import LossConfig
+
+
+class DiagnosedA2CLoss(A2CLoss):
+    """torchrl's A2CLoss that also returns, detached and for logging only, ``log_ratio``: the
+    mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
+    for a batch collected with the current weights, negative for an asynchronous worker's batch
+    collected with older ones). It comes from the objective's own forward pass, so before the
+    optimiser step. The loss terms are torchrl's, unchanged."""
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._diagnostics: dict[str, torch.Tensor] = {}
+        out = super().forward(tensordict)
+        for name, value in self._diagnostics.items():
+            out.set(name, value)
+        return out
+
+    def _log_probs(self, tensordict: TensorDictBase):
+        log_prob, dist = super()._log_probs(tensordict)  # the joint log-prob of the stored action, [*batch, 1]
+        keys = self.tensor_keys.sample_log_prob
+        keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)  # one key, or one per head
+        stored = sum(tensordict.get(key).reshape(log_prob.shape) for key in keys)
+        self._diagnostics["log_ratio"] = (log_prob.detach() - stored).mean()
+        return log_prob, dist
+
+
+class CompositeA2CLoss(DiagnosedA2CLoss):
+    """A2CLoss for the composite (omega, stop) action: the entropy is analytic per head, and
+    omega's log-probability can be masked where omega did not matter.
+
+    The stock Monte-Carlo entropy needs ``rsample``, which a Bernoulli does not have (torchrl
+    0.15); PPOLoss uses ``composite_entropy`` for this, and so do we: H = H(Beta) + H(Bernoulli).
+    Each head's entropy is also returned (``entropy_omega``, ``entropy_stop``, for logging).
+
+    With ``omega_matters_key`` (``loss.mask_omega``) the policy-gradient term is
+    ``-A (log p(stop) + m log p(omega))`` with ``m`` the boolean the env recorded
+    (:class:`lags_rl.lags_env.LagsEnv`: not a stop, and some omega in [0, 1] picks another
+    candidate). Where m = 0 the candidate, hence everything that follows, does not depend on
+    omega, and omega is sampled independently of stop given the state, so that step's
+    ``A grad log p(omega)`` has expectation zero: dropping it keeps the gradient unbiased and
+    removes its variance. Without the key: torchrl's joint log-prob, unchanged.
+    """
+
+    OMEGA, STOP = ("action", "omega"), ("action", "stop")
+
+    def __init__(self, *args, omega_matters_key: tuple[str, ...] | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.omega_matters_key = omega_matters_key
+        self._diagnostics = {}
+
+    def get_entropy_bonus(self, dist: torch.distributions.Distribution) -> torch.Tensor:
+        if not isinstance(dist, CompositeDistribution):
+            return super().get_entropy_bonus(dist)
+        entropy = composite_entropy(dist)
+        if isinstance(entropy, TensorDictBase):
+            leaves = {key: v.reshape(*dist.batch_shape, -1).sum(-1) for key, v in entropy.items(True, True)}
+            for key, value in leaves.items():  # ("action", "omega_entropy") -> entropy_omega
+                name = (key[-1] if isinstance(key, tuple) else key).removesuffix("_entropy")
+                self._diagnostics[f"entropy_{name}"] = value.detach().mean()
+            entropy = torch.stack(list(leaves.values()), -1).sum(-1)
+        return entropy.unsqueeze(-1)
+
+    def _log_probs(self, tensordict: TensorDictBase):
+        joint, dist = super()._log_probs(tensordict)  # also records the log-ratio of the joint action
+        if self.omega_matters_key is None or not isinstance(dist, CompositeDistribution):
+            return joint, dist
+        omega = dist.dists[self.OMEGA].log_prob(tensordict.get(self.OMEGA))
+        stop = dist.dists[self.STOP].log_prob(tensordict.get(self.STOP))
+        matters = tensordict.get(self.omega_matters_key).reshape(omega.shape)
+        return stop + torch.where(matters, omega, torch.zeros_like(omega)), dist  # [*batch, 1], as the joint
+
+
+def group_keys(group: str) -> dict[str, tuple[str, ...]]:
+    """The value keys of a torchrl agent group: each robot's reward, done flags, value and
+    advantage (``mappo_ippo.py`` sets the same on its loss and its GAE)."""
+    names = ("reward", "done", "terminated")
+    keys = {name: (group, name) for name in names}
+    keys.update(value=(group, "state_value"), advantage=(group, "advantage"), value_target=(group, "value_target"))
+    return keys
+
+
+def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
+                  omega_head: bool = False) -> tuple[DiagnosedA2CLoss, GAE]:
+    """The A2C loss (policy gradient + ``critic_coeff`` x l2 value loss - ``entropy_coeff`` x
+    entropy, eq. 16-19) and the advantage estimator of ``agent`` (an ``ActorValueOperator``).
+
+    ``omega_head``: the composite (omega, stop) action at the root key and a recurrent GAE (the
+    LSTM network); ``settings.mask_omega`` masks omega's log-probability where omega did not
+    matter (:class:`CompositeA2CLoss`, read from the step's own ``("next", "omega_matters")``).
+    ``group``: the action, its log-probability and the value keys are the group's
+    (:func:`group_keys`), GAE runs per robot. The advantages are standardised over each update's
+    batch with ``loss.normalize_advantage=batch`` (torchrl's ``average_gae``), raw with ``none``.
+    """
+    common = dict(entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff, loss_critic_type="l2")
+    average = settings.normalize_advantage == "batch"
+    if omega_head:
+        loss = CompositeA2CLoss(
+            agent.get_policy_operator(), agent.get_value_operator(),
+            omega_matters_key=("next", "omega_matters") if settings.mask_omega else None, **common)
+        loss.set_keys(action="action")  # the composite action lives at the root key
+        advantage = GAE.for_recurrent(gamma=settings.gamma, lmbda=settings.lmbda,
+                                      value_network=agent.get_value_operator(), average_gae=average)
+        return loss, advantage
+    keys = group_keys(group) if group else {}
+    loss = DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common)
+    if group:
+        loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
+    advantage = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=agent.get_value_operator(),
+                    average_gae=average)
+    advantage.set_keys(**keys)
+    return loss, advantage
