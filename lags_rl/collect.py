@@ -112,11 +112,16 @@ def make_collector(config: TrainConfig, policy, frames_done: int = 0):
 
     ``collector.backend=ray``: the same workers as remote collectors on Ray
     (:func:`make_ray_collector`), asynchronous, restarted when one dies."""
+    if config.collector.backend == "process":
+        return _process_collector(config, policy, frames_done)
+    return make_ray_collector(config, policy, frames_done)
+
+
+def _process_collector(config: TrainConfig, policy, frames_done: int):
+    """``collector.backend=process``: see :func:`make_collector`."""
     from torchrl.collectors import Collector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
-    if config.collector.backend == "ray":
-        return make_ray_collector(config, policy, frames_done)
     env_fn = env_factory(config)
     factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
                  for i, own in enumerate(worker_map_sources(config, frames_done))]
@@ -155,7 +160,7 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> Res
     from torchrl.collectors.distributed import RayCollector
 
     settings = config.collector.ray
-    env_fn = env_factory(config)
+    env_fn, labels = env_factory(config), _worker_labels(config)
     owns_ray = init_ray(settings.address)
 
     def build(frames: int) -> RayCollector:
@@ -182,7 +187,7 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> Res
         )
 
     try:
-        return RestartingRayCollector(build, _worker_labels(config), settings.max_restarts, owns_ray=owns_ray)
+        return RestartingRayCollector(build, labels, settings.max_restarts, owns_ray=owns_ray)
     except BaseException:
         if owns_ray:
             import ray

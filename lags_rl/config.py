@@ -39,7 +39,7 @@ CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsSc
 MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4, then 4/2)
 MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_agent, make_candidate_agent
 ADVANTAGE_NORMALISATIONS = ("batch", "none")  # LossConfig.normalize_advantage
-COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.train.make_collector
+COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.collect.make_collector
 
 
 class ConfigError(ValueError):

@@ -39,8 +39,9 @@ def trained(pointer_config, tmp_path):
 
 
 def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings) -> tuple[float, int, str]:
-    """The episode of ``lags-pointer`` recomputed without torchrl's env: the plain task, the
-    network's logits, the best valid action at every decision."""
+    """The episode of ``lags-pointer`` recomputed without torchrl's env: the plain task, seen as a
+    team of one (two empty teammate planes, no candidate near a teammate, "continue" invalid),
+    the network's logits, the best valid action at every decision."""
     from lags_rl.checkpoint import config_of, load_checkpoint
     from lags_rl.team_env import make_team_agent
 
@@ -60,10 +61,13 @@ def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings)
     with torch.no_grad():
         while True:
             t = {k: torch.as_tensor(v) for k, v in obs.items()}
-            embedding = encoder.fc(encoder.conv(t["image"].unsqueeze(0)))[0]
+            image = torch.cat([t["image"], torch.zeros(2, *t["image"].shape[1:])])
+            embedding = encoder.fc(encoder.conv(image.unsqueeze(0)))[0]
             logits = head(embedding, t["position"], t["candidate_points"], t["candidate_mi"],
-                          t["candidate_distance"], t["candidate_clearance"], t["candidate_is_local"])
-            logits[~t["action_mask"]] = -torch.inf
+                          t["candidate_distance"], t["candidate_clearance"], t["candidate_is_local"],
+                          torch.zeros_like(t["candidate_mi"]))
+            mask = torch.cat([t["action_mask"].bool(), torch.zeros(1, dtype=torch.bool)])
+            logits[~mask] = -torch.inf
             obs, _, terminated, truncated, _ = task.step(int(torch.argmax(logits)), rng)
             steps += 1
             if terminated or truncated:
