@@ -1,5 +1,7 @@
-"""One deterministic episode of a trained (omega, stop) policy: what the evaluation and the
-periodic in-training evaluation both run.
+"""One deterministic episode of a trained policy: what the evaluation and the periodic
+in-training evaluation both run. :func:`drive_episode` is the loop of every learned method (the
+(omega, stop) network here, the candidate pointer on the group env in
+:mod:`lags_rl.methods.team_learned`); :func:`run_policy_episode` is the (omega, stop) one.
 
 The episode's task is the policy's training task (``config.env``: candidates, image plane,
 reward) with the evaluation's sensor, step limit and success rate (``settings``), the given
@@ -16,7 +18,8 @@ import time
 
 import numpy as np
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs.utils import step_mdp
 
 from envs import GridMap
 
@@ -57,20 +60,32 @@ def run_policy_episode(
     candidate is left (or at the step limit), as for the baselines.
     """
     env = make_env([grid_map], episode_config(config, grid_map, start, settings), seed=int(rng.integers(2**31)))
-    decide_s, steps = 0.0, 0
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        while True:
-            tic = time.perf_counter()
-            td = policy(td)
-            if not learned_stop:
-                td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
-            decide_s += time.perf_counter() - tic
-            td = env.step(td)
-            steps += 1
-            if td.get(("next", "done")).any():
-                break
-            td = step_mdp(td)
+
+    def act(td):
+        td = policy(td)
+        if not learned_stop:
+            td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
+        return td
+
+    steps, decide_s = drive_episode(env, act, InteractionType.DETERMINISTIC)
     task = env.base_env.task
     decide_s += task.sampling_s  # a decision includes proposing its candidates
     return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
+
+
+def drive_episode(env, act, interaction: InteractionType) -> tuple[int, float]:
+    """One episode of the torchrl ``env`` from its reset, without gradients and with the policy's
+    ``interaction`` type (deterministic: the mean or mode of each head): ``act(td)`` returns the
+    tensordict with the decision's action set. Returns the decisions and the seconds ``act`` took."""
+    decide_s, steps = 0.0, 0
+    with torch.no_grad(), set_interaction_type(interaction):
+        td = env.reset()
+        while True:
+            tic = time.perf_counter()
+            td = act(td)
+            decide_s += time.perf_counter() - tic
+            td = env.step(td)
+            steps += 1
+            if bool(td.get(("next", "done")).any()):
+                return steps, decide_s
+            td = step_mdp(td)

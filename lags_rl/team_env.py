@@ -16,9 +16,9 @@ the batch dimensions, ``[..., N, ...]``. Keys (K = ``env.max_candidates``):
   (RewardSum), and ``step_count`` (1,) team decisions (StepCounter).
 
 The shapes a policy reads do not depend on N: with one robot, :class:`TeamOfOne` adds the two
-teammate planes (empty), the ``candidate_near_teammate`` flags (none) and the "continue" action
-(masked: a robot alone always reaches its target before it decides again), so one network runs
-with 1..8 robots.
+teammate planes (empty), the ``candidate_near_teammate`` flags (none) and the "continue" slot of
+the action mask (masked: a robot alone always reaches its target before it decides again), so one
+network runs with 1..8 robots.
 
 Every robot stays in the group until the episode ends (the team task's absorbing stop): the group
 never changes size. The same ``seed`` gives the same episodes (the PettingZoo env's own seeding).
@@ -49,16 +49,15 @@ def team_key(*names: str) -> tuple[str, ...]:
 
 
 class TeamOfOne(Transform):
-    """The observation and action layout of a team for a group of one robot: the image gets the
-    two teammate planes (zero: no teammate), ``candidate_near_teammate`` is all zero, and the
-    action gets the "continue" slot (K + 1), an ordinary action that is never valid alone (masked):
-    the single-robot task drives to the target before the next decision, so there is nothing to
-    keep, and choosing it wastes the decision (the robot stays, ``-invalid_action_penalty``), as
-    "continue" without a target does in a team (:meth:`envs.task.ExplorationTask.step_team`)."""
+    """The observation layout of a team for a group of one robot: the image gets the two
+    teammate planes (zero: no teammate), ``candidate_near_teammate`` is all zero, and the action
+    mask gets the "continue" slot (K + 1), never valid alone: the single-robot task drives to the
+    target before the next decision, so there is nothing to keep. The env's actions stay those of
+    the single-robot task (K candidates and stop: ``envs.task.ExplorationTask.check_action``
+    refuses K + 1 with one robot), so a policy that respects the mask acts alike at every size."""
 
     IMAGE, MASK = team_key("observation", "image"), team_key("action_mask")
-    NEAR, MI, ACTION = (team_key("observation", "candidate_near_teammate"), team_key("observation", "candidate_mi"),
-                        team_key("action"))
+    NEAR, MI = team_key("observation", "candidate_near_teammate"), team_key("observation", "candidate_mi")
 
     def __init__(self) -> None:
         super().__init__(in_keys=[], out_keys=[])
@@ -83,11 +82,6 @@ class TeamOfOne(Transform):
         mask = spec[self.MASK]
         spec[self.MASK] = Categorical(2, shape=(*mask.shape[:-1], mask.shape[-1] + 1), dtype=mask.dtype,
                                       device=mask.device)
-        return spec
-
-    def transform_action_spec(self, spec):
-        action = spec[self.ACTION]
-        spec[self.ACTION] = Categorical(action.n + 1, shape=action.shape, dtype=action.dtype, device=action.device)
         return spec
 
 

@@ -15,20 +15,19 @@ planes and flags are zero and "continue" is masked, a robot drives all the way t
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 import torch
-from tensordict.nn import InteractionType, set_interaction_type
-from torchrl.envs.utils import step_mdp
+from tensordict.nn import InteractionType
 
 from envs import GridMap
 from envs.resources import data_path
 
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import MIN_IMAGE_SIZE, TrainConfig
+from ..rollout import drive_episode
 from ..team_env import make_team_agent, make_team_env, team_key
 from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
@@ -97,22 +96,16 @@ class TeamLearned:
         if solo:  # it cannot see teammates: candidates near a teammate's target are masked instead
             config = dataclasses.replace(config, env=dataclasses.replace(config.env, mask_teammate_targets=True))
         env = make_team_env(grid_map, config, seed=int(rng.integers(2**31)))
-        decide_s, steps = 0.0, 0
+
+        def act(td):
+            view = _as_solo_view(td) if solo else td.clone(False)
+            if not self.learned_stop:
+                _forbid_stop_while_moving(view, self._config.env.max_candidates)
+            td.set(team_key("action"), self._policy(view).get(team_key("action")))
+            return td
+
         try:
-            with torch.no_grad(), set_interaction_type(InteractionType.MODE):
-                td = env.reset()
-                while True:
-                    tic = time.perf_counter()
-                    view = _as_solo_view(td) if solo else td.clone(False)
-                    if not self.learned_stop:
-                        _forbid_stop_while_moving(view, self._config.env.max_candidates)
-                    td.set(team_key("action"), self._policy(view).get(team_key("action")))
-                    decide_s += time.perf_counter() - tic
-                    td = env.step(td)
-                    steps += 1
-                    if bool(td.get(("next", "done")).any()):
-                        break
-                    td = step_mdp(td)
+            steps, decide_s = drive_episode(env, act, InteractionType.MODE)
             task = env.base_env._env.task
             return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
         finally:
