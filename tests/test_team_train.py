@@ -216,3 +216,40 @@ def test_a_network_built_for_two_robots_runs_with_any_team_size(team_config, tmp
             alone = TensorDict({GROUP: td.get(GROUP)[i : i + 1].clone()}, batch_size=[])
             mine = policy(alone).get(team_key("logits"))
             assert torch.allclose(mine[0], logits[i], atol=1e-6)
+
+
+@pytest.mark.parametrize("robots", [1, 3])
+def test_the_group_env_has_the_team_layout_at_every_size_and_valid_specs(team_config, robots):
+    """One robot is a team of one: 5 image planes (the teammate planes empty), the near-teammate
+    flags (none), K + 2 mask slots ("continue" never valid alone); the specs hold what the env
+    returns (torchrl's check_env_specs), and the one robot's first planes are the plain task's."""
+    import dataclasses
+
+    from torchrl.envs.utils import check_env_specs
+
+    from envs.task import ExplorationTask
+
+    config = dataclasses.replace(team_config, env=dataclasses.replace(team_config.env, robots=robots))
+    env = make_team_env(config.maps[0], config, seed=0)
+    check_env_specs(env)
+    td = env.rollout(6, learner_policy(config), break_when_any_done=False)
+    image = td.get(team_key("observation", "image"))
+    mask = td.get(team_key("action_mask"))
+    k = config.env.max_candidates
+    assert image.shape[-4:-2] == (robots, 5) and mask.shape[-2:] == (robots, k + 2)
+    if robots == 1:
+        assert not image[..., 3:, :, :].any() and not mask[..., k + 1].any()
+        assert not td.get(team_key("observation", "candidate_near_teammate")).any()
+        assert env.full_action_spec[team_key("action")].n == k + 1  # the single-robot task's actions
+        # the plain task with the same seed: torchrl's PettingZooWrapper resets once with the seed when
+        # it is built (to read the info keys), so its first episode is the seed's second
+        task, rng = ExplorationTask(find_maps(config.maps), config.env), np.random.default_rng(0)
+        task.reset(rng)
+        obs = task.reset(rng)
+        first = make_team_env(config.maps[0], config, seed=0).reset()
+        assert torch.equal(first.get(team_key("observation", "image"))[0, :3], torch.from_numpy(obs["image"]))
+        assert torch.equal(first.get(team_key("action_mask"))[0, : k + 1], torch.from_numpy(obs["action_mask"]).bool())
+
+
+def learner_policy(config):
+    return build_learner(config).agent.get_policy_operator()
