@@ -72,9 +72,9 @@ def worker_map_sources(config: TrainConfig, frames_done: int = 0) -> list[list[s
     ``map_stream.share > 0``, its own :class:`envs.map_stream.MapStream` seeded by ``config.seed``
     in lane (worker index, ``frames_done``): no two workers, and no resumed run, see the same
     generated maps, and a rerun sees the same ones again."""
-    stream = config.map_stream
+    own_maps, stream = worker_maps(config), config.map_stream
     return [own + ([MapStream(stream, config.seed, (i, frames_done))] if stream.enabled else [])
-            for i, own in enumerate(worker_maps(config))]
+            for i, own in enumerate(own_maps)]
 
 
 def _worker_labels(config: TrainConfig) -> list[str]:
@@ -161,7 +161,6 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> Res
 
     settings = config.collector.ray
     env_fn, labels = env_factory(config), _worker_labels(config)
-    owns_ray = init_ray(settings.address)
 
     def build(frames: int) -> RayCollector:
         done = frames_done + frames
@@ -186,6 +185,7 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> Res
             update_after_each_batch=True,  # the worker that delivered gets the new weights before its next batch
         )
 
+    owns_ray = init_ray(settings.address)  # build runs from here on, connected
     try:
         return RestartingRayCollector(build, labels, settings.max_restarts, owns_ray=owns_ray)
     except BaseException:
