@@ -22,4 +22,4 @@ collector:
   frames_per_batch: 128  # decisions per update (several episodes)
 logger:
   run_name: lags_pointer
-  eval_every: 0  # off here (logger.eval_every=N: every N updates against mr-nf with one robot, eval/ curves)
+  eval_every: 0  # off here (logger.eval_every=N: every N updates, pointer against nf, eval/ curves)

@@ -12,4 +12,4 @@ collector:
   workers: 2  # two asynchronous workers sharing the seven training maps
 logger:
   run_name: multi_robot
-  eval_every: 0  # off here (logger.eval_every=20: mr-learned against mr-nf with env.robots robots, eval/ curves)
+  eval_every: 0  # off here (logger.eval_every=20: pointer against nf with env.robots robots, eval/ curves)

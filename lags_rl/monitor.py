@@ -37,7 +37,8 @@ from envs.multi_robot import ROBOT_COLOURS
 
 from .config import TrainConfig, dump_config, to_dict
 from .evaluation import add_sizes, make_jobs, run_episode, summarise, summarise_team
-from .methods import EpisodeSettings, LagsMethod, TeamLearned, make_method
+from .methods import EpisodeSettings, LagsMethod, make_method
+from .methods.team_learned import TeamPointer
 from .team_env import GROUP, team_key
 
 TERMINAL = 1  # envs.task.STOP_REASONS.index("terminal")
@@ -57,7 +58,7 @@ TEAM_EVAL_SCALARS = {
     "path_length": "path_length",
     "explored_rate": "explored_rate",
     "reached_95": "reached_95",
-    "ratio_to_mr_nf_95": "makespan_to_95_vs_mr_nf",
+    "ratio_to_nf_95": "makespan_to_95_vs_nf",
 }
 
 
@@ -223,17 +224,16 @@ class RunLogger:
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
         """The deterministic policy on the evaluation maps, per map size (``eval/<HxW>/...``) and
         over all evaluation maps (``eval/...``), computed as ``python -m lags_rl.evaluate`` computes
-        its summaries (same starts, same random numbers): for ``model.kind=lags``
-        ``--methods nf,<lags|gs> --maps <eval_maps> --episodes <eval_episodes> --seed <seed>``
-        (``summary_by_size.csv``: path length to 95 % against nearest frontier); for the candidate
-        pointer ``--methods mr-nf,mr-learned --robots <env.robots>`` (the team summary: makespan
-        to 95 % against ``mr-nf`` with as many robots; with one robot the makespan is the path)."""
+        its summaries (same starts, same random numbers): ``--methods nf,<lags|gs|pointer> --robots
+        <env.robots> --maps <eval_maps> --episodes <eval_episodes> --seed <seed>``; with one robot
+        ``summary_by_size.csv`` (path length to 95 % against nearest frontier), with a team its
+        rows of ``summary_by_robots.csv`` (makespan to 95 % against ``nf`` with as many robots)."""
         if self._eval is None:  # the starts and the reference episodes, computed once
             self._eval = self._evaluation_plan()
         grid_maps, jobs, reference = self._eval
         by_name = {m.name: m for m in grid_maps}
         policy = agent.get_policy_operator()
-        method = (TeamLearned.from_policy(policy, self.config) if self.config.model.kind == "candidate"
+        method = (TeamPointer.from_policy(policy, self.config) if self.config.model.kind == "candidate"
                   else LagsMethod.from_policy(policy, self.config))
         rows = reference + [run_episode(method, job, by_name[job.map_name], self._settings())["row"] for job in jobs]
         step = counters["frames"]
@@ -249,16 +249,16 @@ class RunLogger:
     def _labels(self) -> tuple[str, str]:
         """(reference method, learned method) of the run's evaluation."""
         if self.config.model.kind == "candidate":
-            return "mr-nf", "mr-learned"
+            return "nf", "pointer"
         return "nf", "lags" if self.config.scoring.use_local else "gs"
 
     def _evaluation_plan(self) -> tuple[list, list, list]:
         """The evaluation maps, the learned method's jobs and the reference's result rows."""
         reference, label = self._labels()
         maps = [(path, load_map(path)) for path in find_maps(self.config.logger.eval_maps)]
-        team = dict(robots=[self.config.env.robots], team=[reference, label]) if reference == "mr-nf" else {}
-        jobs = make_jobs(maps, [reference, label], self.config.logger.eval_episodes, self.config.seed, **team)
-        method, by_name = make_method(reference), {m.name: m for _, m in maps}
+        robots = self.config.env.robots
+        jobs = make_jobs(maps, [reference, label], self.config.logger.eval_episodes, self.config.seed, robots=[robots])
+        method, by_name = make_method(reference, robots=robots), {m.name: m for _, m in maps}
         rows = [run_episode(method, job, by_name[job.map_name], self._settings())["row"]
                 for job in jobs if job.method == reference]
         return [m for _, m in maps], [job for job in jobs if job.method == label], rows

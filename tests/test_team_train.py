@@ -149,8 +149,8 @@ def test_the_shipped_team_checkpoint_loads_and_explores():
 
 
 def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_path):
-    """A team run's eval/ curves are summary_team.csv of ``python -m lags_rl.evaluate --methods
-    mr-nf,mr-learned --robots 2`` for the same weights: same starts, same random numbers."""
+    """A team run's eval/ curves are summary_by_robots.csv of ``python -m lags_rl.evaluate
+    --methods nf,pointer --robots 2`` for the same weights: same starts, same random numbers."""
     import csv
 
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -168,16 +168,16 @@ def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_p
     logged = {tag: events.Scalars(tag)[-1].value for tag in events.Tags()["scalars"] if tag.startswith("eval/")}
     assert "eval/makespan" in logged and "eval/explored_rate" in logged
     out = tmp_path / "evaluation"
-    assert main(["--methods", "mr-nf,mr-learned", "--checkpoint", f"mr-learned={result['checkpoint']}", "--maps", maps,
+    assert main(["--methods", "nf,pointer", "--checkpoint", f"pointer={result['checkpoint']}", "--maps", maps,
                  "--robots", "2", "--episodes", "2", "--seed", "3", "--sensor-radius", "6", "--sensor-beams", "120",
                  "--out", str(out), "--quiet", "--workers", "1", "--no-figures"]) == 0
-    with open(out / "summary_team.csv") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["method"] == "mr-learned"]
+    with open(out / "summary_by_robots.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["method"] == "pointer" and r["robots"] == "2"]
     assert rows
     for row in rows:
         for column, tag in (("makespan", "makespan"), ("explored_rate", "explored_rate"), ("path_length", "path_length"),
                             ("reached_95", "reached_95"), ("makespan_to_95", "makespan_to_95"),
-                            ("ratio_to_mr_nf_95", "makespan_to_95_vs_mr_nf")):
+                            ("ratio_to_nf_95", "makespan_to_95_vs_nf")):
             if row[column] == "":
                 assert f"eval/{row['size']}/{tag}" not in logged
                 continue
