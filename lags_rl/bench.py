@@ -381,6 +381,84 @@ def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
     return out
 
 
+POINTER_CONFIG = "configs/lags_pointer.yaml"
+
+
+def pointer_overrides(folder: str, name: str, frames: int, workers: int, source: str) -> list[str]:
+    """The shipped pointer config (``configs/lags_pointer.yaml``) for a short benchmark run."""
+    return [f"collector.workers={workers}", f"optim.total_frames={frames}", f"env.candidate_source={source}",
+            f"logger.log_dir={folder}", f"logger.run_name={name}", "logger.eval_every=0",
+            "logger.image_every=0", "logger.checkpoint_every=0"]
+
+
+# where the time of an in-process pointer run goes: (share, file path suffix, function name), by the
+# cumulative time of the outermost such frame; collecting = env steps + the policy's forward passes
+PROFILE_SHARES = (
+    ("candidates", "envs/task.py", "_refresh_candidates"),
+    ("env_step", "torchrl/envs/libs/pettingzoo.py", "_step"),
+    ("collecting", "torchrl/collectors/_single.py", "rollout"),
+    ("learner_update", "lags_rl/train.py", "update"),
+)
+
+
+def profile_shares(stats) -> dict[str, float]:
+    """Cumulative seconds of each :data:`PROFILE_SHARES` entry in a ``pstats.Stats``."""
+    out = {name: 0.0 for name, _, _ in PROFILE_SHARES}
+    for (filename, _line, function), (_cc, _nc, _tt, cumulative, _callers) in stats.stats.items():
+        path = filename.replace("\\", "/")
+        for name, suffix, wanted in PROFILE_SHARES:
+            if function == wanted and path.endswith(suffix):
+                out[name] = max(out[name], cumulative)
+    return out
+
+
+@benchmark("train_pointer")
+def bench_train_pointer(maps: list[GridMap], quick: bool) -> list[Record]:
+    """Training throughput of the candidate pointer (``configs/lags_pointer.yaml``): decisions
+    (frames) per second with 1 worker (in-process) and 2 asynchronous workers, on frontier and on
+    lattice candidates, after the workers are up; then one profiled in-process run per source,
+    splitting its wall time into candidates, the env step (candidates included), the policy's
+    forward passes while collecting and the learner's updates."""
+    import cProfile
+    import pstats
+
+    from envs.resources import data_path
+    from lags_rl.config import load_train_config
+    from lags_rl.train import train
+
+    frames = 512 if quick else 3072
+    out: list[Record] = []
+    config_path = data_path(*POINTER_CONFIG.split("/"))
+    with tempfile.TemporaryDirectory() as folder:
+        for source in ("frontier", "lattice"):
+            for workers in (1, 2):
+                name = f"{source}_{workers}w"
+                config = load_train_config(config_path, pointer_overrides(folder, name, frames, workers, source))
+                start = time.perf_counter()
+                result = train(config, progress=False)
+                out.append({
+                    "name": f"pointer_{name}", "map": "maps/train+train_sizes", "runs": 1,
+                    "median_ms": 1e3 / result["frames_per_s"], "frames_per_s": round(result["frames_per_s"], 1),
+                    "learner_busy": round(result["learner_busy"], 3), "frames": result["frames"],
+                    "wall_s": round(time.perf_counter() - start, 1),
+                })
+            name = f"{source}_profiled"
+            config = load_train_config(config_path, pointer_overrides(folder, name, frames // 2, 1, source))
+            profiler = cProfile.Profile()
+            start = time.perf_counter()
+            profiler.enable()
+            result = train(config, progress=False)
+            profiler.disable()
+            wall = time.perf_counter() - start
+            shares = profile_shares(pstats.Stats(profiler))
+            out.append({
+                "name": f"pointer_{name}", "map": "maps/train+train_sizes", "runs": 1,
+                "median_ms": 1e3 * wall / max(result["frames"], 1), "wall_s": round(wall, 1),
+                "frames": result["frames"], **{f"{k}_share": round(v / wall, 3) for k, v in shares.items()},
+            })
+    return out
+
+
 @benchmark("decision")
 def bench_decision(maps: list[GridMap], quick: bool) -> list[Record]:
     """One decision of each learned method in its own loop (candidates, network, the drive and
@@ -549,6 +627,8 @@ def main(argv: list[str] | None = None) -> int:
                 extra = f"  {r['frames_per_s']} frames/s, learner busy {r['learner_busy']:.0%}"
             if "overhead_per_batch_ms" in r:
                 extra += f", overhead {r['overhead_per_batch_ms']} ms per batch"
+            if "learner_update_share" in r:
+                extra = "  " + ", ".join(f"{k[:-6]} {r[k]:.0%}" for k in r if k.endswith("_share")) + " of the wall time (profiled)"
             if "cpu_ms" in r:
                 extra = f"  cpu {r['cpu_ms']} ms, p90 {r['p90_ms']} ms"
                 if "own_cpu_ms" in r:

@@ -66,3 +66,25 @@ def test_train_resume_that_changes_the_network_is_one_line_not_a_traceback(tmp_p
     assert err.startswith(f"error: {checkpoint}: its weights do not fit the network of model.hidden=128 "
                           f"(the checkpoint has 32): ")
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_pointer_profile_finds_each_share_by_file_and_function():
+    """``lags_rl.bench.profile_shares`` reads the cumulative time of the outermost frame of each
+    share (the learner's ``update`` in lags_rl/train.py, not an ``update`` of another file)."""
+    from lags_rl.bench import PROFILE_SHARES, profile_shares
+
+    class Stats:  # the part of pstats.Stats it reads: (file, line, function) -> (cc, nc, tt, cumulative, callers)
+        stats = {
+            ("/x/lags_rl/train.py", 228, "update"): (1, 1, 0.1, 3.0, {}),
+            ("/x/lags_rl/progress.py", 10, "update"): (1, 1, 0.1, 9.0, {}),  # another file's update
+            ("/x/envs/task.py", 481, "_refresh_candidates"): (1, 1, 0.2, 1.5, {}),
+            ("/x/envs/task.py", 481, "_refresh_candidates "): (1, 1, 0.2, 7.0, {}),  # not the name
+            ("/v/torchrl/envs/libs/pettingzoo.py", 604, "_step"): (2, 2, 0.3, 2.0, {}),
+            ("/v/torchrl/envs/libs/pettingzoo.py", 604, "_step"): (2, 2, 0.3, 2.0, {}),
+            ("/v/torchrl/collectors/_single.py", 2088, "rollout"): (1, 1, 0.1, 4.5, {}),
+            ("/v/torchrl/collectors/_multi_sync.py", 1, "rollout"): (1, 1, 0.1, 8.0, {}),
+        }
+
+    shares = profile_shares(Stats())
+    assert set(shares) == {name for name, _, _ in PROFILE_SHARES}
+    assert shares == {"candidates": 1.5, "env_step": 2.0, "collecting": 4.5, "learner_update": 3.0}
