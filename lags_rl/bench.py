@@ -521,7 +521,7 @@ def bench_map_stream(maps: list[GridMap], quick: bool) -> list[Record]:
 def policy_and_batch_bytes(config) -> dict[str, int]:
     """What the Ray backend moves for ``config``: one worker's batch (a real ``T``-step rollout's
     TensorDict, ``TensorDict.bytes()``) and one weight sync (the policy's parameters and buffers,
-    what ``RayWeightSyncScheme`` sends)."""
+    what each weight send puts in Ray's object store)."""
     import torch
     from tensordict import TensorDict
 

@@ -6,13 +6,14 @@ random starts every episode) collects T = ``collector.frames_per_batch`` steps a
 current policy; ``MultiAsyncCollector`` delivers whichever worker is ready, and the new weights go
 back to the workers through shared memory (atomic) before they continue (GA3C: asynchronous
 actors, one learner). ``collector.sync``: ``MultiSyncCollector``, one ``[workers, T]`` batch.
-``collector.backend=ray``: torchrl's ``RayCollector`` (:mod:`lags_rl.distributed`), restarted
-from the learner's weights when a worker dies.
+``collector.backend=ray``: one torchrl ``Collector`` per Ray actor (:mod:`lags_rl.distributed`),
+restarted from the learner's weights when workers or nodes are lost (docs/ray.md).
 """
 
 from __future__ import annotations
 
 import functools
+import sys
 from pathlib import Path
 
 import torch
@@ -22,7 +23,7 @@ from envs import find_maps, load_map
 from envs.map_stream import MapStream
 
 from .config import ConfigError, TrainConfig, ray_missing
-from .distributed import RayWorkerCollector, RestartingRayCollector, cluster_cpus, init_ray
+from .distributed import RestartingRayCollector, WorkerSpec, cluster_cpus, init_ray
 from .lags_env import make_env
 from .team_env import make_team_env
 
@@ -46,11 +47,12 @@ def training_maps(config: TrainConfig) -> list[str]:
     return [str(p) for p in find_maps(config.maps)]
 
 
-def worker_maps(config: TrainConfig) -> list[list[str]]:
-    """The maps of each collector worker: one map each, or ``collector.workers`` sharing them
-    (none with only the map stream: then one worker unless ``collector.workers`` says more)."""
+def worker_maps(config: TrainConfig, workers: int | None = None) -> list[list[str]]:
+    """The maps of each collector worker: one map each, or ``collector.workers`` (or ``workers``,
+    e.g. those a shrunk Ray cluster holds) sharing them (none with only the map stream: then one
+    worker unless ``collector.workers`` says more)."""
     maps = training_maps(config) if config.maps else []
-    workers = config.collector.workers or len(maps) or 1
+    workers = workers or config.collector.workers or len(maps) or 1
     if not maps:
         return [[] for _ in range(workers)]
     if workers >= len(maps):
@@ -67,20 +69,21 @@ def dead_workers(collector: MultiAsyncCollector) -> list[tuple[int, int | str | 
             if not getattr(p, "_closed", False) and not p.is_alive()]
 
 
-def worker_map_sources(config: TrainConfig, frames_done: int = 0) -> list[list[str | MapStream]]:
+def worker_map_sources(config: TrainConfig, frames_done: int = 0,
+                       workers: int | None = None) -> list[list[str | MapStream]]:
     """What each collector worker's env draws its maps from: its :func:`worker_maps` and, with
     ``map_stream.share > 0``, its own :class:`envs.map_stream.MapStream` seeded by ``config.seed``
     in lane (worker index, ``frames_done``): no two workers, and no resumed run, see the same
-    generated maps, and a rerun sees the same ones again."""
-    own_maps, stream = worker_maps(config), config.map_stream
+    generated maps, and a rerun sees the same ones again. ``workers``: as for :func:`worker_maps`."""
+    own_maps, stream = worker_maps(config, workers), config.map_stream
     return [own + ([MapStream(stream, config.seed, (i, frames_done))] if stream.enabled else [])
             for i, own in enumerate(own_maps)]
 
 
-def _worker_labels(config: TrainConfig) -> list[str]:
+def _worker_labels(config: TrainConfig, workers: int | None = None) -> list[str]:
     """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``)."""
     stream = ["map stream"] if config.map_stream.enabled else []
-    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config)]
+    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config, workers)]
 
 
 def worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
@@ -97,7 +100,8 @@ def _torch_seeded(factory, seed: int):
     return factory()
 
 
-def make_collector(config: TrainConfig, policy, frames_done: int = 0):
+def make_collector(config: TrainConfig, policy, frames_done: int = 0, stops=None, restarts: int = 0,
+                   on_loss=None):
     """The workers: one asynchronous process per training map (or ``collector.workers`` over
     all maps, ``MultiAsyncCollector``). With ``collector.workers=1`` the one worker runs in this
     process, in step with the learner (``Collector``): such a run is reproducible bit for bit on
@@ -111,10 +115,12 @@ def make_collector(config: TrainConfig, policy, frames_done: int = 0):
     a run is reproducible bit for bit on the CPU too.
 
     ``collector.backend=ray``: the same workers as remote collectors on Ray
-    (:func:`make_ray_collector`), asynchronous, restarted when one dies."""
+    (:func:`make_ray_collector`), asynchronous, restarted when one dies (``restarts``: how many
+    times a resumed run already did; ``stops``: the run's :class:`lags_rl.stopping.StopSignals`,
+    which end any wait on Ray; ``on_loss()``: called when a worker is lost, before the restart)."""
     if config.collector.backend == "process":
         return _process_collector(config, policy, frames_done)
-    return make_ray_collector(config, policy, frames_done)
+    return make_ray_collector(config, policy, frames_done, stops, restarts, on_loss)
 
 
 def _process_collector(config: TrainConfig, policy, frames_done: int):
@@ -147,47 +153,37 @@ def _process_collector(config: TrainConfig, policy, frames_done: int):
     )
 
 
-def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0) -> RestartingRayCollector:
-    """``collector.backend=ray``: torchrl's ``RayCollector`` with one remote ``Collector`` per
-    entry of :func:`worker_maps` (each reserving ``collector.ray.num_cpus``), on the Ray that
-    ``collector.ray.address`` names. The maps are loaded here and sent as data (a worker on
-    another node needs no map files); the env factories are ``functools.partial`` of
-    :func:`make_env` / :func:`make_team_env`, seeded as with the process backend. A worker that
-    dies is restarted with the learner's current weights (:class:`RestartingRayCollector`)."""
+def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0, stops=None, restarts: int = 0,
+                       on_loss=None) -> RestartingRayCollector:
+    """``collector.backend=ray``: one remote ``Collector`` per entry of :func:`worker_maps` (each
+    reserving ``collector.ray.num_cpus``) on the Ray that ``collector.ray.address`` names. The
+    maps are loaded here and sent as data (a worker on another node needs no map files); the env
+    factories are ``functools.partial`` of :func:`make_env` / :func:`make_team_env`, seeded as with
+    the process backend. Lost workers are restarted (:class:`RestartingRayCollector`; ``restarts``:
+    those a resumed run already used; ``on_loss()`` runs first)."""
     missing = ray_missing("collector.backend=ray")
     if missing:
         raise ConfigError(missing)
-    from torchrl.collectors.distributed import RayCollector
-
     settings = config.collector.ray
-    env_fn, labels = env_factory(config), _worker_labels(config)
+    env_fn, target = env_factory(config), len(worker_maps(config))
+    maps = {path: load_map(path) for path in (training_maps(config) if config.maps else [])}  # loaded once
 
-    def build(frames: int) -> RayCollector:
+    def workers_for(frames: int, count: int) -> list[WorkerSpec]:
         done = frames_done + frames
-        groups = [[load_map(path) if isinstance(path, str) else path for path in own]
-                  for own in worker_map_sources(config, done)]
-        need, have = len(groups) * settings.num_cpus, cluster_cpus()
-        if need > have:  # Ray would wait for the missing CPUs forever
-            raise ConfigError(f"collector.ray.num_cpus: {len(groups)} workers x {settings.num_cpus:g} CPUs need {need:g}, "
-                              f"the Ray cluster has {have:g}: lower collector.ray.num_cpus or collector.workers, "
-                              f"or add nodes")
-        seeds = [config.seed * 1000 + i + done for i in range(len(groups))]
-        return RayCollector(
-            [functools.partial(env_fn, maps, config, seed=seed) for maps, seed in zip(groups, seeds)],
-            policy=policy,
-            frames_per_batch=config.collector.frames_per_batch,
-            total_frames=max(config.optim.total_frames - done, config.collector.frames_per_batch),
-            device=config.collector.device,
-            collector_class=RayWorkerCollector,
-            collector_kwargs=[{"auto_register_policy_transforms": False,  # as the process backend: the env has them
-                               "torch_seed": seed} for seed in seeds],  # each worker's sampling, seeded as its env
-            remote_configs={"num_cpus": settings.num_cpus},
-            update_after_each_batch=True,  # the worker that delivered gets the new weights before its next batch
-        )
+        groups = [[maps[path] if isinstance(path, str) else path for path in own]
+                  for own in worker_map_sources(config, done, count)]
+        return [WorkerSpec(functools.partial(env_fn, group, config, seed=config.seed * 1000 + i + done),
+                           config.seed * 1000 + i + done, label)
+                for i, (group, label) in enumerate(zip(groups, _worker_labels(config, count)))]
 
-    owns_ray = init_ray(settings.address)  # build runs from here on, connected
+    owns_ray = init_ray(settings.address, timeout_s=settings.timeout_s)
+    if not owns_ray:
+        print(f"using the Ray this process is connected to ({cluster_cpus():g} CPUs)", file=sys.stderr, flush=True)
+    kwargs = dict(frames_per_batch=config.collector.frames_per_batch, device=config.collector.device,
+                  auto_register_policy_transforms=False, split_trajs=False)  # as the process backend: the env has them
     try:
-        return RestartingRayCollector(build, labels, settings.max_restarts, owns_ray=owns_ray)
+        return RestartingRayCollector(workers_for, policy, target, settings, kwargs, stops=stops, owns_ray=owns_ray,
+                                      restarts=restarts, on_loss=on_loss)
     except BaseException:
         if owns_ray:
             import ray

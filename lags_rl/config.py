@@ -128,13 +128,17 @@ class RayConfig:
 
     address: str | None = None  # null: start a local Ray with this machine's cores; "auto" or "host:port": join that running cluster (ray start)
     num_cpus: float = 1.0  # CPUs each collector worker reserves on its Ray node
-    max_restarts: int = 3  # worker losses survived (each restarts the workers from the learner's current weights); one more stops the run
+    max_restarts: int = 3  # worker losses survived in a run, resumes included (each restarts the workers from the learner's current weights, as many as the cluster holds; growing back when CPUs return counts too); one more stops the run
+    min_workers: int = 1  # the fewest workers a run goes on with: when the cluster holds fewer (nodes lost) for timeout_s, the run stops with a checkpoint
+    timeout_s: float = 30.0  # the longest wait on Ray: reaching the address, reserving the workers' CPUs, too few of them (starting the workers, and a batch from any of them: 4 x this, at least 120 s)
 
     def __post_init__(self) -> None:
         _require(self.address is None or bool(self.address.strip()), "address",
                  'must be null (a local Ray), "auto" or "host:port"', self.address)
         _require(self.num_cpus > 0, "num_cpus", "must be > 0", self.num_cpus)
         _require(self.max_restarts >= 0, "max_restarts", "must be >= 0", self.max_restarts)
+        _require(self.min_workers >= 1, "min_workers", "must be >= 1", self.min_workers)
+        _require(self.timeout_s > 0, "timeout_s", "must be > 0", self.timeout_s)
 
 
 @dataclass
@@ -144,7 +148,7 @@ class CollectorConfig:
     frames_per_batch: int = 30  # T (Table 2): decisions per batch, per worker
     workers: int | None = None  # collector processes; None: one per training map (one with only the map stream)
     device: str = "cpu"  # where the workers' policy runs
-    backend: str = "process"  # "process": worker processes on this machine (MultiAsyncCollector); "ray": torchrl's RayCollector on a local Ray or a cluster (collector.ray; needs pip install -e ".[distributed]")
+    backend: str = "process"  # "process": worker processes on this machine (MultiAsyncCollector); "ray": one torchrl Collector per Ray actor on a local Ray or a cluster (collector.ray; needs pip install -e ".[distributed]")
     ray: RayConfig = field(default_factory=RayConfig)  # the Ray backend's settings (read with backend=ray)
     sync: bool = False  # False: every worker's T steps are one update as they arrive (MultiAsyncCollector); True: the workers collect in step and one update sees all of them, a [workers, T] batch (MultiSyncCollector), on-policy
 
@@ -447,15 +451,20 @@ def load_train_config(path: str | Path | None, overrides: Sequence[str] = (),
     if missing:  # here, not in CollectorConfig: a checkpoint trained on Ray still loads for evaluation without it
         raise ConfigError(missing)
     config = resolve_paths(config)
-    if config.collector.backend == "ray" and config.collector.ray.address is None:
-        check_local_ray_cpus(config)
+    if config.collector.backend == "ray":
+        workers = config.collector.workers or (len(find_maps(config.maps)) if config.maps else 1)
+        if config.collector.ray.min_workers > workers:
+            raise ConfigError(f"collector.ray.min_workers: {config.collector.ray.min_workers} is more than the run's "
+                              f"{workers} workers (collector.workers)")
+        if config.collector.ray.address is None:
+            check_local_ray_cpus(config)
     return config
 
 
 def check_local_ray_cpus(config: TrainConfig) -> None:
     """ConfigError unless a local Ray (``collector.ray.address`` null: this machine's cores) can
     place every worker: Ray would wait forever for the missing CPUs. (On a cluster the trainer
-    checks the cluster's CPUs when it connects.)"""
+    counts the cluster's CPUs when it connects: docs/ray.md.)"""
     workers = config.collector.workers or (len(find_maps(config.maps)) if config.maps else 1)
     need, cores = workers * config.collector.ray.num_cpus, os.cpu_count() or 1
     if need > cores:

@@ -16,11 +16,12 @@ Model kinds (:func:`make_network`): ``model.kind=lags`` the (omega, stop) networ
 the single-robot env (:mod:`lags_rl.lags_env`); ``model.kind=candidate`` the candidate pointer
 shared by every robot of the group env (:mod:`lags_rl.team_env`, ``configs/multi_robot.yaml``,
 ``configs/lags_pointer.yaml``), where a frame is one team decision. With ``collector.backend=ray``
-a worker that dies is restarted from the learner's weights up to ``collector.ray.max_restarts``
-times (``train/worker_restarts``) before the run stops as it does with processes.
+lost workers (or nodes) are restarted from the learner's weights up to ``collector.ray.max_restarts``
+times in a run (``train/worker_restarts``) before the run stops as it does with processes (docs/ray.md).
 
 TensorBoard logs go to ``<logger.log_dir>/<logger.run_name>/``; checkpoints (atomic, with the
-model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C saves and exits.
+model, optimiser, scheduler, counters and config) to the same folder. Ctrl-C and SIGTERM save and exit 130 / 143
+(:mod:`lags_rl.stopping`).
 A non-finite loss stops the run with a message and leaves the last good checkpoint in place.
 """
 
@@ -28,9 +29,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,11 +48,12 @@ from .checkpoint import (CheckpointError, config_of, export_checkpoint, is_resum
 from .collect import (dead_workers, frames_per_update, make_collector, worker_failure,  # noqa: F401
                       worker_map_sources, worker_maps)
 from .config import ConfigError, OptimConfig, TrainConfig, describe_config, dump_config, load_train_config
-from .distributed import RestartingRayCollector
+from .distributed import RayUnavailable, RestartingRayCollector
 from .loss import DiagnosedA2CLoss, a2c_objective
 from .models import make_agent
 from .monitor import RunLogger, episode_stats
 from .progress import Progress
+from .stopping import RunInterrupted, StopRequested, StopSignals, exit_code  # noqa: F401 - RunInterrupted: the second SIGTERM
 from .team_env import GROUP, make_team_agent
 from .threads import single_threaded
 
@@ -62,57 +62,6 @@ DEFAULT_CONFIG = data_path("configs", "lags.yaml")
 
 class TrainingError(RuntimeError):
     """A run that cannot go on (non-finite loss, bad resume file): a one-line message."""
-
-
-class RunInterrupted(BaseException):
-    """SIGTERM (what ``timeout``, schedulers and container stops send), handled like Ctrl-C."""
-
-
-EXIT_CODES = {"interrupted": 130, "terminated (SIGTERM)": 143}  # 128 + the signal, as shells report it
-
-
-class StopSignals:
-    """Ctrl-C (SIGINT) and SIGTERM during a run, as a context manager around the loop.
-
-    The first signal only asks the loop to stop after the current step (:attr:`received`): an
-    exception raised at an arbitrary point can be lost, e.g. inside torchrl's loss, where a
-    context manager's exit turns a KeyboardInterrupt into a RuntimeError. A second signal stops
-    at once (KeyboardInterrupt, or :class:`RunInterrupted` for SIGTERM). :meth:`hold` ignores both
-    while the final checkpoint is written. SIGINT is left alone where it is ignored (a background
-    job). Outside the main thread nothing is installed.
-    """
-
-    STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated (SIGTERM)"}
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> "StopSignals":
-        if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                if signum == signal.SIGINT and signal.getsignal(signum) is signal.SIG_IGN:
-                    continue
-                self._previous[signum] = signal.signal(signum, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.received is not None:
-            raise KeyboardInterrupt() if signum == signal.SIGINT else RunInterrupted()
-        self.received = signum
-        print(f"\n{signal.Signals(signum).name}: saving after this update (again: stop at once)", file=sys.stderr)
-
-    @property
-    def status(self) -> str | None:
-        return self.STATUS.get(self.received) if self.received is not None else None
-
-    def hold(self) -> None:
-        for signum in self._previous:
-            signal.signal(signum, signal.SIG_IGN)
-
-    def __exit__(self, *exc) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
 
 
 def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
@@ -253,11 +202,14 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dic
     return out
 
 
-def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Any]:
+def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False,
+          stops: StopSignals | None = None) -> dict[str, Any]:
     """Run (or continue) a training run; returns the final counters and the checkpoint path.
 
     Every way a run can end saves the checkpoint first: the frame budget, the time limit, Ctrl-C,
-    SIGTERM, a dead worker, a failed periodic evaluation (a non-finite loss keeps the last good one).
+    SIGTERM (to the trainer or its whole process group, at any moment: ``stops``, the caller's
+    :class:`lags_rl.stopping.StopSignals`, else the run's own), a dead worker, a failed periodic
+    evaluation (a non-finite loss keeps the last good one).
     """
     from torchrl.record.loggers.tensorboard import TensorboardLogger
 
@@ -278,20 +230,30 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
     if counters["updates"] == 0:
         logger.log_config()
-    collector = make_collector(config, learner.agent.get_policy_operator(), counters["frames"])
+    stops = (stops if stops is not None else StopSignals()).__enter__()
     bar = Progress(config.optim.total_frames, counters["frames"], desc=config.logger.run_name, enabled=progress,
                    every_s=config.logger.progress_every_s)  # a bar on a terminal, else a line every N s
     started, frames_at_start = time.perf_counter(), counters["frames"]
-    status, learner_s, stats, failure = "finished", 0.0, {}, None
-    batches = iter(collector)
-    stops = StopSignals().__enter__()
+    status, learner_s, stats, failure, collector = "finished", 0.0, {}, None, None
     try:
+        if stops.received is None:
+            with stops.shielding_children():  # a signal to the whole group is the trainer's to handle
+                collector = make_collector(config, learner.agent.get_policy_operator(), counters["frames"], stops,
+                                           counters.get("worker_restarts", 0),
+                                           on_loss=lambda: save(checkpoint, learner, config, counters))
+        batches = iter(collector if collector is not None else ())
         while stops.received is None:
             try:
-                batch = next(batches)
-            except StopIteration:
+                with stops.waiting():  # a stop signal ends the wait for the next batch at once
+                    batch = next(batches)
+            except (StopIteration, StopRequested):
                 break
-            except RuntimeError as exc:  # torchrl: "At least one process failed: worker i ..."
+            except RayUnavailable as exc:  # too few workers placeable, or all of them hang: one line
+                failure = str(exc)
+                break
+            except Exception as exc:  # noqa: BLE001 - torchrl: "At least one process failed: worker i ..."
+                if stops.received is not None:  # a wait the signal cut short
+                    break
                 failure = worker_failure(config, dead_workers(collector), str(exc).splitlines()[0])
                 break
             tic = time.perf_counter()
@@ -302,12 +264,13 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                     f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"
                 ) from None
             if isinstance(collector, RestartingRayCollector):
-                stats["worker_restarts"] = collector.restarts  # TensorBoard train/worker_restarts
-            dead = dead_workers(collector)
+                stats["worker_restarts"] = counters["worker_restarts"] = collector.restarts  # train/worker_restarts
+            dead = dead_workers(collector) if stops.received is None else []  # a stop's: the trainer ends them
             if dead:  # checked first: sending weights to a dead worker waits for its acknowledgement
                 failure = worker_failure(config, dead, "")
-            else:
-                collector.update_policy_weights_()
+            elif stops.received is None:  # not to workers that are about to stop (their acknowledgement may not come)
+                with stops.waiting():
+                    collector.update_policy_weights_()
             learner_s += time.perf_counter() - tic
             frames = batch.numel()
             counters["updates"] += 1
@@ -326,7 +289,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                 save(checkpoint, learner, config, counters)
             if config.logger.eval_every and counters["updates"] % config.logger.eval_every == 0:
                 try:
-                    logger.log_evaluation(counters, learner.agent)
+                    with stops.shielding_children():
+                        logger.log_evaluation(counters, learner.agent)
                 except Exception as exc:  # noqa: BLE001 - reported as the evaluation's failure, after the save
                     failure = (f"the periodic evaluation (logger.eval_maps) failed at update {counters['updates']}: "
                                f"{type(exc).__name__}: {exc}")
@@ -337,16 +301,16 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             if config.time_limit_minutes is not None and elapsed > 60.0 * config.time_limit_minutes:
                 status = "time limit reached"
                 break
-        status = stops.status or status
-    except KeyboardInterrupt:
-        status = "interrupted"
-    except RunInterrupted:
-        status = "terminated (SIGTERM)"
+    except (KeyboardInterrupt, RunInterrupted, StopRequested):
+        if stops.received is None:
+            raise
     finally:
+        status = stops.status or status
         bar.close()
         stops.hold()  # another signal must not cut the final save short
         try:
-            collector.shutdown()
+            if collector is not None:
+                collector.shutdown()
         finally:
             save(checkpoint, learner, config, counters)
             logger.close()
@@ -375,31 +339,47 @@ def main(argv: list[str] | None = None) -> int:
                         help="write a small evaluation-only copy of a checkpoint (model + config) and exit")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value, e.g. optim.lr=3e-4")
     args = parser.parse_args(argv)
-    try:
-        if args.export:
-            export_checkpoint(*args.export)
-            print(f"wrote {args.export[1]}")
-            return 0
-        if args.resume and args.config is not None:
-            raise ConfigError(f"--config {args.config}: a resumed run uses the config stored in {args.resume}; "
-                              f"drop --config and give any changes as key=value overrides")
-        stored = load_checkpoint(args.resume)["config"] if args.resume else None
-        config = load_train_config(args.config or DEFAULT_CONFIG, args.overrides, stored=stored)
-        if args.show_config:
-            print(describe_config(config), end="")
-            return 0
-        if args.resume:  # a model-only copy, or weights the overridden network cannot take: before anything runs
-            resume_state(args.resume, config)
-        print(dump_config(config), file=sys.stderr) if not args.quiet else None
-        result = train(config, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
-    except (ConfigError, TrainingError, CheckpointError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    with StopSignals() as stops:  # from here on a signal (to this process or its group) is a clean stop
+        try:
+            result = _run(args, stops)
+        except (ConfigError, TrainingError, CheckpointError, RayUnavailable, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        except (KeyboardInterrupt, RunInterrupted, StopRequested):
+            if stops.received is None:
+                raise
+            print(f"{stops.status} before the run started: nothing to save", file=sys.stderr)
+            return exit_code(stops.received)
+    if result is None:
+        return 0
+    if stops.received is not None:  # one line: what stopped it, what was saved, how to go on
+        print(f"{result['status']}: saved {result['checkpoint']} after {result['updates']} updates, "
+              f"{result['frames']} frames, {result['episodes']} episodes; continue with --resume {result['checkpoint']}",
+              file=sys.stderr)
+        return exit_code(stops.received)
     print(f"{result['status']}: {result['updates']} updates, {result['frames']} frames, "
           f"{result['episodes']} episodes; checkpoint {result['checkpoint']}")
-    if result["status"] in EXIT_CODES:
-        print(f"the run did not finish; continue it with --resume {result['checkpoint']}", file=sys.stderr)
-    return EXIT_CODES.get(result["status"], 0)
+    return 0
+
+
+def _run(args: argparse.Namespace, stops: StopSignals) -> dict[str, Any] | None:
+    """What ``main`` does for ``args``: the training run's result, or None (export, --show-config)."""
+    if args.export:
+        export_checkpoint(*args.export)
+        print(f"wrote {args.export[1]}")
+        return None
+    if args.resume and args.config is not None:
+        raise ConfigError(f"--config {args.config}: a resumed run uses the config stored in {args.resume}; "
+                          f"drop --config and give any changes as key=value overrides")
+    stored = load_checkpoint(args.resume)["config"] if args.resume else None
+    config = load_train_config(args.config or DEFAULT_CONFIG, args.overrides, stored=stored)
+    if args.show_config:
+        print(describe_config(config), end="")
+        return None
+    if args.resume:  # a model-only copy, or weights the overridden network cannot take: before anything runs
+        resume_state(args.resume, config)
+    print(dump_config(config), file=sys.stderr) if not args.quiet else None
+    return train(config, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite, stops=stops)
 
 
 if __name__ == "__main__":

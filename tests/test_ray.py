@@ -1,4 +1,4 @@
-"""The Ray backend (issue 13): training through torchrl's RayCollector on a local Ray with 2 CPUs,
+"""The Ray backend: training through torchrl's RayCollector on a local Ray with 2 CPUs,
 a worker killed mid-run, resumes with either backend, and ``evaluate --backend ray``.
 
 The tests share one local Ray (started once, 2 CPUs, no dashboard) and run in file order: the
@@ -67,7 +67,7 @@ def kill_worker_after(monkeypatch, update_number: int, worker: int = 1) -> None:
         if len(updates) == update_number:
             from ray._private import state
 
-            actor = made[0].collector.remote_collectors[worker]
+            actor = made[0].actors[worker]
             os.kill(state.actors(actor._actor_id.hex())["Pid"], signal.SIGKILL)
         return out
 
@@ -104,10 +104,52 @@ def test_past_max_restarts_the_resumed_run_stops_naming_the_worker_and_saves(loc
     err = capsys.readouterr().err
     assert code == 1
     assert "a collector worker died: worker 1 on b.png (its Ray actor died" in err
-    assert "restarts used: 0 of collector.ray.max_restarts=0" in err and f"--resume {checkpoint}" in err
+    # the first run's restart is stored in the checkpoint's counters and counts here: none is left
+    assert before["worker_restarts"] == 1
+    assert "restarts used: 1 of collector.ray.max_restarts=0" in err and f"--resume {checkpoint}" in err
     after = load_checkpoint(checkpoint)  # the resumed run went on from the checkpoint, and saved
     assert after["counters"]["updates"] >= before["updates"] + 2
     assert after["scheduler"]["last_epoch"] == after["counters"]["updates"]
+
+
+def test_workers_that_hang_stop_the_run_in_one_line_with_a_checkpoint(local_ray, folder, monkeypatch, capsys):
+    """SIGSTOP both worker processes: Ray still counts them alive, no batch comes; after 4 x
+    collector.ray.timeout_s (the floor of 120 s lowered here) the run stops and saves."""
+    from ray._private import state
+
+    from lags_rl import distributed
+
+    monkeypatch.setattr(distributed, "START_MIN_S", 0.0)
+    made, real_make, real_update, stopped = [], train_module.make_collector, train_module.update, []
+
+    def capture(*args, **kwargs):
+        made.append(real_make(*args, **kwargs))
+        return made[-1]
+
+    def update_then_freeze(learner, batch, max_grad_norm):
+        out = real_update(learner, batch, max_grad_norm)
+        if not stopped:
+            stopped.extend(state.actors(a._actor_id.hex())["Pid"] for a in made[0].actors)
+            for pid in stopped:
+                os.kill(pid, signal.SIGSTOP)
+        return out
+
+    monkeypatch.setattr(train_module, "make_collector", capture)
+    monkeypatch.setattr(train_module, "update", update_then_freeze)
+    config = ray_config(folder, "logger.run_name=hang", "optim.total_frames=400", "collector.ray.timeout_s=4")
+    try:
+        with pytest.raises(train_module.TrainingError) as error:
+            train_module.train(config, progress=False)
+    finally:
+        for pid in stopped:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    message = str(error.value)
+    assert message.startswith("collector.backend=ray: none of the 2 workers delivered a batch for 16 s"), message
+    checkpoint = folder / "runs" / "hang" / "checkpoint.pt"
+    assert f"saved {checkpoint}" in message and load_checkpoint(checkpoint)["counters"]["updates"] >= 1
 
 
 def test_a_ray_checkpoint_resumes_with_the_process_backend(folder, capsys):
@@ -153,3 +195,16 @@ def test_more_workers_than_a_local_ray_can_place_is_an_error_at_load_time(folder
     assert config.collector.ray.num_cpus == 0.5
     assert load_train_config(None, [f"maps=[{folder / 'maps'}]", "collector.backend=ray", "collector.workers=3",
                                     "collector.ray.address=auto"]).collector.ray.address == "auto"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("collector.ray.min_workers=0", "collector.ray.min_workers: must be >= 1, got 0"),
+    ("collector.ray.timeout_s=0", "collector.ray.timeout_s: must be > 0, got 0"),
+    ("collector.ray.min_workers=3", "collector.ray.min_workers: 3 is more than the run's 2 workers"),
+])
+def test_bad_min_workers_and_timeouts_are_errors_at_load_time(folder, override, message):
+    from lags_rl.config import ConfigError, load_train_config
+
+    with pytest.raises(ConfigError, match=message):
+        load_train_config(None, [f"maps=[{folder / 'maps'}]", "collector.backend=ray", "collector.workers=2",
+                                 "collector.ray.num_cpus=0.5", override])

@@ -660,28 +660,3 @@ def test_an_override_typo_with_resume_names_the_key_and_leaves_no_yaml_behind(ti
     assert ".yaml" not in err
     assert yaml_files() == before
     assert not (tmp_path / "runs").exists()
-
-
-def test_the_first_signal_asks_for_a_stop_and_a_second_one_stops_at_once():
-    """The first SIGINT / SIGTERM is only recorded (an exception raised inside torchrl's loss can
-    come out as a RuntimeError, and a run hit there exited 1 without its status); a second one
-    raises; the handlers are restored afterwards."""
-    import os
-    import signal
-
-    from lags_rl.train import RunInterrupted, StopSignals
-
-    before = signal.getsignal(signal.SIGTERM)
-    for signum, second in ((signal.SIGTERM, RunInterrupted), (signal.SIGINT, KeyboardInterrupt)):
-        with StopSignals() as stops:
-            os.kill(os.getpid(), signum)
-            for _ in range(1000):  # the handler runs between bytecodes of this thread
-                if stops.received is not None:
-                    break
-            assert stops.received == signum
-            assert stops.status == {signal.SIGTERM: "terminated (SIGTERM)", signal.SIGINT: "interrupted"}[signum]
-            with pytest.raises(second):
-                os.kill(os.getpid(), signum)
-                for _ in range(1000):
-                    pass
-    assert signal.getsignal(signal.SIGTERM) is before

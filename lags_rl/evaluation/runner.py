@@ -17,7 +17,7 @@ from envs import GridMap, load_map
 from lags_rl.episode import TEAM_METRICS
 from lags_rl.methods import EpisodeSettings, is_team_method, make_method
 
-from .jobs import Job, method_rng
+from .jobs import EvaluationError, Job, method_rng
 from .specs import MethodSpecs
 
 _MAP_CACHE: dict[str, GridMap] = {}
@@ -102,9 +102,12 @@ def _ray_results(jobs: list[Job], method_options: MethodSpecs, settings: Episode
 
     import ray
 
-    from lags_rl.distributed import init_ray
+    from lags_rl.distributed import RayUnavailable, init_ray, task_result
 
-    owns_ray = init_ray(ray_address, num_cpus=workers)
+    try:
+        owns_ray = init_ray(ray_address, num_cpus=workers, what="--ray-address")
+    except RayUnavailable as exc:
+        raise EvaluationError(str(exc)) from None
     try:
         task = ray.remote(num_cpus=1)(_run_ray_job)
         options_ref, settings_ref = ray.put(method_options), ray.put(settings)
@@ -113,7 +116,9 @@ def _ray_results(jobs: list[Job], method_options: MethodSpecs, settings: Episode
         refs = [task.remote(evaluation, job, options_ref, settings_ref, map_refs[job.map_path]) for job in jobs]
         for job, ref in zip(jobs, refs):
             try:
-                yield ray.get(ref)
+                yield task_result(ref)  # waits in short steps; fails once the cluster has no CPU left
+            except RayUnavailable as exc:
+                raise EvaluationError(str(exc)) from None
             except ray.exceptions.RayError as exc:
                 detail = str(exc).strip().splitlines()
                 yield _failure(job, f"the Ray task failed: {type(exc).__name__}: {detail[0] if detail else ''}")
