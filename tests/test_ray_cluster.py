@@ -173,7 +173,7 @@ def test_sigterm_while_a_restart_waits_for_cpus_exits_within_10_s(cluster, worke
         for marker in (b"updates=2", b"waiting up to"):
             while marker not in seen:
                 chunk = proc.stderr.read1(4096)
-                assert chunk, f"training ended early: {seen.decode(errors='replace')[-3000:]}"
+                assert chunk, f"training ended early (exit {proc.wait()}): {seen.decode(errors='replace')[-3000:]}"
                 seen += chunk
             if marker == b"updates=2":
                 cluster.remove_node(worker_node, allow_graceful=False)
