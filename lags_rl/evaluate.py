@@ -35,13 +35,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from envs import MapError, find_maps
 from envs.resources import resolve_path
 from envs.task import EMBEDDED_MAPS, MAX_ROBOTS
 from lags_rl.config import ray_missing
+from lags_rl.stopping import STOP_SIGNALS, exit_code, stop_status
 from lags_rl.evaluation import (
     SUMMARY_FIELDS,
     TEAM_SUMMARY_FIELDS,
@@ -202,13 +205,35 @@ def evaluate(args: argparse.Namespace) -> dict:
         progress=not args.quiet)
 
 
+class EvaluationStopped(BaseException):
+    """Ctrl-C (SIGINT) or SIGTERM during an evaluation: every finished episode is already written."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(stop_status(signum))
+        self.signum = signum
+
+
+def _stop(signum, frame) -> None:
+    raise EvaluationStopped(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, _stop) for s in STOP_SIGNALS if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         summary = evaluate(args)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except EvaluationStopped as stop:  # episodes.jsonl holds every episode that finished (one flushed line each)
+        print(f"{stop}: the finished episodes are in {args.out / 'episodes.jsonl'}; run the same command with "
+              f"--resume to continue", file=sys.stderr)
+        return exit_code(stop.signum)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     written = ["episodes.jsonl"]
     if summary["by_size"]:
         print(markdown_table(summary["by_size"], SUMMARY_FIELDS))

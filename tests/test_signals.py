@@ -8,6 +8,7 @@ training, with no traceback and no "worker died".
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -159,3 +160,52 @@ def test_a_signal_while_python_imports_torch_is_a_clean_stop_too(tmp_path):
     assert proc.returncode == 143, err[-3000:]
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1].startswith("stopped by SIGTERM")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the process group from /proc")
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_to_an_evaluations_process_group_stops_it_in_one_line_and_resume_completes_it(tmp_path, test_maps_dir,
+                                                                                               signame, code):
+    """``python -m lags_rl.evaluate --workers 2`` stopped by Ctrl-C / SIGTERM to its whole group: exit
+    130 / 143, one "stopped by ..." line, no traceback from it or its pool workers, every finished
+    episode kept; ``--resume`` then runs only the rest, and the whole equals an uninterrupted run."""
+    maps = [str(test_maps_dir / "gen_60x80_s1_0.png")]  # episodes of ~0.1 s: the run is still going when signalled
+    episodes_per_map = 24
+    command = [sys.executable, "-m", "lags_rl.evaluate", "--methods", "nf,ls", "--maps", *maps, "--episodes",
+               str(episodes_per_map), "--seed", "1", "--workers", "2", "--no-figures"]
+    out = tmp_path / "eval"
+    restore = lambda: [signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)]  # noqa: E731
+    proc = subprocess.Popen([*command, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True, preexec_fn=restore)
+    episodes = out / "episodes.jsonl"
+    try:
+        deadline = time.monotonic() + 120
+        while not (episodes.exists() and len(episodes.read_text().splitlines()) >= 2):
+            assert proc.poll() is None and time.monotonic() < deadline, "the evaluation ended before the signal"
+            time.sleep(0.05)
+        os.killpg(proc.pid, getattr(signal, signame))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    err = err.decode(errors="replace")
+    assert proc.returncode == code, err[-2000:]
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith(f"stopped by {signame}: the finished episodes are in {episodes}")
+    kept = episodes.read_text().splitlines()
+    total = 2 * len(maps) * episodes_per_map
+    assert 2 <= len(kept) < total and all(line.endswith("}") for line in kept)
+    if signame == "SIGTERM":
+        return  # the stop is the same code path; resuming is checked once (it costs a whole evaluation)
+
+    resumed = subprocess.run([*command, "--out", str(out), "--resume", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    whole = subprocess.run([*command, "--out", str(tmp_path / "whole"), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert whole.returncode == 0, whole.stderr
+
+    def rows(path):
+        timing = {"decision_ms"}
+        return sorted(json.dumps({k: v for k, v in json.loads(line).items() if k not in timing}, sort_keys=True)
+                      for line in path.read_text().splitlines())
+
+    assert rows(episodes) == rows(tmp_path / "whole" / "episodes.jsonl")

@@ -8,6 +8,7 @@ the process it runs in.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import sys
 from typing import Any, Iterator
 
@@ -16,6 +17,7 @@ import numpy as np
 from envs import GridMap, load_map
 from lags_rl.episode import TEAM_METRICS
 from lags_rl.methods import EpisodeSettings, is_team_method, make_method
+from lags_rl.progress import Progress
 
 from .jobs import EvaluationError, Job, method_rng
 from .specs import MethodSpecs
@@ -58,6 +60,21 @@ def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None
     _MAP_CACHE.clear()
     _WORKER_STATE["options"] = method_options
     _WORKER_STATE["settings"] = settings
+
+
+def _init_pool_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None:
+    """:func:`_init_worker` in a pool process. A terminal's Ctrl-C goes to the whole foreground
+    group: the worker ignores SIGINT and the evaluation stops the run. SIGTERM (``timeout``, Slurm,
+    or the pool's own terminate) ends the worker through ``SystemExit``, so the locks it holds on
+    the pool's queues are released on the way out (a worker killed holding one hangs the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    _init_worker(method_options, settings)
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # exiting already: a second SIGTERM must not break the exit handlers
+    raise SystemExit(128 + signum)
 
 
 def _failure(job: Job, what: str) -> dict[str, Any]:
@@ -141,26 +158,24 @@ def run_jobs(
     as they finish (a failed episode's result is ``{"error": ...}``). ``backend="ray"``: as Ray
     tasks (:func:`_ray_results`) on a local Ray with ``workers`` CPUs, or on the cluster at
     ``ray_address``; ``maps`` (``job.map_path`` -> map) are sent to the tasks as data."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
+    bar = Progress(len(jobs), desc="episodes", unit="ep", enabled=progress)  # plain lines in a log file
     try:
         if backend == "ray":
             if maps is None:
                 maps = {path: load_map(path) for path in dict.fromkeys(job.map_path for job in jobs)}
             for job, result in zip(jobs, _ray_results(jobs, method_options, settings, workers, maps, ray_address)):
                 yield job, result
-                bar.update()
+                bar.update(1)
         elif workers <= 1:
             _init_worker(method_options, settings)
             for job in jobs:
                 yield job, _run_job(job)
-                bar.update()
+                bar.update(1)
         else:
             context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_worker, initargs=(method_options, settings)) as pool:
+            with context.Pool(workers, initializer=_init_pool_worker, initargs=(method_options, settings)) as pool:
                 for job, result in zip(jobs, pool.imap(_run_job, jobs, chunksize=1)):
                     yield job, result
-                    bar.update()
+                    bar.update(1)
     finally:
         bar.close()
