@@ -1,4 +1,4 @@
-"""Issue 12, part 1: every learned method runs on any map size (20x20 to 256x256).
+"""Every learned method runs on any map size (20x20 to 256x256).
 
 A map larger than the network's image is seen as a downsampled global view (envs.task: one
 integer factor, the maximum over each block); a map that fits gives exactly the image it always

@@ -43,7 +43,7 @@ def test_candidates_figure(tmp_path, test_maps_dir):
 
 
 def test_train_resume_that_changes_the_network_is_one_line_not_a_traceback(tmp_path):
-    """``python -m lags_rl.train --resume X model.hidden=...`` (issue 11): exit 1 with one line
+    """``python -m lags_rl.train --resume X model.hidden=...``: exit 1 with one line
     naming the file and the mismatch, before the run folder exists."""
     import numpy as np
 

@@ -44,7 +44,7 @@ def test_yaml_file_round_trip(tmp_path):
         ("collector.workers=two", "collector.workers"),
         ("novalue", "expected key=value"),
         ("env.candidate_plane=colour", "env.candidate_plane: expected one of binary, gain"),
-        # checked when the config is read, not inside a worker (issue 11)
+        # checked when the config is read, not inside a worker
         ("collector.frames_per_batch=0", "collector.frames_per_batch: must be >= 1, got 0"),
         ("optim.lr=0", "optim.lr: must be > 0"),
         ("collector.workers=-1", "collector.workers: must be >= 1, or null for one per map"),
@@ -193,6 +193,6 @@ def test_a_version_1_checkpoint_config_upgrades_to_the_same_config():
     }
     config = config_from_dict(old)
     assert config.maps == ["maps/train"] and config.env.candidate_source == "bo"
-    assert config.collector.backend == "process" and config.collector.ray.address is None  # stored before issue 13
+    assert config.collector.backend == "process" and config.collector.ray.address is None  # stored before the Ray backend existed
     assert config.env.image_size == (96, 96) and config.env.candidate_plane == "gain"
     assert config.scoring.use_local is False and config.model.hidden == 256

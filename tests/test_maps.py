@@ -405,7 +405,7 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     assert "too small" in res.stderr
 
 
-# ---------------------------------------------------------------------- the map size limit (issue 11)
+# ---------------------------------------------------------------------- the map size limit (MAX_MAP_CELLS)
 def test_houseexpo_json_spanning_100_km_is_refused_before_allocating(tmp_path: Path) -> None:
     # 100 km at 0.15 m per cell: 666,669 x 666,669 cells, 1.6 TiB of counts before this check
     path = tmp_path / "campus.json"

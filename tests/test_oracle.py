@@ -203,7 +203,7 @@ def nf_full_path(grid_map: GridMap, start) -> float:
 
 
 # the oracle's tours on the test maps (path, path to 95 %) from random_start(default_rng(seed)), as
-# published: the faster insertion greedy, distance rows and driven legs (issue 11) changed none of them
+# published: the faster insertion greedy, distance rows and bounded searches for the driven legs changed none of them
 PUBLISHED = {
     ("gen_60x80_s1_0", 0): (205.46803743153546, 176.32590180780454),
     ("gen_60x80_s1_0", 1): (188.12489168102786, 162.81118318204312),
@@ -278,7 +278,7 @@ def test_plain_oracle_is_the_plain_pipeline():
     assert Oracle().tour(grid_map, start, sensor, 1.0).length <= tour.length + 1e-9
 
 
-# ---------------------------------------------------------------------- cost and budget (issue 11)
+# ---------------------------------------------------------------------- cost and budget (max_cells)
 def test_cheapest_update_is_the_argmin_of_the_new_rows():
     """The insertion greedy's O(N) update equals np.argmin over all rows, first row on ties."""
     rng = np.random.default_rng(0)
