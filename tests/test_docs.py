@@ -80,7 +80,7 @@ def shown_modules() -> list[str]:
 
 # ---------------------------------------------------------------------- the snippets run
 @pytest.mark.parametrize("block", [b for b in SNIPPETS if b.no_run is None], ids=lambda b: b.name)
-def test_python_snippet_runs(block: Block, monkeypatch, capsys) -> None:
+def test_python_snippet_runs(block: Block, monkeypatch) -> None:
     import matplotlib
 
     matplotlib.use("Agg")  # a snippet that draws must not need a display
