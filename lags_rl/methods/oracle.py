@@ -83,7 +83,7 @@ class OracleBudgetError(ValueError):
 def check_budget(grid_map: GridMap, start: Cell, max_cells: int, method: str) -> int:
     """The size of the start's free component; OracleBudgetError (one line naming the map, the
     size, the budget and how to raise it) when it is above ``max_cells`` (0 = no limit). The
-    oracle's time grows with the square of that size (README, "Bad input and limits")."""
+    oracle's time grows with the square of that size (docs/limits.md)."""
     n = int(np.count_nonzero(grid_map.component_of(start)))
     if max_cells < 0:
         raise ValueError(f"{method}: max_cells must be >= 0 (0 = no limit), got {max_cells}")
