@@ -527,10 +527,10 @@ def policy_and_batch_bytes(config) -> dict[str, int]:
 
     from envs import find_maps
     from lags_rl.collect import env_factory
-    from lags_rl.train import build_learner
+    from lags_rl.train import acting_policy, build_learner
 
     learner = build_learner(config)
-    policy = learner.agent.get_policy_operator()
+    policy = acting_policy(learner.agent, config)
     env = env_factory(config)([str(find_maps(config.maps)[0])], config, seed=0)
     with torch.no_grad():
         batch = env.rollout(config.collector.frames_per_batch, policy, break_when_any_done=False)

@@ -24,14 +24,13 @@ from envs.map_stream import MapStream
 
 from .config import ConfigError, TrainConfig, ray_missing
 from .distributed import RestartingRayCollector, WorkerSpec, cluster_cpus, init_ray
-from .lags_env import make_env
 from .team_env import make_team_env
 
 
 def env_factory(config: TrainConfig):
     """The env constructor of a run, ``(maps, config, seed=...) -> env``, picklable for workers:
-    the group env for the candidate pointer, the (omega, stop) env for the network of Table 3."""
-    return make_team_env if config.model.kind == "candidate" else make_env
+    the group env for every model kind (:func:`lags_rl.team_env.make_team_env`)."""
+    return make_team_env
 
 
 def frames_per_update(config: TrainConfig) -> int:
@@ -158,7 +157,7 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0, stops=
     """``collector.backend=ray``: one remote ``Collector`` per entry of :func:`worker_maps` (each
     reserving ``collector.ray.num_cpus``) on the Ray that ``collector.ray.address`` names. The
     maps are loaded here and sent as data (a worker on another node needs no map files); the env
-    factories are ``functools.partial`` of :func:`make_env` / :func:`make_team_env`, seeded as with
+    factories are ``functools.partial`` of :func:`make_team_env`, seeded as with
     the process backend. Lost workers are restarted (:class:`RestartingRayCollector`; ``restarts``:
     those a resumed run already used; ``on_loss()`` runs first)."""
     missing = ray_missing("collector.backend=ray")

@@ -54,7 +54,7 @@ class CompositeA2CLoss(DiagnosedA2CLoss):
 
     With ``omega_matters_key`` (``loss.mask_omega``) the policy-gradient term is
     ``-A (log p(stop) + m log p(omega))`` with ``m`` the boolean the env recorded
-    (:class:`lags_rl.lags_env.LagsEnv`: not a stop, and some omega in [0, 1] picks another
+    (:class:`lags_rl.lags_head.LagsDecision`, at the decision: not a stop, and some omega in [0, 1] picks another
     candidate). Where m = 0 the candidate, hence everything that follows, does not depend on
     omega, and omega is sampled independently of stop given the state, so that step's
     ``A grad log p(omega)`` has expectation zero: dropping it keeps the gradient unbiased and
@@ -106,7 +106,8 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
 
     ``omega_head``: the composite (omega, stop) action at the root key and a recurrent GAE (the
     LSTM network); ``settings.mask_omega`` masks omega's log-probability where omega did not
-    matter (:class:`CompositeA2CLoss`, read from the step's own ``("next", "omega_matters")``).
+    matter (:class:`CompositeA2CLoss`, read from the decision's ``omega_matters``, which the
+    decision rule after the actor writes: :class:`lags_rl.lags_head.LagsDecision`).
     ``group``: the action, its log-probability and the value keys are the group's
     (:func:`group_keys`), GAE runs per robot. The advantages are standardised over each update's
     batch with ``loss.normalize_advantage=batch`` (torchrl's ``average_gae``), raw with ``none``.
@@ -116,7 +117,7 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
     if omega_head:
         loss = CompositeA2CLoss(
             agent.get_policy_operator(), agent.get_value_operator(),
-            omega_matters_key=("next", "omega_matters") if settings.mask_omega else None, **common)
+            omega_matters_key="omega_matters" if settings.mask_omega else None, **common)
         loss.set_keys(action="action")  # the composite action lives at the root key
         advantage = GAE.for_recurrent(gamma=settings.gamma, lmbda=settings.lmbda,
                                       value_network=agent.get_value_operator(), average_gae=average)

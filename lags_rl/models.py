@@ -49,10 +49,17 @@ class ImageEncoder(nn.Module):
 
 
 class ConvEncoder(ImageEncoder):
-    """The four convolutions of Table 3 and the FC layer."""
+    """The four convolutions of Table 3 and the FC layer.
 
-    def __init__(self, image_size: tuple[int, int], hidden: int = 256, in_channels: int = 3) -> None:
+    ``robot``: the input is a robot group's images ``(..., N, C', H, W)`` and the network reads
+    robot ``robot``'s first ``in_channels`` planes (the single-robot planes: belief, own cell,
+    candidates), a ``(...)``-batched image: the (omega, stop) network on the group env, one robot
+    being a team of one."""
+
+    def __init__(self, image_size: tuple[int, int], hidden: int = 256, in_channels: int = 3,
+                 robot: int | None = None) -> None:
         super().__init__()
+        self.robot, self.in_channels = robot, in_channels
         self.conv = nn.Sequential(
             nn.Conv2d(in_channels, 16, kernel_size=8, stride=4),
             nn.ReLU(),
@@ -67,6 +74,11 @@ class ConvEncoder(ImageEncoder):
         with torch.no_grad():
             flat = self.conv(torch.zeros(1, in_channels, *image_size)).shape[-1]
         self.fc = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU())
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        if self.robot is not None:
+            image = image[..., self.robot, : self.in_channels, :, :]
+        return super().forward(image)
 
 
 class ActorHead(nn.Module):
@@ -97,11 +109,16 @@ def bernoulli_distribution(logits: torch.Tensor) -> torch.distributions.Bernoull
     return torch.distributions.Bernoulli(logits=logits)
 
 
-def make_agent(image_size: tuple[int, int], hidden: int = 256,
-               stop_bias: float = -3.0) -> tuple[ActorValueOperator, LSTMModule]:
+def make_agent(image_size: tuple[int, int], hidden: int = 256, stop_bias: float = -3.0,
+               group: str | None = None) -> tuple[ActorValueOperator, LSTMModule]:
     """The actor-critic with a shared trunk (conv + FC + LSTM); returns it and its LSTM.
-    ``stop_bias``: the initial bias of the stop logit (:class:`ActorHead`)."""
-    encoder = TensorDictModule(ConvEncoder(image_size, hidden), in_keys=["image"], out_keys=["embedding"])
+    ``stop_bias``: the initial bias of the stop logit (:class:`ActorHead`). ``group``: the image
+    is robot 0's of that group, ``(group, "observation", "image")[..., 0, :3]`` (one robot, a team
+    of one), so the LSTM sees the collector's time as the last batch dimension; everything else
+    (LSTM states, the (omega, stop) action, the value) sits at the root, as without a group."""
+    image = (group, "observation", "image") if group else "image"
+    encoder = TensorDictModule(ConvEncoder(image_size, hidden, robot=0 if group else None), in_keys=[image],
+                               out_keys=["embedding"])
     lstm = LSTMModule(
         input_size=hidden,
         hidden_size=hidden,

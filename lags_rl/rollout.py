@@ -24,8 +24,9 @@ from torchrl.envs.utils import step_mdp
 from envs import GridMap
 
 from .config import TrainConfig
-from .lags_env import make_env
 from .episode import Cell, EpisodeResult, EpisodeSettings
+from .lags_head import STOP, decision_head
+from .team_env import make_team_env
 
 
 def episode_config(config: TrainConfig, grid_map: GridMap, start: Cell, settings: EpisodeSettings) -> TrainConfig:
@@ -54,21 +55,27 @@ def run_policy_episode(
     learned_stop: bool = True,
 ) -> EpisodeResult:
     """One deterministic episode of ``policy`` (omega: the Beta's mean, stop: the Bernoulli's mode;
-    see :mod:`lags_rl.models`).
+    see :mod:`lags_rl.models`) on the group env with one robot, the decision rule of ``config``
+    (:class:`lags_rl.lags_head.LagsDecision`) picking the candidate.
 
     ``learned_stop=False`` ignores the policy's stop action: the episode then ends when no
     candidate is left (or at the step limit), as for the baselines.
     """
-    env = make_env([grid_map], episode_config(config, grid_map, start, settings), seed=int(rng.integers(2**31)))
+    config = episode_config(config, grid_map, start, settings)
+    env = make_team_env([grid_map], config, seed=int(rng.integers(2**31)))
+    decide = decision_head(config)
 
     def act(td):
         td = policy(td)
         if not learned_stop:
-            td.set(("action", "stop"), torch.zeros_like(td.get(("action", "stop"))))
-        return td
+            td.set(STOP, torch.zeros_like(td.get(STOP)))
+        return decide(td)
 
-    steps, decide_s = drive_episode(env, act, InteractionType.DETERMINISTIC)
-    task = env.base_env.task
+    try:
+        steps, decide_s = drive_episode(env, act, InteractionType.DETERMINISTIC)
+        task = env.base_env._env.task
+    finally:
+        env.close()
     decide_s += task.sampling_s  # a decision includes proposing its candidates
     return EpisodeResult.from_world(task.world, steps, task.stop_reason or "max_steps", decide_s, settings.rho)
 

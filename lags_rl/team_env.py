@@ -30,14 +30,15 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Categorical
-from torchrl.envs import Compose, PettingZooWrapper, RewardSum, StepCounter, Transform, TransformedEnv
+from torchrl.data import Bounded, Categorical, Unbounded
+from torchrl.envs import (Compose, InitTracker, PettingZooWrapper, RewardSum, StepCounter, TensorDictPrimer, Transform,
+                          TransformedEnv)
 
 from envs import BeamSensor, GridMap
 from envs.multi_robot import MultiRobotExplorationEnv
 
 from .config import TrainConfig
-from .models import make_candidate_agent
+from .models import RECURRENT_KEYS, make_candidate_agent
 
 GROUP = "robot"
 IMAGE_PLANES = 5  # belief, own cell, candidates, teammates' cells, teammates' targets (envs.multi_robot)
@@ -85,6 +86,52 @@ class TeamOfOne(Transform):
         return spec
 
 
+class FirstEpisodeWrapper(PettingZooWrapper):
+    """torchrl's ``PettingZooWrapper`` whose first reset after construction (or ``set_seed(s)``)
+    draws the seed's first episode, as :class:`envs.ExplorationEnv` does: the stock wrapper resets
+    with the seed once while it builds its specs (and again in ``set_seed``), so its first
+    collected episode is the seed's second. Here that reset is replayed: the next reset passes the
+    seed to the PettingZoo env again (``default_rng(seed)`` anew), later resets go on with it."""
+
+    _replay_seed: int | None = None
+
+    def _init_env(self):
+        out = super()._init_env()
+        self._replay_seed = self.seed
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.seed = self._replay_seed = seed
+
+    def _reset_parallel(self, **kwargs):
+        seed, self._replay_seed = self._replay_seed, None
+        if seed is not None and kwargs.get("seed") is None:
+            kwargs["seed"] = seed
+        return super()._reset_parallel(**kwargs)
+
+
+class RobotZeroReward(Transform):
+    """Robot 0's reward ``("robot", "reward")[..., 0, :]`` also at the root key ``"reward"``: the
+    return the single-robot (omega, stop) network's recurrent GAE reads (a team of one)."""
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set("reward", next_tensordict.get(team_key("reward"))[..., 0, :])
+        return next_tensordict
+
+    def transform_reward_spec(self, spec):
+        spec["reward"] = Unbounded(shape=(*spec.shape, 1), dtype=torch.float32, device=spec.device)
+        return spec
+
+
+def recurrent_primer(hidden: int) -> TensorDictPrimer:
+    """Zero LSTM states in the env's specs, so collectors carry them from step to step."""
+    spec = {key: Unbounded(shape=(1, hidden), dtype=torch.float32) for key in RECURRENT_KEYS}
+    return TensorDictPrimer(spec, expand_specs=False, reset_key="_reset")  # the team's episode, not a robot's
+
+
 def make_team_env(
     maps: GridMap | str | Sequence[GridMap | str],
     config: TrainConfig,
@@ -94,9 +141,19 @@ def make_team_env(
     :class:`TeamOfOne` for one robot, StepCounter (team decisions) and RewardSum (each robot's
     return).
 
+    With ``model.kind=lags`` (the (omega, stop) network of Table 3, a single robot: one robot is
+    a team of one) the env also has what that network needs: its first episode is the seed's first
+    (:class:`FirstEpisodeWrapper`, so it gives the episodes of the single-robot env of the same
+    seed), robot 0's reward at the root (:class:`RobotZeroReward`), InitTracker and the LSTM's
+    zero states (:func:`recurrent_primer`).
+
     Importable and picklable as ``functools.partial(make_team_env, ...)`` for collector workers.
     """
-    base = PettingZooWrapper(
+    lags = config.model.kind == "lags"
+    if lags and config.env.robots != 1:
+        raise ValueError(f"model.kind=lags is the single-robot network of the paper: env.robots must be 1, "
+                         f"got {config.env.robots} (use model.kind=candidate for a team)")
+    base = (FirstEpisodeWrapper if lags else PettingZooWrapper)(
         env=MultiRobotExplorationEnv(maps, config.env),
         use_mask=False,  # every robot acts until the episode ends (team task)
         categorical_actions=True,
@@ -104,7 +161,8 @@ def make_team_env(
         seed=seed,
     )
     alone = [TeamOfOne()] if config.env.robots == 1 else []
-    return TransformedEnv(base, Compose(*alone, StepCounter(), RewardSum()))
+    recurrent = [RobotZeroReward(), InitTracker(), recurrent_primer(config.model.hidden)] if lags else []
+    return TransformedEnv(base, Compose(*alone, StepCounter(), RewardSum(), *recurrent))
 
 
 def make_team_agent(config: TrainConfig):

@@ -12,8 +12,9 @@ decaying learning rate, and the new weights go back to the workers before they c
 asynchronous actors, one learner). One run logger (:mod:`lags_rl.monitor`) writes every run's
 TensorBoard curves.
 
-Model kinds (:func:`make_network`): ``model.kind=lags`` the (omega, stop) network of Table 3 on
-the single-robot env (:mod:`lags_rl.lags_env`); ``model.kind=candidate`` the candidate pointer
+Model kinds (:func:`make_network`), both on the group env (:mod:`lags_rl.team_env`, one robot a
+team of one): ``model.kind=lags`` the (omega, stop) network of Table 3 with the decision rule
+after it (:mod:`lags_rl.lags_head`); ``model.kind=candidate`` the candidate pointer
 shared by every robot of the group env (:mod:`lags_rl.team_env`, ``configs/multi_robot.yaml``,
 ``configs/lags_pointer.yaml``), where a frame is one team decision. With ``collector.backend=ray``
 lost workers (or nodes) are restarted from the learner's weights up to ``collector.ray.max_restarts``
@@ -37,6 +38,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives.value import GAE
 
@@ -49,6 +51,7 @@ from .collect import (dead_workers, frames_per_update, make_collector, worker_fa
                       worker_map_sources, worker_maps)
 from .config import ConfigError, OptimConfig, TrainConfig, describe_config, dump_config, load_train_config
 from .distributed import RayUnavailable, RestartingRayCollector
+from .lags_head import decision_head
 from .loss import DiagnosedA2CLoss, a2c_objective
 from .models import make_agent
 from .monitor import RunLogger, episode_stats
@@ -111,7 +114,16 @@ def make_network(config: TrainConfig):
     pointer on the robot group (:func:`lags_rl.team_env.make_team_agent`)."""
     if config.model.kind == "candidate":
         return make_team_agent(config)
-    return make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias)[0]
+    return make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias, group=GROUP)[0]
+
+
+def acting_policy(agent, config: TrainConfig):
+    """What the collectors run: the actor, and with ``model.kind=lags`` the decision rule after it
+    (:class:`lags_rl.lags_head.LagsDecision`: (omega, stop) -> the candidate, the env's action)."""
+    policy = agent.get_policy_operator()
+    if config.model.kind == "candidate":
+        return policy
+    return TensorDictSequential(policy, decision_head(config))
 
 
 def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.optim.Optimizer):
@@ -238,7 +250,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     try:
         if stops.received is None:
             with stops.shielding_children():  # a signal to the whole group is the trainer's to handle
-                collector = make_collector(config, learner.agent.get_policy_operator(), counters["frames"], stops,
+                collector = make_collector(config, acting_policy(learner.agent, config), counters["frames"], stops,
                                            counters.get("worker_restarts", 0),
                                            on_loss=lambda: save(checkpoint, learner, config, counters))
         batches = iter(collector if collector is not None else ())

@@ -253,3 +253,52 @@ def test_the_group_env_has_the_team_layout_at_every_size_and_valid_specs(team_co
 
 def learner_policy(config):
     return build_learner(config).agent.get_policy_operator()
+
+
+def test_the_lags_group_env_replays_the_single_robot_envs_episodes_for_the_same_seed(team_config):
+    """With model.kind=lags the group env of one robot gives the episodes of envs.ExplorationEnv
+    for the same seed and actions: the first episode after construction and after set_seed is the
+    seed's first (the stock PettingZooWrapper's is its second), later ones follow the same
+    generator. Compared step by step: image planes, candidate table, mask, reward, done."""
+    import dataclasses
+
+    from envs import ExplorationEnv
+
+    config = dataclasses.replace(team_config, model=dataclasses.replace(team_config.model, kind="lags", hidden=8),
+                                 env=dataclasses.replace(team_config.env, robots=1, candidate_source="bo"))
+    k = config.env.max_candidates
+    group = make_team_env(config.maps[0], config, seed=3)
+    plain = ExplorationEnv(find_maps(config.maps), config.env, seed=3)
+    choose = np.random.default_rng(0)
+
+    def compare(a, b):
+        assert torch.equal(a.get(team_key("observation", "image"))[0, :3], b.get("image"))
+        for key in ("candidate_points", "candidate_mi", "candidate_distance", "candidate_clearance", "position"):
+            assert torch.equal(a.get(team_key("observation", key))[0], b.get(key)), key
+        assert torch.equal(a.get(team_key("action_mask"))[0, : k + 1], b.get("action_mask"))
+
+    def episodes(n):
+        for _ in range(n):
+            a, b = group.reset(), plain.reset()
+            compare(a, b)
+            for _ in range(config.env.max_steps + 1):
+                valid = np.flatnonzero(b.get("action_mask").numpy()[:k])
+                action = int(choose.choice(valid)) if len(valid) and choose.random() > 0.05 else k
+                a.set(team_key("action"), torch.tensor([action]))
+                b.set("action", torch.tensor(action))
+                a, b = group.step(a), plain.step(b)
+                assert torch.equal(a.get(("next", "reward")), b.get(("next", "reward")))
+                assert torch.equal(a.get(("next", "done")), b.get(("next", "done")))
+                if b.get(("next", "done")).any():
+                    break
+                a, b = a.get("next"), b.get("next")
+                compare(a, b)
+
+    episodes(2)
+    group.set_seed(11)
+    plain.set_seed(11)
+    episodes(1)
+    # the stock wrapper (model.kind=candidate) starts at the seed's second episode: these differ
+    other = make_team_env(config.maps[0], dataclasses.replace(config, model=team_config.model), seed=3).reset()
+    first = ExplorationEnv(find_maps(config.maps), config.env, seed=3).reset()
+    assert not torch.equal(other.get(team_key("observation", "candidate_points"))[0], first.get("candidate_points"))

@@ -14,10 +14,10 @@ from torchrl.modules import set_recurrent_mode
 from envs import GridMap
 from kit import write_training_maps
 from lags_rl.config import load_config
-from lags_rl.lags_env import make_env
+from lags_rl.team_env import make_team_env
 from lags_rl.models import ActorHead
 from lags_rl.checkpoint import CheckpointError, export_checkpoint, load_checkpoint
-from lags_rl.train import build_learner, make_collector, train, update
+from lags_rl.train import acting_policy, build_learner, make_collector, train, update
 from lags_rl.train import save as save_checkpoint
 
 
@@ -36,9 +36,9 @@ def tiny_config(tmp_path):
 def collect_batch(config, learner, steps=16, seed=0):
     """A [steps] batch as a collector gathers it: sampled actions (InteractionType.RANDOM; a bare
     ``env.rollout`` would take the policy's deterministic action), episodes reset as they end."""
-    env = make_env(config.maps[0], config, seed=seed)
+    env = make_team_env(config.maps[0], config, seed=seed)
     with torch.no_grad(), set_exploration_type(InteractionType.RANDOM):
-        return env.rollout(steps, learner.agent.get_policy_operator(), break_when_any_done=False)
+        return env.rollout(steps, acting_policy(learner.agent, config), break_when_any_done=False)
 
 
 def test_loss_decreases_on_a_fixed_batch(tiny_config):
@@ -58,7 +58,7 @@ def test_loss_decreases_on_a_fixed_batch(tiny_config):
 def test_new_weights_reach_the_workers(tiny_config):
     tiny_config.optim.total_frames = 1000
     learner = build_learner(tiny_config)
-    collector = make_collector(tiny_config, learner.agent.get_policy_operator())
+    collector = make_collector(tiny_config, acting_policy(learner.agent, tiny_config))
     try:
         batches = iter(collector)
         next(batches)
@@ -425,7 +425,7 @@ def test_sync_workers_deliver_one_on_policy_batch_of_every_worker(tiny_config):
     tiny_config.optim.total_frames = 1000
     learner = build_learner(tiny_config)
     assert learner.total_updates == math.ceil(1000 / (2 * 8))
-    collector = make_collector(tiny_config, learner.agent.get_policy_operator())
+    collector = make_collector(tiny_config, acting_policy(learner.agent, tiny_config))
     try:
         batches = iter(collector)
         first = next(batches)
@@ -487,23 +487,31 @@ def test_omega_matters_is_exact_on_random_candidate_sets():
     assert 50 < changes < 250  # both outcomes are exercised
 
 
-def test_the_env_records_whether_omega_mattered(tiny_config):
-    """("next", "omega_matters"): False on a stop, else whether omega can change the candidate."""
+def test_the_decision_rule_records_whether_omega_mattered(tiny_config):
+    """omega_matters (written with the decision, by the head after the actor): False on a stop,
+    else whether omega can change the candidate of robot 0's table; the env's action is the
+    candidate the rule picks for (omega, stop)."""
     from tensordict import TensorDict
 
-    from lags_rl.agent import omega_changes_choice
+    from lags_rl.agent import omega_changes_choice, select_action
+    from lags_rl.lags_head import TABLE, decision_head
 
-    env = make_env(tiny_config.maps[0], tiny_config, seed=0)
+    env = make_team_env(tiny_config.maps[0], tiny_config, seed=0)
+    head = decision_head(tiny_config)
+    max_gain = float(env.base_env._env.task.sensor.max_gain)
+    assert head.max_gain == max_gain
     td = env.reset()
     seen = set()
     for step in range(12):
-        base = env.base_env
-        expected_free = omega_changes_choice(base.last_observation, float(base.task.sensor.max_gain), base.scoring)
+        obs = {key: td.get(("robot", "observation", key))[0].numpy() for key in TABLE}
+        expected_free = omega_changes_choice(obs, max_gain, tiny_config.scoring)
         stop = step == 11
         td.set("action", TensorDict({"omega": torch.tensor([0.3]), "stop": torch.tensor([float(stop)])}, []))
+        td = head(td)
+        assert bool(td.get("omega_matters")) == (expected_free and not stop)
+        assert td.get(("robot", "action")).tolist() == [select_action(obs, 0.3, stop, max_gain, tiny_config.scoring)]
+        seen.add(bool(td.get("omega_matters")))
         td = env.step(td)
-        assert bool(td.get(("next", "omega_matters"))) == (expected_free and not stop)
-        seen.add(bool(td.get(("next", "omega_matters"))))
         if td.get(("next", "done")).any():
             break
         td = td.get("next").clone()
@@ -518,7 +526,7 @@ def test_masked_omega_gets_no_gradient_where_it_did_not_matter(tiny_config):
 
     def objective(matters):
         data = batch.clone()
-        data.set(("next", "omega_matters"), matters.reshape(16, 1))
+        data.set("omega_matters", matters.reshape(16, 1))
         learner.agent.zero_grad(set_to_none=True)
         loss = learner.loss(data)["loss_objective"]
         loss.backward()
@@ -565,7 +573,7 @@ def test_deterministic_evaluation_takes_the_beta_mean_and_the_bernoulli_mode(tin
     from torchrl.envs.utils import ExplorationType, set_exploration_type as set_type
 
     learner = build_learner(tiny_config)
-    env = make_env(tiny_config.maps[0], tiny_config, seed=0)
+    env = make_team_env(tiny_config.maps[0], tiny_config, seed=0)
     with torch.no_grad(), set_type(ExplorationType.DETERMINISTIC):
         td = learner.agent.get_policy_operator()(env.reset())
     c1, c0 = td.get(("params", "omega", "concentration1")), td.get(("params", "omega", "concentration0"))

@@ -24,6 +24,7 @@ from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weigh
 from ..config import TrainConfig, load_config
 from ..models import make_agent
 from ..rollout import run_policy_episode
+from ..team_env import GROUP, team_key
 from .base import ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
 SHIPPED = data_path("checkpoints")
@@ -70,7 +71,7 @@ class LagsMethod:
         if config.env.image_size is None:
             raise CheckpointError(f"{self.checkpoint}: its config has no env.image_size, so the network's size is unknown")
         image_size = tuple(config.env.image_size)
-        agent, _ = make_agent(image_size, config.model.hidden)
+        agent, _ = make_agent(image_size, config.model.hidden, group=GROUP)
         load_weights(agent, state["model"], self.checkpoint,
                      f"the network of its config (model.hidden={config.model.hidden}, env.image_size={list(image_size)})")
         agent.eval()
@@ -101,7 +102,7 @@ class OmegaSchedule:
         self.early, self.late, self.switch_at = early, late, switch_at
 
     def __call__(self, td):
-        explored = float(td.get("explored_rate").reshape(-1)[0])
+        explored = float(td.get(team_key("observation", "explored_rate")).reshape(-1)[0])
         omega = self.early if explored < self.switch_at else self.late
         td.set(("action", "omega"), torch.tensor([omega], dtype=torch.float32))
         td.set(("action", "stop"), torch.zeros(1))
