@@ -7,8 +7,7 @@ the spec check, the masks, the way on after an episode ended). Every check below
 parametrised over that list.
 
 The adapters: the Gymnasium env (``envs.gym_env``, through ``gymnasium.make``), the TorchRL env
-(``envs.torchrl_env``), and the LAGS-action TorchRL env (``lags_rl.lags_env``) bare and as built
-for training by ``make_env`` (with its transforms): ``group="single-robot"``; and the PettingZoo
+(``envs.torchrl_env``): ``group="single-robot"``; and the PettingZoo
 ``ParallelEnv`` (``envs.multi_robot``, two robots) bare and through torchrl's
 ``PettingZooWrapper`` (group ``"robot"``): ``group="multi-robot"``. A team adapter's observation
 flattens to ``{"<agent>/<key>": array}``, ``masks`` returns one entry per robot, its action is one
@@ -37,7 +36,6 @@ import pytest
 import torch
 from gymnasium.utils import seeding
 from kit import two_rooms
-from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
 from envs.gym_env import ENV_ID, ExplorationGymEnv
@@ -46,8 +44,6 @@ from envs.multi_robot import INFO_KEYS, MultiRobotExplorationEnv
 from envs.task import ExplorationTask, TaskConfig
 from envs.testing import assert_refused, check_gym_env, check_parallel_env, check_torchrl_env
 from envs.torchrl_env import ExplorationEnv
-from lags_rl.config import TrainConfig
-from lags_rl.lags_env import LagsEnv, make_env
 
 K = 5  # candidate slots: few, but the kit map still leaves some of them empty most of the time
 MAX_STEPS = 6  # short episodes: every run below ends by truncation at the latest
@@ -59,8 +55,8 @@ TASK_KEYS = frozenset({"image", "position", "candidate_points", "candidate_mi", 
 
 
 def task_config() -> TaskConfig:
-    # image_size explicit: make_env takes the TaskConfig as given, the others would pad to the map;
-    # 20 rows (8 of padding below the 12-row map): TrainConfig takes no image under 20 x 20 (the network's)
+    # image_size explicit (else the image is the map's): 20 rows, 8 of padding below the 12-row map,
+    # as a network's image of at least 20 x 20 (TrainConfig takes no smaller one)
     return TaskConfig(candidate_source="frontier", max_candidates=K, max_steps=MAX_STEPS,
                       sensor_radius=4, sensor_beams=90, image_size=(20, 30))
 
@@ -200,9 +196,8 @@ def gymnasium_adapter() -> Adapter:
     )
 
 
-def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_action: bool) -> Adapter:
-    """An Adapter over a TorchRL env (bare or transformed) from ``make()``; ``lags_action``:
-    (omega, stop) actions."""
+def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str) -> Adapter:
+    """An Adapter over a TorchRL env (bare or transformed) from ``make()``."""
     env = make()
     base = env.base_env if hasattr(env, "base_env") else env
     keys = frozenset(env.observation_spec.keys(True, True))
@@ -225,15 +220,11 @@ def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_actio
 
     def step(action):
         td = root().clone()
-        if lags_action:
-            td.set(("action", "omega"), action["omega"])
-            td.set(("action", "stop"), action["stop"])
-        else:
-            td.set("action", action)
+        td.set("action", action)
         stepped = env.step(td)
         state["pending"] = step_mdp(stepped)
         nxt = stepped.get("next")
-        task_action = int(nxt["selected"].item()) if lags_action else int(action.item())
+        task_action = int(action.item())
         return Step(nxt, float(nxt["reward"].item()), bool(nxt["terminated"].item()),
                     bool(nxt["truncated"].item()), task_action)
 
@@ -247,20 +238,11 @@ def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_actio
     def masks(td):
         return [(td["action_mask"].numpy(), td["candidate_points"].numpy(), base.task.candidates.points)]
 
-    if lags_action:
-        def random_action(td, rng):
-            stop = rng.random() < STOP_PROBABILITY
-            return {"omega": torch.tensor([rng.random()], dtype=torch.float32),
-                    "stop": torch.tensor([float(stop)], dtype=torch.float32)}
+    def random_action(td, rng):
+        return torch.tensor(random_discrete({"action_mask": td["action_mask"].numpy()}, rng), dtype=torch.int64)
 
-        def action_in_space(action):
-            return bool(env.full_action_spec["action"].is_in(TensorDict(action, batch_size=[])))
-    else:
-        def random_action(td, rng):
-            return torch.tensor(random_discrete({"action_mask": td["action_mask"].numpy()}, rng), dtype=torch.int64)
-
-        def action_in_space(action):
-            return bool(env.action_spec.is_in(action))
+    def action_in_space(action):
+        return bool(env.action_spec.is_in(action))
 
     def next_episode():
         td = root()  # torchrl resets where "done" is set: the caller just goes on stepping
@@ -269,7 +251,7 @@ def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_actio
 
     def library_check():
         report = check_torchrl_env(make, steps=2 * MAX_STEPS)
-        assert report.bad_actions_refused == (0 if lags_action else 6 * 2 * MAX_STEPS)  # LAGS: float actions
+        assert report.bad_actions_refused == 6 * 2 * MAX_STEPS
         # rollout goes on across episodes: the step after a done one starts a fresh episode
         env.set_seed(0)
         rollout = env.rollout(2 * MAX_STEPS + 1, drive_policy, break_when_any_done=False)
@@ -281,9 +263,7 @@ def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_actio
         assert rollout[t + 1]["stop_reason"].item() == 0
 
     def drive_policy(td):
-        """Never stops: the first valid candidate, or (LAGS) omega 0.5 without stop."""
-        if lags_action:
-            return td.update({("action", "omega"): torch.tensor([0.5]), ("action", "stop"): torch.tensor([0.0])})
+        """Never stops: the first valid candidate."""
         return td.update({"action": td["action_mask"].to(torch.int64).argmax(-1)})
 
     return Adapter(
@@ -300,11 +280,11 @@ def torchrl_adapter(make: Callable[[], ExplorationEnv], name: str, *, lags_actio
         masks=masks,
         next_episode=next_episode,
         library_check=library_check,
-        from_task_action=None if lags_action else (lambda i: torch.tensor(i, dtype=torch.int64)),
-        action_kind="lags" if lags_action else "discrete",
-        bad_actions=None if lags_action else lambda action: [
+        from_task_action=lambda i: torch.tensor(i, dtype=torch.int64),
+        action_kind="discrete",
+        bad_actions=lambda action: [
             torch.tensor(1.5), action.to(torch.float32), torch.tensor(True), torch.tensor(-1), torch.tensor(K + 1)],
-        integer_forms=None if lags_action else lambda action: [
+        integer_forms=lambda action: [
             action.to(torch.int32), action.to(torch.uint8), action.to(torch.int16)],
     )
 
@@ -491,10 +471,7 @@ def pettingzoo_torchrl_adapter() -> Adapter:
 # (team_config() for the multi-robot ones).
 ADAPTERS: dict[str, Callable[[], Adapter]] = {
     "gymnasium": gymnasium_adapter,
-    "torchrl": lambda: torchrl_adapter(lambda: ExplorationEnv(task_map(), task_config()), "torchrl", lags_action=False),
-    "lags": lambda: torchrl_adapter(lambda: LagsEnv(task_map(), task_config()), "lags", lags_action=True),
-    "lags-make-env": lambda: torchrl_adapter(lambda: make_env(task_map(), TrainConfig(env=task_config())),
-                                             "lags-make-env", lags_action=True),
+    "torchrl": lambda: torchrl_adapter(lambda: ExplorationEnv(task_map(), task_config()), "torchrl"),
     "pettingzoo": pettingzoo_adapter,
     "pettingzoo-torchrl": pettingzoo_torchrl_adapter,
 }

@@ -266,7 +266,10 @@ def test_the_lags_group_env_replays_the_single_robot_envs_episodes_for_the_same_
 
     config = dataclasses.replace(team_config, model=dataclasses.replace(team_config.model, kind="lags", hidden=8),
                                  env=dataclasses.replace(team_config.env, robots=1, candidate_source="bo"))
+    from torchrl.envs.utils import check_env_specs
+
     k = config.env.max_candidates
+    check_env_specs(make_team_env(config.maps[0], config, seed=0))  # with the root reward, is_init and LSTM states
     group = make_team_env(config.maps[0], config, seed=3)
     plain = ExplorationEnv(find_maps(config.maps), config.env, seed=3)
     choose = np.random.default_rng(0)
