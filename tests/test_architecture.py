@@ -136,3 +136,18 @@ for name in order:
 """
     done = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+MAX_MODULE_LINES = 600
+
+
+def test_no_module_is_over_600_lines():
+    """Small modules with one job each: a module that grows past 600 lines is split."""
+    long = {m: n for m, p in project_modules().items() if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, f"modules over {MAX_MODULE_LINES} lines: {long}"
+
+
+def test_the_line_limit_check_sees_every_package():
+    """The check above reads the simulator and the stack alike, packages included."""
+    modules = project_modules()
+    assert {"envs.task", "lags_rl.train", "lags_rl.evaluation.run", "lags_rl.bench.training"} <= set(modules)
