@@ -76,6 +76,16 @@ def overrides(folder, run_name, *more):
     ]
 
 
+def remove_and_wait_until_dead(cluster, node, timeout_s: float = 60.0) -> None:
+    """Remove ``node`` and wait until Ray's control store has declared it dead, so the run cannot
+    finish its frames on the other worker before the loss is seen (a quiet machine is fast)."""
+    cluster.remove_node(node, allow_graceful=False)
+    deadline = time.monotonic() + timeout_s
+    while any(n["NodeID"] == node.node_id and n["Alive"] for n in ray.nodes()):
+        assert time.monotonic() < deadline, f"node {node.node_id} still alive {timeout_s} s after its removal"
+        time.sleep(0.1)
+
+
 def after_updates(monkeypatch, actions: dict[int, object]) -> None:
     """Call ``actions[n]()`` right after the learner's ``n``-th update of the run."""
     real_update, updates = train_module.update, []
@@ -106,7 +116,7 @@ def test_a_lost_node_leaves_the_run_going_on_the_other_and_it_grows_back(cluster
             added.append(cluster.add_node(num_cpus=1))
 
     monkeypatch.setattr(train_module, "make_collector", capture)
-    after_updates(monkeypatch, {2: lambda: cluster.remove_node(worker_node, allow_graceful=False),  # worker 1's node
+    after_updates(monkeypatch, {2: lambda: remove_and_wait_until_dead(cluster, worker_node),  # worker 1's node
                                 **{n: add_a_node_once_shrunk for n in range(3, 12)}})
     config = load_config(None, overrides(folder, "shrink", "optim.total_frames=96", "collector.ray.max_restarts=2"))
     result = train_module.train(config, progress=False)
