@@ -372,6 +372,10 @@ class RestartingRayCollector:
                 self._restart(index, f"its Ray actor died ({_death_cause(exc)})")
                 pending = {actor.next.remote(): i for i, actor in enumerate(self.actors)}
                 continue
+            except ray.exceptions.ObjectLostError as exc:  # its batch was in the object store of a lost node
+                self._restart(index, f"its batch was lost with its node ({type(exc).__name__}: {_death_cause(exc)})")
+                pending = {actor.next.remote(): i for i, actor in enumerate(self.actors)}
+                continue
             except ray.exceptions.RayTaskError as exc:  # the worker's own Python error: a restart repeats it
                 print(f"collector.backend=ray: worker {index} on {self._label(index)} failed:\n{exc}",
                       file=sys.stderr, flush=True)  # the worker's traceback
