@@ -12,12 +12,24 @@ from envs import GridMap
 from .registry import Record, benchmark
 
 
+def throughput_record(config, name: str, maps: str) -> Record:
+    """Train ``config`` once and record its frames per second (after the workers are up) and the
+    learner's busy share."""
+    from lags_rl.train import train
+
+    start = time.perf_counter()
+    result = train(config, progress=False)
+    return {"name": name, "map": maps, "runs": 1, "median_ms": 1e3 / result["frames_per_s"],
+            "frames_per_s": round(result["frames_per_s"], 2), "learner_busy": round(result["learner_busy"], 3),
+            "frames": result["frames"], "wall_s": round(time.perf_counter() - start, 1)}
+
+
 @benchmark("train")
 def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
     """Training throughput with 1, 2 and 3 asynchronous workers (BO candidates, embedded
     training maps): frames/s after the workers are up, and the learner's busy share."""
     from lags_rl.config import load_train_config
-    from lags_rl.train import DEFAULT_CONFIG, train
+    from lags_rl.train import DEFAULT_CONFIG
 
     frames = 150 if quick else 900
     out: list[Record] = []
@@ -28,14 +40,7 @@ def bench_train(maps: list[GridMap], quick: bool) -> list[Record]:
                 f"logger.run_name=bench{workers}", "logger.eval_every=0", "logger.image_every=0",
                 "logger.checkpoint_every=0",
             ])
-            start = time.perf_counter()
-            result = train(config, progress=False)
-            out.append({
-                "name": f"train_{workers}_workers", "map": "maps/train", "runs": 1,
-                "median_ms": 1e3 / result["frames_per_s"], "frames_per_s": round(result["frames_per_s"], 2),
-                "learner_busy": round(result["learner_busy"], 3), "frames": result["frames"],
-                "wall_s": round(time.perf_counter() - start, 1),
-            })
+            out.append(throughput_record(config, f"train_{workers}_workers", "maps/train"))
     return out
 
 
@@ -92,14 +97,7 @@ def bench_train_pointer(maps: list[GridMap], quick: bool) -> list[Record]:
             for workers in (1, 2):
                 name = f"{source}_{workers}w"
                 config = load_train_config(config_path, pointer_overrides(folder, name, frames, workers, source))
-                start = time.perf_counter()
-                result = train(config, progress=False)
-                out.append({
-                    "name": f"pointer_{name}", "map": "maps/train+train_sizes", "runs": 1,
-                    "median_ms": 1e3 / result["frames_per_s"], "frames_per_s": round(result["frames_per_s"], 1),
-                    "learner_busy": round(result["learner_busy"], 3), "frames": result["frames"],
-                    "wall_s": round(time.perf_counter() - start, 1),
-                })
+                out.append(throughput_record(config, f"pointer_{name}", "maps/train+train_sizes"))
             name = f"{source}_profiled"
             config = load_train_config(config_path, pointer_overrides(folder, name, frames // 2, 1, source))
             profiler = cProfile.Profile()
