@@ -119,14 +119,11 @@ class StopSignals:
         workers, a local Ray): they inherit the block, so a signal to the whole process group
         reaches only the trainer, which stops them. A signal that arrives meanwhile is handled
         by the receiver thread, or when the block ends."""
-        if self._receiver is None or not hasattr(signal, "pthread_sigmask"):
+        if self._receiver is None:
             yield
             return
-        before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-        try:
+        with stop_signals_blocked():
             yield
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
     def hold(self) -> None:
         for signum in self._previous:
@@ -140,6 +137,26 @@ class StopSignals:
             signal.signal(signum, handler)
         self._previous.clear()
         self._done.set()
+
+
+@contextmanager
+def stop_signals_blocked() -> Iterator[None]:
+    """SIGINT and SIGTERM blocked in this thread while inside: the child processes it starts (and
+    the threads, which start replacements) inherit the block, so a signal to the whole process
+    group waits in them until they set their own handlers (or is the parent's alone to handle).
+    The ``multiprocessing`` resource tracker is started first: its start unblocks both signals
+    in the thread that starts it, which would undo the block for every child after it."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 # ------------------------------------------------------------------------------- before the run exists

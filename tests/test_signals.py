@@ -202,6 +202,8 @@ def test_a_signal_to_an_evaluations_process_group_stops_it_in_one_line_and_resum
     assert resumed.returncode == 0, resumed.stderr
     whole = subprocess.run([*command, "--out", str(tmp_path / "whole"), "--quiet"], capture_output=True, text=True, timeout=300)
     assert whole.returncode == 0, whole.stderr
+    # the pool's terminate signals workers already in their exit handlers: no traceback, no hang (it hung in CI)
+    assert "Traceback" not in resumed.stderr + whole.stderr, whole.stderr[-2000:]
 
     def rows(path):
         timing = {"decision_ms"}

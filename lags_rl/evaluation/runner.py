@@ -7,7 +7,9 @@ the process it runs in.
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
+import os
 import signal
 import sys
 from typing import Any, Iterator
@@ -18,6 +20,7 @@ from envs import GridMap, load_map
 from lags_rl.episode import TEAM_METRICS
 from lags_rl.methods import EpisodeSettings, is_team_method, make_method
 from lags_rl.progress import Progress
+from lags_rl.stopping import STOP_SIGNALS, stop_signals_blocked
 
 from .jobs import EvaluationError, Job, method_rng
 from .specs import MethodSpecs
@@ -64,17 +67,29 @@ def _init_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None
 
 def _init_pool_worker(method_options: MethodSpecs, settings: EpisodeSettings) -> None:
     """:func:`_init_worker` in a pool process. A terminal's Ctrl-C goes to the whole foreground
-    group: the worker ignores SIGINT and the evaluation stops the run. SIGTERM (``timeout``, Slurm,
-    or the pool's own terminate) ends the worker through ``SystemExit``, so the locks it holds on
-    the pool's queues are released on the way out (a worker killed holding one hangs the pool)."""
+    group: the worker ignores SIGINT and the evaluation stops the run. SIGTERM (``timeout``,
+    Slurm, or the pool's own terminate) ends the worker through ``SystemExit``, so the locks it
+    holds on the pool's queues are released on the way out (a worker killed holding one hangs the
+    pool). The worker starts with both signals blocked (:func:`~lags_rl.stopping.stop_signals_blocked`):
+    one that comes while it still imports waits for these handlers."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    atexit.register(signal.signal, signal.SIGTERM, _exit_now_on_sigterm)  # runs first: atexit is last in, first out
+    if hasattr(signal, "pthread_sigmask"):  # started with both blocked (a signal while importing is held, not a traceback)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     _init_worker(method_options, settings)
 
 
 def _exit_on_sigterm(signum, frame) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # exiting already: a second SIGTERM must not break the exit handlers
+    signal.signal(signal.SIGTERM, _exit_now_on_sigterm)  # exiting already: a second SIGTERM ends it at once
     raise SystemExit(128 + signum)
+
+
+def _exit_now_on_sigterm(signum, frame) -> None:
+    """SIGTERM once the worker is past its loop, in the exit handlers (Ray's ``shutdown``, which
+    torchrl's import registered, imports modules): an exception raised there can leave an import
+    lock held and the process hung, so the worker ends at once; it holds no lock of the pool."""
+    os._exit(128 + signum)
 
 
 def _failure(job: Job, what: str) -> dict[str, Any]:
@@ -173,9 +188,15 @@ def run_jobs(
                 bar.update(1)
         else:
             context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_pool_worker, initargs=(method_options, settings)) as pool:
+            with stop_signals_blocked():  # the workers start with them blocked, until their handlers are set
+                pool = context.Pool(workers, initializer=_init_pool_worker, initargs=(method_options, settings))
+            try:
                 for job, result in zip(jobs, pool.imap(_run_job, jobs, chunksize=1)):
                     yield job, result
                     bar.update(1)
+                pool.close()  # done: the workers end their loop and exit on their own, no signal sent
+                pool.join()
+            finally:
+                pool.terminate()  # stopped early (a signal, an error): SIGTERM ends the workers
     finally:
         bar.close()
