@@ -11,7 +11,9 @@ reads it with ``torch.load(weights_only=True)`` and a file that holds code is re
 3 image planes and had K + 1 actions; since version 2 the network has the team layout at every
 team size (5 planes, K + 2 actions, :mod:`lags_rl.team_env`), and :func:`upgrade_model` brings an
 older one to it on load with outputs unchanged: zero weights for the two teammate planes (empty
-with one robot) and a zero "continue" logit (masked with one robot).
+with one robot) and a zero "continue" logit (masked with one robot). Since version 3 each
+candidate has two more features (the rule's normalised distance and local score,
+:func:`lags_rl.models.candidate_features`); an older pointer gets zero weights for them.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ import torch
 from envs.atomic import atomic_path
 
 from .config import CONFIG_VERSION, TrainConfig, config_from_dict, to_dict
+from .models import CANDIDATE_FEATURES
 
 REQUIRED_KEYS = ("model", "optimizer", "scheduler", "counters", "config")
-CHECKPOINT_VERSION = 2  # 2: the candidate pointer has the team layout at every team size (upgrade_model)
+CHECKPOINT_VERSION = 3  # 2: the candidate pointer has the team layout at every team size; 3: 9 candidate features (upgrade_model)
 TEAM_PLANES, TEAM_EXTRA_ACTIONS = 5, 2  # image planes and extra actions (stop, continue) of the team layout
 
 
@@ -81,8 +84,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 def upgrade_model(state: dict[str, Any]) -> dict[str, Any]:
     """``state`` with its weights in the layout of :data:`CHECKPOINT_VERSION` (see the module
     docstring): a version-1 candidate pointer's first convolution gets zero weights for the
-    missing image planes and its extra-action layer a zero "continue" row, so every output it
-    gave is unchanged. Other networks are unchanged; the optimiser state is kept as it is (Adam's
+    missing image planes and its extra-action layer a zero "continue" row, and an older than
+    version-3 one zero weights for the new candidate features, so every output it gave is
+    unchanged. Other networks are unchanged; the optimiser state is kept as it is (Adam's
     moments of a padded tensor restart at zero for the new entries)."""
     if state.get("version", 1) >= CHECKPOINT_VERSION:
         return state
@@ -98,6 +102,8 @@ def upgrade_model(state: dict[str, Any]) -> dict[str, Any]:
                 model[key] = torch.cat([value, value.new_zeros(TEAM_EXTRA_ACTIONS - value.shape[0], value.shape[1])])
             elif key.endswith("extra.bias") and value.shape[0] < TEAM_EXTRA_ACTIONS:
                 model[key] = torch.cat([value, value.new_zeros(TEAM_EXTRA_ACTIONS - value.shape[0])])
+            elif key.endswith("phi.0.weight") and value.shape[1] < CANDIDATE_FEATURES:
+                model[key] = torch.cat([value, value.new_zeros(value.shape[0], CANDIDATE_FEATURES - value.shape[1])], 1)
         if state.get("optimizer"):
             state = {**state, "optimizer": _padded_adam_state(state["optimizer"], state["model"], model)}
     return {**state, "model": model, "version": CHECKPOINT_VERSION}

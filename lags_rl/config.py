@@ -40,6 +40,7 @@ MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4,
 MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_agent, make_candidate_agent
 ADVANTAGE_NORMALISATIONS = ("batch", "none")  # LossConfig.normalize_advantage
 COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.collect.make_collector
+TEACHER_RULES = ("none", "lags-fixed")  # TeacherConfig.rule: lags_rl.teacher
 
 
 class ConfigError(ValueError):
@@ -142,6 +143,31 @@ class RayConfig:
 
 
 @dataclass
+class TeacherConfig:
+    """A rule the candidate pointer imitates before and during RL (lags_rl.teacher, docs/training.md)."""
+
+    rule: str = "none"  # "lags-fixed": the LAGS rule at omega = 0 on the run's own candidates, stopping once the true explored rate passes env.rho (training only); "none": A2C from scratch
+    imitation_frames: int = 0  # the first frames are DAgger: the student acts, the teacher labels every state it reaches, the actor learns only the labels (cross-entropy), the critic its value loss
+    clone_coef: float = 1.0  # after imitation_frames: weight of the cloning term added to the A2C loss, decaying linearly to 0 over clone_decay_frames
+    clone_decay_frames: int = 50_000  # frames over which the cloning term decays to 0 after imitation (0: pure A2C at once)
+    buffer_frames: int = 8192  # DAgger's aggregate: the latest labelled decisions kept for replay (a 95x95 decision holds 180 kB)
+    replay_batches: int = 4  # per update while imitating: extra cross-entropy minibatches drawn from the aggregate
+    replay_batch_size: int = 256  # decisions per replayed minibatch
+
+    def __post_init__(self) -> None:
+        _require(self.rule in TEACHER_RULES, "rule", f"must be one of {', '.join(TEACHER_RULES)}", self.rule)
+        for name in ("imitation_frames", "clone_decay_frames", "replay_batches"):
+            _require(getattr(self, name) >= 0, name, "must be >= 0", getattr(self, name))
+        _require(self.clone_coef >= 0.0, "clone_coef", "must be >= 0", self.clone_coef)
+        for name in ("buffer_frames", "replay_batch_size"):
+            _require(getattr(self, name) >= 1, name, "must be >= 1", getattr(self, name))
+
+    @property
+    def enabled(self) -> bool:
+        return self.rule != "none"
+
+
+@dataclass
 class CollectorConfig:
     """The workers (asynchronous unless ``sync``)."""
 
@@ -197,6 +223,7 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)  # the optimiser
     collector: CollectorConfig = field(default_factory=CollectorConfig)  # the workers
     logger: LoggerConfig = field(default_factory=LoggerConfig)  # logs, checkpoints, evaluation
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)  # a rule to imitate first (DAgger), then a decaying cloning term
     seed: int = 0  # seeds the network's initial weights and every worker's episodes
     time_limit_minutes: float | None = None  # stop (and save) after this much wall time
 
@@ -216,6 +243,10 @@ class TrainConfig:
         if self.env.robots > 1 and self.model.kind != "candidate":
             raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")
+        if self.teacher.enabled and (self.model.kind != "candidate" or self.env.robots != 1):
+            raise ValueError(f"teacher.rule: the {self.teacher.rule} teacher labels the candidate pointer of one robot "
+                             f"(model.kind=candidate, env.robots=1), got model.kind={self.model.kind!r}, "
+                             f"env.robots={self.env.robots}")
         if self.model.kind != "lags" and self.loss.mask_omega:
             raise ValueError(f"loss.mask_omega: only model.kind=lags has an omega head, "
                              f"got model.kind={self.model.kind!r}")

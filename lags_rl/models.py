@@ -33,6 +33,8 @@ from tensordict.nn import CompositeDistribution, TensorDictModule, TensorDictSeq
 from torch import nn
 from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
 
+from .config import LagsScoring
+
 RECURRENT_KEYS = ("recurrent_state_h", "recurrent_state_c")
 
 
@@ -148,7 +150,10 @@ def make_agent(image_size: tuple[int, int], hidden: int = 256, stop_bias: float 
 
 
 # ------------------------------------------------------------------------------- candidate pointer
-CANDIDATE_FEATURES = 7  # MI / G_max, distance / R, clearance / R, is_local, near_teammate, offset / R (2)
+# MI / G_max, distance / R, clearance / R, is_local, near_teammate, offset / R (2), then two that let the
+# pointer express the LAGS rule's score exactly (the teacher's, lags_rl.teacher): distance / the decision's
+# largest distance (eq. 13's d) and the local score of eq. 10-11
+CANDIDATE_FEATURES = 9
 CANDIDATE_KEYS = ("position", "candidate_points", "candidate_mi", "candidate_distance", "candidate_clearance",
                   "candidate_is_local")
 
@@ -173,14 +178,24 @@ class PooledConvEncoder(ImageEncoder):
 
 
 def candidate_features(position, points, mi, distance, clearance, is_local, near_teammate, max_gain: float,
-                       radius: float) -> torch.Tensor:
-    """(..., K, 7) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`)."""
+                       radius: float, scoring: LagsScoring | None = None) -> torch.Tensor:
+    """(..., K, 9) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`).
+    The last two: ``d`` of eq. 13 (empty slots are zero, so the largest distance is the valid
+    slots' largest) and the local score of eq. 10-11 under ``scoring`` (default: the paper's), so
+    the rule's score at omega = 0, ``local + eta (1 - d)`` (eq. 14), is linear in the features."""
+    scoring = scoring if scoring is not None else LagsScoring()
     offset = (points - position.unsqueeze(-2)).float() / radius
     if near_teammate is None:
         near_teammate = torch.zeros_like(mi)
-    scalars = torch.stack([mi.float() / max_gain, distance.float() / radius, clearance.float() / radius,
-                           is_local.float(), near_teammate.float()], dim=-1)
-    return torch.cat([scalars, offset], dim=-1)
+    mi, distance, clearance = mi.float(), distance.float(), clearance.float()
+    longest = distance.amax(-1, keepdim=True)
+    share = torch.where(longest > 0, distance / longest.clamp_min(1e-12), torch.zeros_like(distance))
+    local = torch.clamp(mi / (scoring.gain_high * max_gain), max=1.0)  # eq. 11
+    rejected = (mi <= scoring.gain_low * max_gain) | (clearance < scoring.min_clearance + 1)  # eq. 10
+    local = torch.where(rejected, -torch.ones_like(local), local)
+    scalars = torch.stack([mi / max_gain, distance / radius, clearance / radius, is_local.float(),
+                           near_teammate.float()], dim=-1)
+    return torch.cat([scalars, offset, share.unsqueeze(-1), local.unsqueeze(-1)], dim=-1)
 
 
 class CandidateHead(nn.Module):
@@ -194,9 +209,10 @@ class CandidateHead(nn.Module):
     """
 
     def __init__(self, hidden: int, max_gain: float, radius: float, n_extra: int = 2, candidate_hidden: int = 64,
-                 stop_bias: float = -3.0) -> None:
+                 stop_bias: float = -3.0, scoring: LagsScoring | None = None) -> None:
         super().__init__()
         self.max_gain, self.radius = float(max_gain), float(radius)
+        self.scoring = scoring if scoring is not None else LagsScoring()
         self.phi = nn.Sequential(nn.Linear(CANDIDATE_FEATURES, candidate_hidden), nn.ReLU(),
                                  nn.Linear(candidate_hidden, candidate_hidden), nn.ReLU())
         self.score = nn.Sequential(nn.Linear(candidate_hidden + hidden, candidate_hidden), nn.ReLU(),
@@ -208,7 +224,7 @@ class CandidateHead(nn.Module):
 
     def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None):
         features = candidate_features(position, points, mi, distance, clearance, is_local, near_teammate,
-                                      self.max_gain, self.radius)
+                                      self.max_gain, self.radius, self.scoring)
         phi = self.phi(features)
         context = embedding.unsqueeze(-2).expand(*phi.shape[:-1], embedding.shape[-1])
         scores = self.score(torch.cat([phi, context], dim=-1)).squeeze(-1)
@@ -242,6 +258,7 @@ def make_candidate_agent(
     candidate_hidden: int = 64,
     stop_bias: float = -3.0,
     privileged_critic: bool = False,
+    scoring: LagsScoring | None = None,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -255,7 +272,8 @@ def make_candidate_agent(
     holds the shared belief and every teammate's cell and target). With ``privileged_critic`` the
     value is linear in the embedding and the true explored rate (:class:`PrivilegedValue`), which
     the actor never reads: the policy stays a function of the belief, and only the advantages
-    (training) use the known map.
+    (training) use the known map. ``scoring``: the LAGS rule whose local score is a candidate
+    feature (:func:`candidate_features`; the run's ``config.scoring``).
     """
     from torchrl.modules import MaskedCategorical
 
@@ -268,7 +286,7 @@ def make_candidate_agent(
     candidate_in = [obs(k) for k in CANDIDATE_KEYS] + ([obs("candidate_near_teammate")] if teammates else [])
     encoder = TensorDictModule(PooledConvEncoder(in_channels, hidden), in_keys=[obs("image")],
                                out_keys=[key("embedding")])
-    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias),
+    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias, scoring),
                             in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
     actor = ProbabilisticActor(
         head,

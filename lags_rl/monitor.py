@@ -199,6 +199,8 @@ class RunLogger:
         rgb = belief_rgb(images[-1, 0, 0].numpy())
         robots = images.shape[1]
         positions = batch.get(team_key("observation", "position")).reshape(-1, robots, 2).numpy()[first:]
+        f = _image_factor(positions, images.shape[-2:])
+        positions = positions // f  # map cells -> image pixels (a map larger than the image is seen reduced)
         colours = [ROBOT_COLOURS[i % len(ROBOT_COLOURS)] for i in range(robots)]
         paths = [(driven_path(images[first:, 0, 0].numpy(), positions[:, i]), colours[i]) for i in range(robots)]
         boxes = []
@@ -207,7 +209,7 @@ class RunLogger:
             for i in range(robots):
                 target = mates[1, 0] if i == 0 else mates[0, i - 1]
                 if (target >= 0).all():
-                    boxes.append((tuple(target), colours[i]))
+                    boxes.append((tuple(target // f), colours[i]))
         for (r, c), colour in zip(positions[-1], colours):
             rgb[r, c] = colour
         return upscaled_with_paths(rgb, paths, size, boxes)
@@ -295,6 +297,16 @@ def last_episode_start(batch: TensorDictBase) -> int:
     """The index of the batch's first step of its last episode (a batch is ``[T]``)."""
     done = batch.get(("next", "done")).reshape(-1).numpy()
     return int(np.flatnonzero(done[:-1])[-1] + 1) if done[:-1].any() else 0
+
+
+def _image_factor(cells: np.ndarray, image_shape: tuple[int, int]) -> int:
+    """The reduction from map cells to image pixels (:func:`envs.task.image_factor`) for cells
+    ``(..., 2)`` the robots stood on: the batch does not hold the map's shape, so the smallest
+    integer factor that puts every cell inside the image (1 when the map fits it, as on every map
+    up to the image's size; on a larger map it can only be under the true factor if the robots
+    never went near the far edges, and then the picture is drawn at that scale)."""
+    cells = cells.reshape(-1, 2)
+    return max(1, *(-(-(int(cells[:, axis].max()) + 1) // int(image_shape[axis])) for axis in (0, 1)))
 
 
 def driven_path(beliefs: np.ndarray, stops: np.ndarray) -> np.ndarray:

@@ -1,5 +1,7 @@
 """Figures: ``python -m lags_rl.plots candidates --map PNG [--seed S] [--rate R] --out fig3.png``,
-``python -m lags_rl.plots maps-stream --seed 0 --count 24 --out docs/img/map_stream.png``.
+``python -m lags_rl.plots maps-stream --seed 0 --count 24 --out docs/img/map_stream.png``,
+``python -m lags_rl.plots curves [LABEL=]RUN_DIR ... --tags episode/team_return --out curves.png``
+(training curves from the runs' TensorBoard events).
 
 ``candidates`` draws paper Fig. 3 for one map state: (a) the belief with the robot and its
 local window, (b) the exact MI surface, (c) the GP mean after the Sobol samples, (d) after the
@@ -334,6 +336,57 @@ def map_stream_figure(stream: MapStream, count: int, cols: int = 6):
     return fig
 
 
+def read_scalars(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, values) of one TensorBoard scalar of a training run's folder (every event file in
+    it, in step order); a one-line ValueError naming the folder if it holds no such curve."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    files = sorted(Path(run_dir).glob("events.out.tfevents*"))
+    if not files:
+        raise ValueError(f"{run_dir}: no TensorBoard events (a training run's folder holds events.out.tfevents.*)")
+    points = []
+    for path in files:
+        events = EventAccumulator(str(path), size_guidance={"scalars": 0})
+        events.Reload()
+        if tag in events.Tags()["scalars"]:
+            points += [(e.step, e.value) for e in events.Scalars(tag)]
+    if not points:
+        raise ValueError(f"{run_dir}: no scalar {tag!r} in its TensorBoard events")
+    points.sort(key=lambda p: p[0])
+    return np.array([p[0] for p in points]), np.array([p[1] for p in points], dtype=float)
+
+
+def curves_figure(runs: dict[str, Path], tags: list[str], window: int = 200):
+    """One panel per TensorBoard ``tag``, one line per run: the running mean over ``window``
+    points (episodes for ``episode/*``, updates for ``train/*``) against the frames trained."""
+    fig, axes = plt.subplots(1, len(tags), figsize=(4.2 * len(tags), 3.4), squeeze=False)
+    for ax, tag in zip(axes[0], tags):
+        for (label, run_dir), colour in zip(runs.items(), plt.cm.tab10.colors):
+            frames, values = read_scalars(run_dir, tag)
+            w = max(1, min(window, len(values)))
+            smooth = np.convolve(values, np.ones(w) / w, mode="valid")
+            ax.plot(frames[w - 1:], smooth, color=colour, label=label, linewidth=1.4)
+        ax.set_title(tag, fontsize=10)
+        ax.set_xlabel("frames (decisions)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"running means over {window} points", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def _cmd_curves(args: argparse.Namespace) -> int:
+    runs = {}
+    for spec in args.runs:
+        label, _, folder = spec.rpartition("=")
+        runs[label or Path(folder).name] = Path(folder)
+    fig = curves_figure(runs, args.tags.split(","), args.window)
+    save_figure_atomic(fig, args.out, dpi=args.dpi)
+    plt.close(fig)
+    print(f"wrote {args.out} ({len(runs)} runs, {args.tags})")
+    return 0
+
+
 def _cmd_maps_stream(args: argparse.Namespace) -> int:
     if args.count < 1 or args.cols < 1:
         raise ValueError(f"--count and --cols must be >= 1, got {args.count}, {args.cols}")
@@ -376,6 +429,14 @@ def main(argv: list[str] | None = None) -> int:
     stream.add_argument("--dpi", type=int, default=80)
     stream.add_argument("--out", type=Path, default=Path("map_stream.png"))
     stream.set_defaults(func=_cmd_maps_stream)
+    curves = sub.add_parser("curves", help="training curves of runs from their TensorBoard events")
+    curves.add_argument("runs", nargs="+", help="run folders (logger.log_dir/logger.run_name), each as LABEL=FOLDER or FOLDER")
+    curves.add_argument("--tags", default="episode/team_return,episode/explored_rate",
+                        help="comma-separated TensorBoard scalars, one panel each (default: %(default)s)")
+    curves.add_argument("--window", type=int, default=200, help="running-mean window in points (default 200)")
+    curves.add_argument("--dpi", type=int, default=100)
+    curves.add_argument("--out", type=Path, default=Path("curves.png"))
+    curves.set_defaults(func=_cmd_curves)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

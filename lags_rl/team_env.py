@@ -173,4 +173,5 @@ def make_team_agent(config: TrainConfig):
     return make_candidate_agent(IMAGE_PLANES, config.model.hidden,
                                 max_gain=float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
                                 radius=float(env.sensor_radius), group=GROUP, n_extra=2, teammates=True,
-                                stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic)
+                                stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic,
+                                scoring=config.scoring)

@@ -57,6 +57,7 @@ from .models import make_agent
 from .monitor import RunLogger, episode_stats
 from .progress import Progress
 from .stopping import RunInterrupted, StopRequested, StopSignals, exit_code  # noqa: F401 - RunInterrupted: the second SIGTERM
+from .teacher import Teacher
 from .team_env import GROUP, make_team_agent
 from .threads import single_threaded
 
@@ -93,6 +94,7 @@ class Learner:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     total_updates: int
+    teacher: Teacher | None = None  # config.teacher: DAgger, then a decaying cloning term (lags_rl.teacher)
 
 
 def build_learner(config: TrainConfig) -> Learner:
@@ -105,7 +107,8 @@ def build_learner(config: TrainConfig) -> Learner:
     loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
-    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates)
+    teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
+    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher)
 
 
 def make_network(config: TrainConfig):
@@ -186,32 +189,58 @@ def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, 
 
 
 # ------------------------------------------------------------------------------- the loop
-def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float) -> dict[str, float]:
+def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames: int = 0) -> dict[str, float]:
     """One A2C step on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``);
     raises TrainingError on a non-finite loss. Returns every loss term, the total, the entropy
     (with a composite action also per head: ``entropy_omega``, ``entropy_stop``), ``log_ratio``
-    (the policy lag, :class:`DiagnosedA2CLoss`, before the step), the gradient norm and the rate."""
+    (the policy lag, :class:`DiagnosedA2CLoss`, before the step), the gradient norm and the rate.
+
+    With a teacher (``frames``: collected before this batch) the batch is labelled and
+    ``loss_clone`` (its weight times the cross-entropy to the teacher's actions) joins the sum;
+    while imitating, the policy-gradient and entropy terms are reported but not applied, and
+    ``teacher.replay_batches`` more steps are taken on minibatches of the aggregate (DAgger)."""
     with torch.no_grad(), set_recurrent_mode(True):
         learner.advantage(batch)
     losses = learner.loss(batch)
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    teacher, extra = learner.teacher, {}
+    imitating = teacher is not None and teacher.imitating(frames)
+    if teacher is not None:
+        labelled = teacher.label(batch)
+        cross_entropy, agreement = teacher.cross_entropy(labelled)
+        extra = {"clone_weight": teacher.clone_weight(frames), "teacher_agreement": float(agreement),
+                 "clone_cross_entropy": float(cross_entropy.detach())}
+        terms["loss_clone"] = extra["clone_weight"] * cross_entropy
+        if imitating:
+            teacher.add(labelled)
     for name, value in terms.items():
         if not torch.isfinite(value):
             raise TrainingError(f"{name} is {value.item()} (non-finite)")
-    total = sum(terms.values())
-    learner.optimizer.zero_grad(set_to_none=True)
-    total.backward()
-    grad_norm = torch.nn.utils.clip_grad_norm_(learner.agent.parameters(), max_grad_norm)
-    if not torch.isfinite(grad_norm):
-        raise TrainingError(f"the gradient norm is {grad_norm.item()} (non-finite)")
-    learner.optimizer.step()
+    applied = {k: v for k, v in terms.items() if not (imitating and k in ("loss_objective", "loss_entropy"))}
+    total = sum(applied.values())
+    grad_norm = _step(learner, total, max_grad_norm)
     learner.scheduler.step()
+    for _ in range(teacher.settings.replay_batches if imitating else 0):  # DAgger: retrain on the aggregate
+        replayed, _ = teacher.cross_entropy(teacher.replay())
+        _step(learner, replayed, max_grad_norm)
     out = {k: float(v.detach()) for k, v in terms.items()}
+    out.update(extra)
     entropy = losses.get("entropy", torch.tensor(float("nan")))
     out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
     out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio"))})
     out["lr"] = learner.optimizer.param_groups[0]["lr"]
     return out
+
+
+def _step(learner: Learner, loss: torch.Tensor, max_grad_norm: float) -> torch.Tensor:
+    """One Adam step on ``loss`` with the gradient clipped to ``max_grad_norm``; its norm."""
+    learner.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(learner.agent.parameters(), max_grad_norm)
+    if not torch.isfinite(grad_norm):
+        raise TrainingError(f"the gradient norm is {grad_norm.item()} (non-finite)")
+    learner.optimizer.step()
+    return grad_norm
 
 
 def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False,
@@ -270,7 +299,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                 break
             tic = time.perf_counter()
             try:
-                stats = update(learner, batch, config.loss.max_grad_norm)
+                stats = update(learner, batch, config.loss.max_grad_norm, counters["frames"])
             except TrainingError as exc:
                 raise TrainingError(
                     f"update {counters['updates'] + 1}: {exc}; stopped, the last good checkpoint is {checkpoint}"

@@ -137,7 +137,7 @@ def test_every_config_field_is_documented():
         docs = field_docs(cls)
         missing += [f"{cls.__name__}.{f.name}" for f in dataclasses.fields(cls) if f.name not in docs]
         stack += [t for t in typing.get_type_hints(cls).values() if dataclasses.is_dataclass(t) and t not in seen]
-    assert len(seen) == 10  # TrainConfig, its eight sections and collector.ray
+    assert len(seen) == 11  # TrainConfig, its nine sections and collector.ray
     assert not missing, f"fields without documentation: {missing}"
 
 

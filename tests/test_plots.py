@@ -186,3 +186,23 @@ def test_log_config_keeps_one_event_folder_with_the_hparams(tmp_path):
     assert not [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
     values = [v for f in files for event in EventFileLoader(str(f)).Load() for v in event.summary.value]
     assert {v.metadata.plugin_data.plugin_name for v in values} >= {"text", "hparams"}
+
+
+def test_training_curves_are_read_from_the_runs_tensorboard_events_and_drawn(tmp_path, capsys):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from lags_rl.plots import main, read_scalars
+
+    for name, offset in (("a", 0.0), ("b", 1.0)):
+        writer = SummaryWriter(str(tmp_path / name))
+        for step in range(30):
+            writer.add_scalar("episode/team_return", offset + step, global_step=10 * step)
+        writer.close()
+    frames, values = read_scalars(tmp_path / "b", "episode/team_return")
+    assert frames.tolist() == [10 * s for s in range(30)] and values.tolist() == [1.0 + s for s in range(30)]
+    out = tmp_path / "curves.png"
+    assert main(["curves", f"first={tmp_path / 'a'}", str(tmp_path / "b"), "--tags", "episode/team_return",
+                 "--window", "5", "--out", str(out)]) == 0
+    assert out.stat().st_size > 5000
+    assert main(["curves", str(tmp_path / "a"), "--tags", "episode/missing", "--out", str(out)]) == 1
+    assert "no scalar 'episode/missing'" in capsys.readouterr().err

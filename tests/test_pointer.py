@@ -205,7 +205,7 @@ def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_
     from tensordict import TensorDict
 
     from envs import BeamSensor
-    from lags_rl.checkpoint import load_checkpoint, load_weights, save_atomic
+    from lags_rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, load_weights, save_atomic
     from lags_rl.config import to_dict
     from lags_rl.models import make_candidate_agent
     from lags_rl.team_env import GROUP, make_team_agent, make_team_env, team_key
@@ -214,13 +214,18 @@ def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_
     torch.manual_seed(7)
     old = make_candidate_agent(3, pointer_config.model.hidden, float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
                                float(env.sensor_radius), group=GROUP, n_extra=1, teammates=False)
+    head = next(m for m in old.modules() if isinstance(m, CandidateHead))
     with torch.no_grad():
-        next(m for m in old.modules() if isinstance(m, CandidateHead)).extra.bias.fill_(0.3)
+        head.extra.bias.fill_(0.3)
+        head.phi[0].weight[:, 7:] = 0.0  # version 1 had 7 candidate features: the two rule features were not read
+    weights = old.state_dict()
+    phi = next(key for key in weights if key.endswith("phi.0.weight"))
+    weights[phi] = weights[phi][:, :7].clone()
     path = tmp_path / "v1.pt"
-    save_atomic({"version": 1, "config_version": 2, "model": old.state_dict(), "optimizer": None, "scheduler": None,
+    save_atomic({"version": 1, "config_version": 2, "model": weights, "optimizer": None, "scheduler": None,
                  "counters": {"updates": 1, "frames": 1, "episodes": 0}, "config": to_dict(pointer_config)}, path)
     state = load_checkpoint(path)
-    assert state["version"] == 2
+    assert state["version"] == CHECKPOINT_VERSION == 3 and state["model"][phi].shape[1] == 9
     new = make_team_agent(pointer_config)
     load_weights(new, state["model"], path, "the team layout")
     td = make_team_env(find_maps(pointer_config.maps), pointer_config, seed=0).reset()

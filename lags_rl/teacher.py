@@ -1,0 +1,111 @@
+"""The teacher of the candidate pointer: the LAGS rule at omega = 0 on the run's own candidates,
+stopping where the true explored rate passes rho, as a batched torch function of the group env's
+observations (``teacher.rule=lags-fixed``).
+
+:func:`rule_scores` is eq. 10-14 for every candidate slot of a batch of decisions (the numpy
+reference, one decision at a time, is :func:`lags_rl.agent.fused_scores`);
+:func:`teacher_actions` is :func:`lags_rl.agent.select_action` at omega = 0 for each robot, with
+the stop read from the privileged explored rate (training only: the student never sees it). The
+labels are what ``lags-fixed:omega=0`` on the same candidates would do in each state the student
+reaches (DAgger's expert query), so they cost no extra episode.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from .config import LagsScoring
+
+
+def rule_scores(mi: torch.Tensor, distance: torch.Tensor, clearance: torch.Tensor, mask: torch.Tensor,
+                omega: float, max_gain: float, scoring: LagsScoring) -> torch.Tensor:
+    """Eq. 14 ``local + eta * global`` (or the global score alone, ``use_local=False``) of every
+    slot ``(..., K)``, in float64; ``-inf`` where ``mask`` is False. ``g`` and ``d`` of eq. 13 are
+    normalised by their largest value over the valid slots of each decision."""
+    mi, distance, clearance = (x.to(torch.float64) for x in (mi, distance, clearance))
+    zero = torch.zeros_like(mi)
+    g_max = torch.where(mask, mi, zero).amax(-1, keepdim=True)
+    d_max = torch.where(mask, distance, zero).amax(-1, keepdim=True)
+    g = torch.where(g_max > 0, mi / g_max.clamp_min(1e-300), zero)
+    d = torch.where(d_max > 0, distance / d_max.clamp_min(1e-300), zero)
+    score = omega * g + (1.0 - omega) * (1.0 - d)  # eq. 13
+    if scoring.use_local:  # eq. 10-11: min(I / I_ht, 1), -1 at or below I_lt or next to a known obstacle
+        local = torch.clamp(mi / (scoring.gain_high * max_gain), max=1.0)
+        rejected = (mi <= scoring.gain_low * max_gain) | (clearance < scoring.min_clearance + 1)
+        score = torch.where(rejected, -torch.ones_like(local), local) + scoring.eta * score
+    return torch.where(mask, score, torch.full_like(score, -torch.inf))
+
+
+def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsScoring, rho: float) -> torch.Tensor:
+    """The teacher's action for every robot of a batch of group observations (``(..., N)`` int64):
+    the best valid candidate by :func:`rule_scores` at omega = 0 (ties: the lower slot), or stop
+    (slot K) once the true explored rate is above ``rho`` or no candidate is left."""
+    mask = observation.get("candidate_mask").bool()
+    scores = rule_scores(observation.get("candidate_mi"), observation.get("candidate_distance"),
+                         observation.get("candidate_clearance"), mask, 0.0, max_gain, scoring)
+    best = scores.argmax(-1)  # the first of equal maxima: the lower index, as select_action
+    stop = (observation.get("explored_rate")[..., 0] > rho) | ~mask.any(-1)
+    return torch.where(stop, torch.full_like(best, mask.shape[-1]), best)
+
+
+class Teacher:
+    """DAgger for the candidate pointer (``config.teacher``): the teacher labels every state the
+    student's own rollouts reach (:func:`teacher_actions`), the labelled decisions are aggregated
+    (the latest ``buffer_frames``, a torchrl ``ReplayBuffer``), and the actor is trained on them by
+    cross-entropy. For the first ``imitation_frames`` this is all the actor learns (the critic
+    learns its value loss meanwhile); after them the cross-entropy on each batch is added to the
+    A2C loss with a weight that decays linearly from ``clone_coef`` to 0 over
+    ``clone_decay_frames`` (:meth:`clone_weight`)."""
+
+    LABEL = "teacher_action"
+
+    def __init__(self, config, policy, group: str = "robot") -> None:
+        from envs import BeamSensor
+        from torchrl.data import LazyTensorStorage, ReplayBuffer
+        from torchrl.data.replay_buffers.samplers import RandomSampler
+
+        self.settings, self.policy, self.group = config.teacher, policy, group
+        self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+        self.scoring, self.rho = config.scoring, float(config.env.rho)
+        self.keys = [key for key in policy.in_keys if isinstance(key, tuple) and key[0] == group]
+        self.aggregate = ReplayBuffer(storage=LazyTensorStorage(self.settings.buffer_frames), sampler=RandomSampler(),
+                                      batch_size=self.settings.replay_batch_size)
+
+    def imitating(self, frames: int) -> bool:
+        """Whether the run (``frames`` collected before this update) is still in the DAgger phase."""
+        return frames < self.settings.imitation_frames
+
+    def clone_weight(self, frames: int) -> float:
+        """The cloning term's weight after ``frames``: 1 while imitating, then ``clone_coef``
+        decaying linearly to 0 over ``clone_decay_frames``."""
+        if self.imitating(frames):
+            return 1.0
+        decay = self.settings.clone_decay_frames
+        done = (frames - self.settings.imitation_frames) / decay if decay else 1.0
+        return self.settings.clone_coef * max(0.0, 1.0 - done)
+
+    def label(self, batch: TensorDictBase) -> TensorDictBase:
+        """The decisions of ``batch`` flattened, with the policy's inputs and the teacher's label
+        ``(group, "teacher_action")``; added to the aggregate while imitating (``add``)."""
+        flat = batch.reshape(-1)
+        labels = teacher_actions(flat.get((self.group, "observation")), self.max_gain, self.scoring, self.rho)
+        labelled = flat.select(*self.keys)
+        labelled.set((self.group, self.LABEL), labels)
+        return labelled
+
+    def add(self, labelled: TensorDictBase) -> None:
+        self.aggregate.extend(labelled)
+
+    def cross_entropy(self, labelled: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean ``-log pi(teacher's action)`` over the decisions and robots of ``labelled``, and
+        (detached) the share of them where the student's most likely action is the teacher's."""
+        dist = self.policy.get_dist(labelled.clone(False))
+        labels = labelled.get((self.group, self.LABEL))
+        log_prob = dist.log_prob(labels)
+        agreement = (dist.logits.argmax(-1) == labels).float().mean().detach()
+        return -log_prob.mean(), agreement
+
+    def replay(self) -> TensorDictBase | None:
+        """A minibatch of the aggregate, or None while it is empty."""
+        return self.aggregate.sample() if len(self.aggregate) else None

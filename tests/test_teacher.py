@@ -1,0 +1,204 @@
+"""The pointer's teacher (lags_rl.teacher): the batched LAGS rule at omega = 0 against the numpy
+rule one decision at a time (lags_rl.agent.select_action), the candidate features that express
+its score, and DAgger in the training loop."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from envs import BeamSensor
+from lags_rl.agent import select_action
+from lags_rl.config import LagsScoring, load_config
+from lags_rl.models import candidate_features
+from lags_rl.teacher import Teacher, rule_scores, teacher_actions
+from lags_rl.team_env import GROUP, make_team_env, team_key
+from lags_rl.train import build_learner, update
+
+TABLE = ("candidate_mi", "candidate_distance", "candidate_clearance", "candidate_mask")
+
+
+def reference(obs: dict, max_gain: float, scoring: LagsScoring, rho: float) -> int:
+    """The teacher from the numpy rule: stop past rho, else select_action at omega = 0."""
+    k = len(obs["candidate_mask"])
+    return k if obs["explored_rate"][0] > rho else select_action(obs, 0.0, False, max_gain, scoring)
+
+
+def observations(config, steps: int, seed: int):
+    """The group env's observations over ``steps`` decisions of random valid actions."""
+    env = make_team_env(config.maps, config, seed=seed)
+    rng = np.random.default_rng(seed)
+    td, seen = env.reset(), []
+    for _ in range(steps):
+        seen.append(td.get(team_key("observation")).clone())
+        mask = td.get(team_key("action_mask"))[0, :-2].numpy()
+        valid = np.flatnonzero(mask)
+        action = int(rng.choice(valid)) if len(valid) else mask.shape[0]
+        td.set(team_key("action"), torch.tensor([action]))
+        td = env.step(td).get("next")
+        if td.get("done").any():
+            td = env.reset()
+    env.close()
+    return torch.stack(seen)
+
+
+@pytest.mark.parametrize("source", ["frontier", "lattice"])
+def test_the_teacher_picks_what_select_action_picks_at_omega_0_on_the_envs_observations(test_maps_dir, source):
+    config = load_config(None, [f"maps=[{test_maps_dir / 'gen_60x80_s1_0.png'}]", "model.kind=candidate",
+                                f"env.candidate_source={source}", "env.max_steps=40"])
+    seen = observations(config, 40, seed=3)
+    max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+    observation = seen
+    observation.get("explored_rate")[::5] = 0.97  # every fifth state past rho: the privileged stop
+    got = teacher_actions(observation, max_gain, config.scoring, config.env.rho)
+    assert got.shape == (40, 1)
+    want = [reference({key: observation.get(key)[t, 0].numpy() for key in (*TABLE, "explored_rate")},
+                      max_gain, config.scoring, config.env.rho) for t in range(40)]
+    assert got[:, 0].tolist() == want
+    k = config.env.max_candidates
+    assert (got[::5] == k).all() and (got[1::5] < k).any()
+
+
+@pytest.mark.parametrize("use_local", [True, False])
+def test_the_batched_rule_equals_the_numpy_rule_on_random_tables_with_ties(use_local):
+    rng = np.random.default_rng(0)
+    scoring, max_gain, k, n = LagsScoring(use_local=use_local), 300.0, 8, 400
+    mi = rng.choice([0.0, 3.0, 50.0, 120.0, 210.0, 300.0], size=(n, k)).astype(np.float32)  # ties on purpose
+    distance = rng.choice([0.0, 4.0, 9.5, 20.0], size=(n, k)).astype(np.float32)
+    clearance = rng.integers(0, 4, size=(n, k)).astype(np.float32)
+    mask = rng.random((n, k)) < 0.7
+    mask[:5] = False  # no candidate at all: stop
+    explored = rng.choice([0.5, 0.96], size=(n, 1)).astype(np.float32)
+    obs = TensorDict({"candidate_mi": torch.from_numpy(mi), "candidate_distance": torch.from_numpy(distance),
+                      "candidate_clearance": torch.from_numpy(clearance), "candidate_mask": torch.from_numpy(mask),
+                      "explored_rate": torch.from_numpy(explored)}, batch_size=[n])
+    got = teacher_actions(obs, max_gain, scoring, 0.95).tolist()
+    want = [reference({"candidate_mi": mi[i], "candidate_distance": distance[i], "candidate_clearance": clearance[i],
+                       "candidate_mask": mask[i], "explored_rate": explored[i]}, max_gain, scoring, 0.95) for i in range(n)]
+    assert got == want and got[:5] == [k] * 5
+
+
+def test_the_candidate_features_express_the_rules_score_at_omega_0_exactly():
+    """local + eta (1 - d) (eq. 14 at omega = 0) from the two rule features is the rule's score."""
+    rng = np.random.default_rng(1)
+    scoring, max_gain, radius, k = LagsScoring(), 250.0, 8.0, 10
+    mi = torch.from_numpy(rng.uniform(0, 260, (50, k)).astype(np.float32))
+    distance = torch.from_numpy(rng.uniform(1, 60, (50, k)).astype(np.float32))
+    clearance = torch.from_numpy(rng.integers(0, 4, (50, k)).astype(np.float32))
+    mask = torch.ones(50, k, dtype=torch.bool)
+    mask[:, 7:] = False
+    for table in (mi, distance, clearance):
+        table[~mask] = 0.0  # empty slots are zero, as the env writes them
+    features = candidate_features(torch.zeros(50, 2), torch.zeros(50, k, 2), mi, distance, clearance,
+                                  torch.zeros(50, k), None, max_gain, radius, scoring)
+    assert features.shape == (50, k, 9)
+    expressed = features[..., 8].double() + scoring.eta * (1.0 - features[..., 7].double())
+    rule = rule_scores(mi, distance, clearance, mask, 0.0, max_gain, scoring)
+    assert torch.allclose(expressed[mask], rule[mask], atol=1e-6)
+
+
+@pytest.fixture()
+def teacher_config(tmp_path, test_maps_dir):
+    return load_config(None, [
+        f"maps=[{test_maps_dir / 'gen_60x80_s1_0.png'}]", "env.image_size=[60, 80]", "env.max_steps=20",
+        "env.reward=path", "model.kind=candidate", "model.hidden=32", "collector.frames_per_batch=32",
+        "collector.workers=1", "optim.total_frames=96", "teacher.rule=lags-fixed", "teacher.imitation_frames=64",
+        "teacher.clone_decay_frames=64", "teacher.clone_coef=0.5", "teacher.replay_batches=0",
+        f"logger.log_dir={tmp_path / 'runs'}", "logger.eval_every=0", "logger.image_every=0",
+    ])
+
+
+def test_the_cloning_weight_is_1_while_imitating_then_decays_linearly_to_0(teacher_config):
+    teacher = build_learner(teacher_config).teacher
+    assert [teacher.clone_weight(f) for f in (0, 63, 64, 96, 128, 500)] == [1.0, 1.0, 0.5, 0.25, 0.0, 0.0]
+    assert teacher.imitating(63) and not teacher.imitating(64)
+
+
+def _batch(config, seed):
+    from lags_rl.collect import make_collector
+    from lags_rl.train import acting_policy
+
+    learner = build_learner(config)
+    collector = make_collector(config, acting_policy(learner.agent, config), 0, None, 0, on_loss=lambda: None)
+    batch = next(iter(collector))
+    collector.shutdown()
+    return batch
+
+
+def test_while_imitating_the_actor_learns_the_teachers_labels_only(teacher_config):
+    """In the DAgger phase the policy gradient is not applied: the pointer head's step is the
+    same whatever the rewards were; after it, the rewards change it (the A2C term is back)."""
+    batch = _batch(teacher_config, 0)
+    scrambled = batch.clone()
+    reward = scrambled.get(("next", GROUP, "reward"))
+    scrambled.set(("next", GROUP, "reward"), -3.0 * reward + torch.randn_like(reward))
+
+    def head_after(data, frames):
+        learner = build_learner(teacher_config)  # the same seed: the same initial weights
+        stats = update(learner, data.clone(), 40.0, frames)
+        head = next(m for m in learner.agent.modules() if type(m).__name__ == "CandidateHead")
+        return torch.cat([p.detach().reshape(-1) for p in head.parameters()]), stats
+
+    imitating, stats = head_after(batch, 0)
+    assert torch.equal(imitating, head_after(scrambled, 0)[0])
+    assert stats["clone_weight"] == 1.0 and 0.0 <= stats["teacher_agreement"] <= 1.0 and "loss_clone" in stats
+    assert not torch.equal(head_after(batch, 64)[0], head_after(scrambled, 64)[0])
+
+
+def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config):
+    batch = _batch(teacher_config, 0)
+    learner = build_learner(teacher_config)
+    teacher = learner.teacher
+    labelled = teacher.label(batch)
+    teacher.add(labelled)
+    assert len(teacher.aggregate) == batch.numel()
+    _, before = teacher.cross_entropy(labelled)
+    for group in learner.optimizer.param_groups:
+        group["lr"] = 3e-3
+    for _ in range(100):
+        loss, _ = teacher.cross_entropy(teacher.replay())
+        learner.optimizer.zero_grad()
+        loss.backward()
+        learner.optimizer.step()
+    _, after = teacher.cross_entropy(labelled)
+    assert after >= 0.9 and after > before
+
+
+def test_a_teacher_needs_the_one_robot_pointer():
+    from lags_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="teacher.rule"):
+        load_config(None, ["teacher.rule=lags-fixed"])  # model.kind=lags
+    with pytest.raises(ConfigError, match="teacher.rule"):
+        load_config(None, ["teacher.rule=lags-fixed", "model.kind=candidate", "env.robots=2"])
+
+
+def test_the_team_picture_of_a_map_larger_than_the_image_shows_it_reduced():
+    """A generated map larger than env.image_size is seen reduced by an integer factor: the
+    picture marks the robot at its reduced cell (it indexed the image with map cells before)."""
+    from lags_rl.monitor import RunLogger
+
+    image = torch.zeros(3, 1, 5, 10, 10)
+    image[:, :, 0] = 0.0
+    positions = torch.tensor([[[2, 3]], [[12, 15]], [[19, 4]]])  # a 20x20 map in a 10x10 image: factor 2
+    batch = TensorDict({GROUP: TensorDict({"observation": TensorDict({"image": image, "position": positions},
+                                                                      batch_size=[3, 1])}, batch_size=[3, 1]),
+                        ("next", "done"): torch.zeros(3, 1, dtype=torch.bool)}, batch_size=[3])
+
+    class Writer:
+        images = []
+
+        def add_image(self, tag, picture, step, dataformats="CHW"):
+            self.images.append(np.asarray(picture))
+
+    writer = Writer()
+    RunLogger(types.SimpleNamespace(experiment=writer), config=None).log_rollout_image({"frames": 1}, batch)
+    (picture,) = writer.images
+    scale = picture.shape[0] // 10
+    r, c = 19 // 2, 4 // 2
+    block = picture[r * scale: (r + 1) * scale, c * scale: (c + 1) * scale].reshape(-1, 3)
+    assert (block != 255).any(axis=1).mean() > 0.5  # the robot's colour at its reduced cell, not white floor
