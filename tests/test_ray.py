@@ -61,8 +61,8 @@ def kill_worker_after(monkeypatch, update_number: int, worker: int = 1) -> None:
         made.append(real_make(*args, **kwargs))
         return made[-1]
 
-    def update_then_kill(learner, batch, max_grad_norm):
-        out = real_update(learner, batch, max_grad_norm)
+    def update_then_kill(learner, batch, max_grad_norm, frames=0):
+        out = real_update(learner, batch, max_grad_norm, frames)
         updates.append(1)
         if len(updates) == update_number:
             from ray._private import state
@@ -126,8 +126,8 @@ def test_workers_that_hang_stop_the_run_in_one_line_with_a_checkpoint(local_ray,
         made.append(real_make(*args, **kwargs))
         return made[-1]
 
-    def update_then_freeze(learner, batch, max_grad_norm):
-        out = real_update(learner, batch, max_grad_norm)
+    def update_then_freeze(learner, batch, max_grad_norm, frames=0):
+        out = real_update(learner, batch, max_grad_norm, frames)
         if not stopped:
             stopped.extend(state.actors(a._actor_id.hex())["Pid"] for a in made[0].actors)
             for pid in stopped:

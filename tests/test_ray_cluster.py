@@ -90,8 +90,8 @@ def after_updates(monkeypatch, actions: dict[int, object]) -> None:
     """Call ``actions[n]()`` right after the learner's ``n``-th update of the run."""
     real_update, updates = train_module.update, []
 
-    def update_then_act(learner, batch, max_grad_norm):
-        out = real_update(learner, batch, max_grad_norm)
+    def update_then_act(learner, batch, max_grad_norm, frames=0):
+        out = real_update(learner, batch, max_grad_norm, frames)
         updates.append(1)
         if len(updates) in actions:
             actions[len(updates)]()

@@ -106,8 +106,8 @@ def test_a_dead_worker_stops_training_with_its_map_and_a_checkpoint(tiny_config,
         made.append(real_make(*args, **kwargs))
         return made[-1]
 
-    def update_then_kill(learner, batch, max_grad_norm):
-        out = real_update(learner, batch, max_grad_norm)
+    def update_then_kill(learner, batch, max_grad_norm, frames=0):
+        out = real_update(learner, batch, max_grad_norm, frames)
         if learner.scheduler.last_epoch == 2:  # after the second update, worker 1 crashes
             os.kill(made[0].procs[1].pid, signal.SIGKILL)
             made[0].procs[1].join(10)
