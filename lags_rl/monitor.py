@@ -196,11 +196,11 @@ class RunLogger:
         image = batch.get(team_key("observation", "image"))
         images = image.reshape(-1, *image.shape[-4:])  # (T, N, C, H, W): every robot sees the same belief
         first = last_episode_start(batch)
-        rgb = belief_rgb(images[-1, 0, 0].numpy())
         robots = images.shape[1]
         positions = batch.get(team_key("observation", "position")).reshape(-1, robots, 2).numpy()[first:]
         f = _image_factor(positions, images.shape[-2:])
         positions = positions // f  # map cells -> image pixels (a map larger than the image is seen reduced)
+        rgb = belief_rgb(images[-1, 0, 0].numpy(), at_least=tuple(positions.reshape(-1, 2).max(axis=0) + 1))
         colours = [ROBOT_COLOURS[i % len(ROBOT_COLOURS)] for i in range(robots)]
         paths = [(driven_path(images[first:, 0, 0].numpy(), positions[:, i]), colours[i]) for i in range(robots)]
         boxes = []
@@ -284,12 +284,15 @@ class RunLogger:
 
 
 # ------------------------------------------------------------------------------- pictures
-def belief_rgb(belief: np.ndarray) -> np.ndarray:
+def belief_rgb(belief: np.ndarray, at_least: tuple[int, int] = (0, 0)) -> np.ndarray:
     """(h, w, 3) uint8 picture of an occupancy-probability plane (free white, unknown grey, wall
     black), cropped to the map: the padding below and right of it is 1.0 (occupied), so keep the
-    cells that are not plus one cell of frame, so that a known outer wall stays in the picture."""
+    cells that are not plus one cell of frame, so that a known outer wall stays in the picture;
+    and at least ``at_least`` rows and columns (the cells the robots stood on: on a map seen
+    reduced, a block that holds a wall is a wall, so the crop alone can cut a robot off)."""
     inside = np.argwhere(belief < 1.0)
     h, w = np.minimum(inside.max(axis=0) + 2, belief.shape) if len(inside) else belief.shape
+    h, w = (min(max(int(a), int(b)), n) for a, b, n in zip((h, w), at_least, belief.shape))
     return np.repeat((255 * (1.0 - belief[:h, :w, None])).astype(np.uint8), 3, axis=2)
 
 

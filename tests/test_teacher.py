@@ -179,11 +179,12 @@ def test_a_teacher_needs_the_one_robot_pointer():
 
 def test_the_team_picture_of_a_map_larger_than_the_image_shows_it_reduced():
     """A generated map larger than env.image_size is seen reduced by an integer factor: the
-    picture marks the robot at its reduced cell (it indexed the image with map cells before)."""
+    picture marks the robot at its reduced cell, also below where the crop to the map would end
+    (it indexed the image with map cells, then cut the robot off, and stopped two runs)."""
     from lags_rl.monitor import RunLogger
 
     image = torch.zeros(3, 1, 5, 10, 10)
-    image[:, :, 0] = 0.0
+    image[:, :, 0, 6:] = 1.0  # reduced blocks that hold a wall are walls: the crop to the map alone ends at row 7
     positions = torch.tensor([[[2, 3]], [[12, 15]], [[19, 4]]])  # a 20x20 map in a 10x10 image: factor 2
     batch = TensorDict({GROUP: TensorDict({"observation": TensorDict({"image": image, "position": positions},
                                                                       batch_size=[3, 1])}, batch_size=[3, 1]),
