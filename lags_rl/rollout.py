@@ -23,7 +23,7 @@ from torchrl.envs.utils import step_mdp
 
 from envs import GridMap
 
-from .config import TrainConfig
+from .config import TrainConfig, episode_on_map
 from .episode import Cell, EpisodeResult, EpisodeSettings
 from .lags_head import STOP, decision_head
 from .team_env import make_team_env
@@ -42,7 +42,7 @@ def episode_config(config: TrainConfig, grid_map: GridMap, start: Cell, settings
         start=tuple(start),
         trace_cells=True,
     )
-    return dataclasses.replace(config, env=task)
+    return episode_on_map(config, task, grid_map.name)
 
 
 def run_policy_episode(

@@ -273,6 +273,16 @@ def test_training_on_the_stream_from_the_command_line_is_reproducible(tmp_path):
     assert stored["env"]["image_size"] == [44, 44]  # the largest map the stream draws
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
+    # the stream-trained policy evaluates on a given map with given starts (its config had refused fixed starts)
+    from lags_rl.evaluate import main as evaluate
+
+    out = tmp_path / "eval"
+    assert evaluate(["--methods", f"nf,pointer:checkpoint={tmp_path / 'a' / 'checkpoint.pt'}", "--maps",
+                     "maps/test/gen_60x80_s1_0.png", "--episodes", "1", "--seed", "0", "--no-figures", "--quiet",
+                     "--out", str(out)]) == 0
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and all("error" not in row for row in rows)
+
 
 def test_the_figure_command_draws_the_stream(tmp_path):
     from lags_rl.plots import main

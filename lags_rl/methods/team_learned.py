@@ -26,7 +26,7 @@ from envs import GridMap
 from envs.resources import data_path
 
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
-from ..config import MIN_IMAGE_SIZE, TrainConfig
+from ..config import MIN_IMAGE_SIZE, TrainConfig, episode_on_map
 from ..rollout import drive_episode
 from ..team_env import make_team_agent, make_team_env, team_key
 from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
@@ -84,7 +84,7 @@ class TeamLearned:
             self._config.env, robots=len(starts), starts=starts, start=None, max_steps=settings.max_steps,
             sensor_radius=settings.sensor_radius, sensor_beams=settings.sensor_beams, rho=settings.rho,
             image_size=(max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE)), trace_cells=True)
-        return dataclasses.replace(self._config, env=env)
+        return episode_on_map(self._config, env, grid_map.name)
 
     def run(self, grid_map: GridMap, starts: Sequence[Cell], settings: EpisodeSettings,
             rng: np.random.Generator) -> EpisodeResult:
