@@ -16,6 +16,7 @@ import textwrap
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -358,16 +359,27 @@ def read_scalars(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
 
 def curves_figure(runs: dict[str, Path], tags: list[str], window: int = 200):
     """One panel per TensorBoard ``tag``, one line per run: the running mean over ``window``
-    points (episodes for ``episode/*``, updates for ``train/*``) against the frames trained."""
+    points (episodes for ``episode/*``, updates for ``train/*``) against the frames trained. A
+    run without a tag (``train/teacher_agreement`` of a run without a teacher) is left out of that
+    panel; a tag no run has is an error."""
     fig, axes = plt.subplots(1, len(tags), figsize=(4.2 * len(tags), 3.4), squeeze=False)
     for ax, tag in zip(axes[0], tags):
-        for (label, run_dir), colour in zip(runs.items(), plt.cm.tab10.colors):
-            frames, values = read_scalars(run_dir, tag)
+        curves = {}
+        for label, run_dir in runs.items():
+            try:
+                curves[label] = read_scalars(run_dir, tag)
+            except ValueError:
+                if len(runs) == 1 or label == list(runs)[-1] and not curves:
+                    raise
+        colours = dict(zip(runs, plt.cm.tab10.colors))  # one colour per run in every panel
+        for label, (frames, values) in curves.items():
+            colour = colours[label]
             w = max(1, min(window, len(values)))
             smooth = np.convolve(values, np.ones(w) / w, mode="valid")
             ax.plot(frames[w - 1:], smooth, color=colour, label=label, linewidth=1.4)
         ax.set_title(tag, fontsize=10)
         ax.set_xlabel("frames (decisions)")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.suptitle(f"running means over {window} points", fontsize=9)
