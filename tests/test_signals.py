@@ -97,7 +97,17 @@ def test_a_signal_to_the_process_group_stops_the_run_cleanly(tmp_path, signame, 
     assert left == [], "outlived the run"
 
 
-def test_the_first_signal_asks_for_a_stop_and_a_second_one_stops_at_once():
+@pytest.fixture()
+def sigint_handled():
+    """SIGINT at Python's default for the test: a process started as a background job of a
+    non-interactive shell (``nohup cmd &``) inherits it ignored, and StopSignals rightly leaves an
+    ignored SIGINT alone."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+def test_the_first_signal_asks_for_a_stop_and_a_second_one_stops_at_once(sigint_handled):
     """The first SIGINT / SIGTERM is only recorded (an exception raised inside torchrl's loss can
     come out as a RuntimeError, and a run hit there exited 1 without its status); a second one
     raises; the handlers are restored afterwards."""
@@ -117,7 +127,7 @@ def test_the_first_signal_asks_for_a_stop_and_a_second_one_stops_at_once():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_a_signal_ends_a_wait_at_once_and_children_started_in_a_shield_ignore_it(tmp_path):
+def test_a_signal_ends_a_wait_at_once_and_children_started_in_a_shield_ignore_it(tmp_path, sigint_handled):
     """Inside ``waiting()`` the first signal raises StopRequested (the wait is abandoned); a child
     started inside ``shielding_children()`` has both signals blocked (a group's signal leaves it
     running), and a signal that arrives while the main thread shields is still handled."""
