@@ -34,6 +34,7 @@ from torch import nn
 from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
 
 from .config import LagsScoring
+from .teacher import local_scores
 
 RECURRENT_KEYS = ("recurrent_state_h", "recurrent_state_c")
 
@@ -190,9 +191,7 @@ def candidate_features(position, points, mi, distance, clearance, is_local, near
     mi, distance, clearance = mi.float(), distance.float(), clearance.float()
     longest = distance.amax(-1, keepdim=True)
     share = torch.where(longest > 0, distance / longest.clamp_min(1e-12), torch.zeros_like(distance))
-    local = torch.clamp(mi / (scoring.gain_high * max_gain), max=1.0)  # eq. 11
-    rejected = (mi <= scoring.gain_low * max_gain) | (clearance < scoring.min_clearance + 1)  # eq. 10
-    local = torch.where(rejected, -torch.ones_like(local), local)
+    local = local_scores(mi, clearance, max_gain, scoring)  # eq. 10-11
     scalars = torch.stack([mi / max_gain, distance / radius, clearance / radius, is_local.float(),
                            near_teammate.float()], dim=-1)
     return torch.cat([scalars, offset, share.unsqueeze(-1), local.unsqueeze(-1)], dim=-1)

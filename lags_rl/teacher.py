@@ -18,6 +18,14 @@ from tensordict import TensorDictBase
 from .config import LagsScoring
 
 
+def local_scores(mi: torch.Tensor, clearance: torch.Tensor, max_gain: float, scoring: LagsScoring) -> torch.Tensor:
+    """Eq. 10-11 for every slot: ``min(I / I_ht, 1)``, or -1 at or below ``I_lt`` or next to a
+    known obstacle (the numpy reference is :func:`lags_rl.agent.local_score`)."""
+    local = torch.clamp(mi / (scoring.gain_high * max_gain), max=1.0)
+    rejected = (mi <= scoring.gain_low * max_gain) | (clearance < scoring.min_clearance + 1)
+    return torch.where(rejected, -torch.ones_like(local), local)
+
+
 def rule_scores(mi: torch.Tensor, distance: torch.Tensor, clearance: torch.Tensor, mask: torch.Tensor,
                 omega: float, max_gain: float, scoring: LagsScoring) -> torch.Tensor:
     """Eq. 14 ``local + eta * global`` (or the global score alone, ``use_local=False``) of every
@@ -30,10 +38,8 @@ def rule_scores(mi: torch.Tensor, distance: torch.Tensor, clearance: torch.Tenso
     g = torch.where(g_max > 0, mi / g_max.clamp_min(1e-300), zero)
     d = torch.where(d_max > 0, distance / d_max.clamp_min(1e-300), zero)
     score = omega * g + (1.0 - omega) * (1.0 - d)  # eq. 13
-    if scoring.use_local:  # eq. 10-11: min(I / I_ht, 1), -1 at or below I_lt or next to a known obstacle
-        local = torch.clamp(mi / (scoring.gain_high * max_gain), max=1.0)
-        rejected = (mi <= scoring.gain_low * max_gain) | (clearance < scoring.min_clearance + 1)
-        score = torch.where(rejected, -torch.ones_like(local), local) + scoring.eta * score
+    if scoring.use_local:
+        score = local_scores(mi, clearance, max_gain, scoring) + scoring.eta * score
     return torch.where(mask, score, torch.full_like(score, -torch.inf))
 
 
