@@ -257,16 +257,25 @@ class RestartingRayCollector:
                           f"the others start when CPUs join", file=sys.stderr, flush=True)
                 return count
             now = time.monotonic()
-            short = (f"the cluster holds {count} of the {self.target} workers ({cluster_cpus():g} CPUs, "
-                     f"collector.ray.num_cpus={s.num_cpus:g}), fewer than collector.ray.min_workers={s.min_workers}")
+            short = self._too_few(count)
             if now - waited >= s.timeout_s:
-                raise RayUnavailable(f"collector.backend=ray: {short}, for collector.ray.timeout_s={s.timeout_s:g} s: "
-                                     f"add nodes, or lower collector.ray.min_workers or collector.ray.num_cpus")
+                raise self._too_few_for_timeout(count)
             if reported is None or now - reported >= REPORT_EVERY_S:
                 print(f"collector.backend=ray: {short}; waiting up to {s.timeout_s - (now - waited):.0f} s for CPUs "
                       f"to join", file=sys.stderr, flush=True)
                 reported = now
             self._sleep(min(1.0, s.timeout_s - (now - waited)))
+
+    def _too_few(self, count: int) -> str:
+        s = self.settings
+        return (f"the cluster holds {count} of the {self.target} workers ({cluster_cpus():g} CPUs, "
+                f"collector.ray.num_cpus={s.num_cpus:g}), fewer than collector.ray.min_workers={s.min_workers}")
+
+    def _too_few_for_timeout(self, count: int) -> RayUnavailable:
+        s = self.settings
+        return RayUnavailable(f"collector.backend=ray: {self._too_few(count)}, for collector.ray.timeout_s="
+                              f"{s.timeout_s:g} s: add nodes, or lower collector.ray.min_workers or "
+                              f"collector.ray.num_cpus")
 
     def _start(self) -> None:
         """Reserve the CPUs of the workers (a placement group), start them, wait until each is up."""
@@ -284,6 +293,9 @@ class RestartingRayCollector:
             remove_placement_group(self._group)
             self._group = None
             if left <= RECHECK_S:
+                now_holds = min(self.target, self.placeable())  # a lost node has been counted by now, or is still up
+                if now_holds < self.settings.min_workers:
+                    raise self._too_few_for_timeout(now_holds)
                 raise RayUnavailable(f"collector.backend=ray: reserving {count} x {self.settings.num_cpus:g} CPUs did "
                                      f"not finish within collector.ray.timeout_s={self.settings.timeout_s:g} s: the "
                                      f"cluster is busy (ray status shows what it holds)")

@@ -138,13 +138,13 @@ def test_fewer_workers_than_min_workers_stops_in_one_line_with_a_checkpoint(clus
     config_file = folder / "min_workers.yaml"
     config_file.write_text(yaml.safe_dump(to_dict(load_config(None, overrides(
         folder, "min_workers", "optim.total_frames=400", "collector.ray.min_workers=2",
-        "collector.ray.timeout_s=2")))))
+        "collector.ray.timeout_s=5")))))
     code = train_module.main(["--config", str(config_file), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     checkpoint = folder / "runs" / "min_workers" / "checkpoint.pt"
     assert code == 1, err[-10:]
     assert err[-1].startswith("error: collector.backend=ray: the cluster holds 1 of the 2 workers"), err[-10:]
-    assert "fewer than collector.ray.min_workers=2, for collector.ray.timeout_s=2 s" in err[-1]
+    assert "fewer than collector.ray.min_workers=2, for collector.ray.timeout_s=5 s" in err[-1]
     assert f"saved {checkpoint}, continue with --resume {checkpoint}" in err[-1]
     assert load_checkpoint(checkpoint)["counters"]["updates"] >= 2
 
