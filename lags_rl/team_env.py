@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Unbounded
@@ -86,19 +87,51 @@ class TeamOfOne(Transform):
         return spec
 
 
-class FirstEpisodeWrapper(PettingZooWrapper):
-    """torchrl's ``PettingZooWrapper`` whose first reset after construction (or ``set_seed(s)``)
-    draws the seed's first episode, as :class:`envs.ExplorationEnv` does: the stock wrapper resets
-    with the seed once while it builds its specs (and again in ``set_seed``), so its first
-    collected episode is the seed's second. Here that reset is replayed: the next reset passes the
-    seed to the PettingZoo env again (``default_rng(seed)`` anew), later resets go on with it."""
+class RobotGroupWrapper(PettingZooWrapper):
+    """torchrl's ``PettingZooWrapper`` for :class:`~envs.multi_robot.MultiRobotExplorationEnv`,
+    whose reset and step fill the group's tensors key by key from the robots' stacked arrays.
+
+    The stock wrapper encodes each robot's observation through a spec it indexes anew at every step
+    (``observation_spec[group, "observation"][i]``), which cost as much as the env's own step (2.3 of
+    4.5 ms per decision, ``python -m lags_rl.bench --only train_pointer``). The output is the same
+    tensor for tensor (``tests/test_team_env.py`` steps both side by side); it holds for what this
+    env is: parallel, one group, no robot leaving it before the episode ends, the action mask in the
+    observation.
+
+    Its first reset after construction (or ``set_seed(s)``) draws the seed's first episode, as
+    :class:`envs.ExplorationEnv` does: the stock wrapper resets with the seed once while it builds
+    its specs (and again in ``set_seed``), so its first collected episode would be the seed's
+    second. Here that reset is replayed: the next reset passes the seed to the PettingZoo env again
+    (``default_rng(seed)`` anew), later resets go on with it."""
 
     _replay_seed: int | None = None
 
     def _init_env(self):
         out = super()._init_env()
         self._replay_seed = self.seed
+        if not self.parallel or list(self.group_map) != [GROUP] or self.use_mask or self.return_state:
+            raise ValueError("RobotGroupWrapper wraps the team env only: parallel, one group 'robot', "
+                             "use_mask=False, return_state=False")
+        self._robots = list(self.group_map[GROUP])
+        self._observation_keys = list(self.observation_spec[GROUP, "observation"].keys())
+        self._info_keys = (list(self.observation_spec[GROUP, "info"].keys())
+                           if (GROUP, "info") in self.observation_spec.keys(True) else [])
         return out
+
+    def _fill(self, out: TensorDictBase, observations: dict, infos: dict) -> None:
+        group = out.get(GROUP)
+        acting = set(self._env.agents)  # as the stock wrapper: a robot out of the episode gets an all-true mask
+        mask = torch.from_numpy(np.stack([np.asarray(observations[r]["action_mask"], bool) if r in acting else
+                                          np.ones(len(observations[r]["action_mask"]), bool) for r in self._robots]))
+        group.get("action_mask").copy_(mask)
+        self.input_spec["full_action_spec", GROUP, "action"].update_mask(mask.clone())
+        observation = group.get("observation")
+        for key in self._observation_keys:
+            observation.get(key).copy_(torch.as_tensor(np.stack([observations[r][key] for r in self._robots])))
+        if self._info_keys:
+            info = group.get("info")
+            for key in self._info_keys:
+                info.get(key).copy_(torch.as_tensor(np.array([infos[r][key] for r in self._robots])))
 
     def _set_seed(self, seed: int | None) -> None:
         self.seed = self._replay_seed = seed
@@ -108,6 +141,35 @@ class FirstEpisodeWrapper(PettingZooWrapper):
         if seed is not None and kwargs.get("seed") is None:
             kwargs["seed"] = seed
         return super()._reset_parallel(**kwargs)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None:
+            reset = tensordict.get("_reset", None)
+            if reset is not None and not reset.all():
+                raise RuntimeError(f"{type(self).__name__}._reset without a reset signal for the whole team: {reset}")
+        observations, infos = self._reset_parallel(**kwargs)
+        out = self.cached_reset_output_zero.clone()
+        self._fill(out, observations, infos)
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = tensordict.get((GROUP, "action")).detach().cpu().numpy()
+        observations, rewards, terminations, truncations, infos = self._env.step(
+            {robot: actions[i] for i, robot in enumerate(self._robots)})
+        out = self.cached_step_output_zero.clone()
+        self._fill(out, observations, infos)
+        group = out.get(GROUP)
+        terminated = torch.tensor([bool(terminations[r]) for r in self._robots]).unsqueeze(-1)
+        truncated = torch.tensor([bool(truncations[r]) for r in self._robots]).unsqueeze(-1)
+        group.get("reward").copy_(torch.tensor([float(rewards[r]) for r in self._robots]).unsqueeze(-1))
+        group.get("terminated").copy_(terminated)
+        group.get("truncated").copy_(truncated)
+        group.get("done").copy_(terminated | truncated)
+        done, terminated, truncated = self._aggregate_done(out, use_any=self.done_on_any)
+        out.set("done", done)
+        out.set("terminated", terminated)
+        out.set("truncated", truncated)
+        return out
 
 
 class RobotZeroReward(Transform):
@@ -141,10 +203,10 @@ def make_team_env(
     :class:`TeamOfOne` for one robot, StepCounter (team decisions) and RewardSum (each robot's
     return).
 
-    With ``model.kind=lags`` (the (omega, stop) network of Table 3, a single robot: one robot is
-    a team of one) the env also has what that network needs: its first episode is the seed's first
-    (:class:`FirstEpisodeWrapper`, so it gives the episodes of the single-robot env of the same
-    seed), robot 0's reward at the root (:class:`RobotZeroReward`), InitTracker and the LSTM's
+    Its first episode is the seed's first (:class:`RobotGroupWrapper`): one robot gets the episodes
+    of the single-robot env of the same seed. With ``model.kind=lags`` (the (omega, stop) network
+    of Table 3, a single robot: one robot is a team of one) the env also has what that network
+    needs: robot 0's reward at the root (:class:`RobotZeroReward`), InitTracker and the LSTM's
     zero states (:func:`recurrent_primer`).
 
     Importable and picklable as ``functools.partial(make_team_env, ...)`` for collector workers.
@@ -153,7 +215,7 @@ def make_team_env(
     if lags and config.env.robots != 1:
         raise ValueError(f"model.kind=lags is the single-robot network of the paper: env.robots must be 1, "
                          f"got {config.env.robots} (use model.kind=candidate for a team)")
-    base = (FirstEpisodeWrapper if lags else PettingZooWrapper)(
+    base = RobotGroupWrapper(
         env=MultiRobotExplorationEnv(maps, config.env),
         use_mask=False,  # every robot acts until the episode ends (team task)
         categorical_actions=True,

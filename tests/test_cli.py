@@ -79,8 +79,8 @@ def test_the_pointer_profile_finds_each_share_by_file_and_function():
             ("/x/lags_rl/progress.py", 10, "update"): (1, 1, 0.1, 9.0, {}),  # another file's update
             ("/x/envs/task.py", 481, "_refresh_candidates"): (1, 1, 0.2, 1.5, {}),
             ("/x/envs/task.py", 481, "_refresh_candidates "): (1, 1, 0.2, 7.0, {}),  # not the name
-            ("/v/torchrl/envs/libs/pettingzoo.py", 604, "_step"): (2, 2, 0.3, 2.0, {}),
-            ("/v/torchrl/envs/libs/pettingzoo.py", 604, "_step"): (2, 2, 0.3, 2.0, {}),
+            ("/x/lags_rl/team_env.py", 150, "_step"): (2, 2, 0.3, 2.0, {}),
+            ("/v/torchrl/envs/transforms/_base.py", 1372, "_step"): (2, 2, 0.3, 6.0, {}),  # a transform's _step
             ("/v/torchrl/collectors/_single.py", 2088, "rollout"): (1, 1, 0.1, 4.5, {}),
             ("/v/torchrl/collectors/_multi_sync.py", 1, "rollout"): (1, 1, 0.1, 8.0, {}),
         }

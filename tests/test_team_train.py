@@ -241,10 +241,8 @@ def test_the_group_env_has_the_team_layout_at_every_size_and_valid_specs(team_co
         assert not image[..., 3:, :, :].any() and not mask[..., k + 1].any()
         assert not td.get(team_key("observation", "candidate_near_teammate")).any()
         assert env.full_action_spec[team_key("action")].n == k + 1  # the single-robot task's actions
-        # the plain task with the same seed: torchrl's PettingZooWrapper resets once with the seed when
-        # it is built (to read the info keys), so its first episode is the seed's second
+        # the plain task with the same seed: the group env's first episode is the seed's first
         task, rng = ExplorationTask(find_maps(config.maps), config.env), np.random.default_rng(0)
-        task.reset(rng)
         obs = task.reset(rng)
         first = make_team_env(config.maps[0], config, seed=0).reset()
         assert torch.equal(first.get(team_key("observation", "image"))[0, :3], torch.from_numpy(obs["image"]))
@@ -258,7 +256,7 @@ def learner_policy(config):
 def test_the_lags_group_env_replays_the_single_robot_envs_episodes_for_the_same_seed(team_config):
     """With model.kind=lags the group env of one robot gives the episodes of envs.ExplorationEnv
     for the same seed and actions: the first episode after construction and after set_seed is the
-    seed's first (the stock PettingZooWrapper's is its second), later ones follow the same
+    seed's first (the stock PettingZooWrapper's would be its second), later ones follow the same
     generator. Compared step by step: image planes, candidate table, mask, reward, done."""
     import dataclasses
 
@@ -301,7 +299,44 @@ def test_the_lags_group_env_replays_the_single_robot_envs_episodes_for_the_same_
     group.set_seed(11)
     plain.set_seed(11)
     episodes(1)
-    # the stock wrapper (model.kind=candidate) starts at the seed's second episode: these differ
+    # the candidate pointer's env (model.kind=candidate) starts at the seed's first episode too
     other = make_team_env(config.maps[0], dataclasses.replace(config, model=team_config.model), seed=3).reset()
     first = ExplorationEnv(find_maps(config.maps), config.env, seed=3).reset()
-    assert not torch.equal(other.get(team_key("observation", "candidate_points"))[0], first.get("candidate_points"))
+    assert torch.equal(other.get(team_key("observation", "candidate_points"))[0], first.get("candidate_points"))
+
+
+@pytest.mark.parametrize("robots", [1, 3])
+def test_the_group_wrapper_returns_what_torchrls_pettingzoo_wrapper_returns(team_config, robots):
+    """RobotGroupWrapper fills the group's tensors from stacked arrays; torchrl's PettingZooWrapper
+    (the reference) encodes robot by robot: on the same seed and actions, through resets, every
+    tensor of every reset and step is equal, and so is the action spec's mask (both first reset
+    with the seed: the stock wrapper's first episode would otherwise be the seed's second)."""
+    import dataclasses
+
+    from torchrl.envs import PettingZooWrapper
+
+    from envs.multi_robot import MultiRobotExplorationEnv
+    from lags_rl.team_env import RobotGroupWrapper
+
+    config = dataclasses.replace(team_config, env=dataclasses.replace(team_config.env, robots=robots))
+    envs = [wrapper(env=MultiRobotExplorationEnv(config.maps[0], config.env), use_mask=False,
+                    categorical_actions=True, return_state=False, seed=5)
+            for wrapper in (PettingZooWrapper, RobotGroupWrapper)]
+    rng = np.random.default_rng(0)
+    outputs = [env.reset(seed=5) for env in envs]
+    resets = 0
+    for _ in range(40):
+        assert set(outputs[0].keys(True, True)) == set(outputs[1].keys(True, True))
+        for key in outputs[0].keys(True, True):
+            assert torch.equal(outputs[0].get(key), outputs[1].get(key)), key
+        assert torch.equal(envs[0].full_action_spec[team_key("action")].mask,
+                           envs[1].full_action_spec[team_key("action")].mask)
+        if outputs[0].get("done", torch.zeros(1, dtype=torch.bool)).any():
+            outputs, resets = [env.reset() for env in envs], resets + 1
+            continue
+        mask = outputs[0].get(team_key("action_mask")).numpy()
+        action = torch.tensor([rng.choice(np.flatnonzero(row[:-1]) if row[:-1].any() else np.flatnonzero(row))
+                               for row in mask])
+        outputs = [env.step(outputs[i].clone().set(team_key("action"), action)).get("next")
+                   for i, env in enumerate(envs)]
+    assert resets >= 1  # episodes of 12 decisions: the loop crosses resets

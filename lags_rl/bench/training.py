@@ -58,7 +58,7 @@ def pointer_overrides(folder: str, name: str, frames: int, workers: int, source:
 # cumulative time of the outermost such frame; collecting = env steps + the policy's forward passes
 PROFILE_SHARES = (
     ("candidates", "envs/task.py", "_refresh_candidates"),
-    ("env_step", "torchrl/envs/libs/pettingzoo.py", "_step"),
+    ("env_step", "lags_rl/team_env.py", "_step"),
     ("collecting", "torchrl/collectors/_single.py", "rollout"),
     ("learner_update", "lags_rl/train.py", "update"),
 )
