@@ -7,12 +7,12 @@ One loop for every model kind and team size. The collector workers (:mod:`lags_r
 per training map, paper section 6.3, asynchronous unless ``collector.sync``, on processes or
 Ray) deliver batches of T = ``collector.frames_per_batch`` decisions collected with the current
 policy; the A2C loss with entropy and the GAE advantages of the run's model kind
-(:mod:`lags_rl.loss`, eq. 16-19) are computed on each batch, Adam takes a step with polynomially
+(:mod:`lags_rl.learner`, eq. 16-19) are computed on each batch, Adam takes a step with polynomially
 decaying learning rate, and the new weights go back to the workers before they continue (GA3C:
 asynchronous actors, one learner). One run logger (:mod:`lags_rl.monitor`) writes every run's
 TensorBoard curves.
 
-Model kinds (:func:`make_network`), both on the group env (:mod:`lags_rl.team_env`, one robot a
+Model kinds (:func:`lags_rl.learner.make_network`), both on the group env (:mod:`lags_rl.team_env`, one robot a
 team of one): ``model.kind=lags`` the (omega, stop) network of Table 3 with the decision rule
 after it (:mod:`lags_rl.lags_head`); ``model.kind=candidate`` the candidate pointer
 shared by every robot of the group env (:mod:`lags_rl.team_env`, ``configs/multi_robot.yaml``,
@@ -29,43 +29,25 @@ A non-finite loss stops the run with a message and leaves the last good checkpoi
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
-from torchrl.modules import set_recurrent_mode
-from torchrl.objectives.value import GAE
 
 from envs.resources import data_path
 
-from .checkpoint import (CheckpointError, config_of, export_checkpoint, is_resumable, load_checkpoint,
-                         load_weights, save_checkpoint)
-# worker_maps and worker_map_sources stay importable from here, as before the collectors had their module
-from .collect import (dead_workers, frames_per_update, make_collector, worker_failure,  # noqa: F401
-                      worker_map_sources, worker_maps)
-from .config import ConfigError, OptimConfig, TrainConfig, describe_config, dump_config, load_train_config
+from .checkpoint import CheckpointError, export_checkpoint, load_checkpoint
+from .collect import dead_workers, make_collector, worker_failure
+from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config
 from .distributed import RayUnavailable, RestartingRayCollector
-from .lags_head import decision_head
-from .loss import DiagnosedA2CLoss, a2c_objective
-from .models import make_agent
+from .learner import TrainingError, build_learner, resume_state, save, update
 from .monitor import RunLogger, episode_stats
 from .progress import Progress
-from .stopping import RunInterrupted, StopRequested, StopSignals, exit_code  # noqa: F401 - RunInterrupted: the second SIGTERM
-from .teacher import Teacher
-from .team_env import GROUP, make_team_agent
+from .stopping import RunInterrupted, StopRequested, StopSignals, exit_code
 from .threads import single_threaded
 
 DEFAULT_CONFIG = data_path("configs", "lags.yaml")
-
-
-class TrainingError(RuntimeError):
-    """A run that cannot go on (non-finite loss, bad resume file): a one-line message."""
 
 
 def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
@@ -84,165 +66,6 @@ def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
         path.unlink()
 
 
-@dataclass
-class Learner:
-    """The model and everything that updates it."""
-
-    agent: Any
-    loss: DiagnosedA2CLoss
-    advantage: GAE
-    optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LRScheduler
-    total_updates: int
-    teacher: Teacher | None = None  # config.teacher: DAgger, then a decaying cloning term (lags_rl.teacher)
-
-
-def build_learner(config: TrainConfig) -> Learner:
-    """The run's actor-critic (:func:`make_network`), its A2C loss and advantage estimator
-    (:func:`lags_rl.loss.a2c_objective`, the heads and keys of its model kind), and Adam with
-    polynomially decaying learning rate."""
-    torch.manual_seed(config.seed)
-    agent = make_network(config)
-    pointer = config.model.kind == "candidate"
-    loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
-    scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
-    teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
-    return Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher)
-
-
-def make_network(config: TrainConfig):
-    """The actor-critic ``config.model`` describes: ``kind=lags`` the (omega, stop) network of
-    Table 3 (:func:`lags_rl.models.make_agent`), ``kind=candidate`` the shared-parameter candidate
-    pointer on the robot group (:func:`lags_rl.team_env.make_team_agent`)."""
-    if config.model.kind == "candidate":
-        return make_team_agent(config)
-    return make_agent(tuple(config.env.image_size), config.model.hidden, config.model.stop_bias, group=GROUP)[0]
-
-
-def acting_policy(agent, config: TrainConfig):
-    """What the collectors run: the actor, and with ``model.kind=lags`` the decision rule after it
-    (:class:`lags_rl.lags_head.LagsDecision`: (omega, stop) -> the candidate, the env's action)."""
-    policy = agent.get_policy_operator()
-    if config.model.kind == "candidate":
-        return policy
-    return TensorDictSequential(policy, decision_head(config))
-
-
-def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.optim.Optimizer):
-    """The learning rate decays polynomially from ``optim.lr`` to ``optim.lr_end`` over the run's
-    updates (``per_update`` frames each); returns the scheduler and the number of updates."""
-    total_updates = max(1, math.ceil(optim.total_frames / per_update))
-    floor = optim.lr_end / optim.lr
-
-    def polynomial(update: int) -> float:
-        progress = min(update / total_updates, 1.0)
-        return floor + (1.0 - floor) * (1.0 - progress) ** optim.decay_power
-
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, polynomial), total_updates
-
-
-# the settings that shape the network: a resumed run that changes one cannot load its weights (not
-# env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
-NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "env.image_size")
-
-
-def _setting(config: TrainConfig, key: str) -> Any:
-    value = config
-    for part in key.split("."):
-        value = getattr(value, part)
-    return list(value) if isinstance(value, tuple) else value
-
-
-def resume_state(path: str | Path, config: TrainConfig, agent: Any | None = None) -> dict[str, Any]:
-    """The checkpoint ``path`` to resume ``config`` (its stored config plus the overrides) from,
-    checked before anything is written: it must be resumable (not an exported copy) and its
-    weights must fit the network ``config`` describes (loaded into ``agent`` when given, else into
-    a network built for the check only). A mismatch is one :class:`CheckpointError` line naming
-    the file, the overridden setting that changed the network and the first differing tensor."""
-    state = load_checkpoint(path)
-    if not is_resumable(state):
-        raise CheckpointError(f"{path}: an exported checkpoint (model only) cannot be resumed")
-    if agent is None:
-        agent = make_network(config)
-    try:
-        stored = config_of(state)
-    except ConfigError:
-        stored = None
-    changed = [f"{key}={_setting(config, key)} (the checkpoint has {_setting(stored, key)})" for key in NETWORK_KEYS
-               if stored is not None and _setting(config, key) != _setting(stored, key)]
-    network = (f"the network of {', '.join(changed)}" if changed else
-               f"the network of its config (model.kind={config.model.kind}, model.hidden={config.model.hidden}, "
-               f"env.image_size={_setting(config, 'env.image_size')})")
-    try:
-        load_weights(agent, state["model"], path, network)
-    except CheckpointError as exc:
-        if not changed:
-            raise
-        raise CheckpointError(f"{exc}; a resumed run keeps its network: drop the override"
-                              f"{'s' if len(changed) > 1 else ''}") from None
-    return state
-
-
-def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, int]) -> None:
-    save_checkpoint(path, learner.agent, learner.optimizer, learner.scheduler, config, counters)
-
-
-# ------------------------------------------------------------------------------- the loop
-def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames: int = 0) -> dict[str, float]:
-    """One A2C step on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``);
-    raises TrainingError on a non-finite loss. Returns every loss term, the total, the entropy
-    (with a composite action also per head: ``entropy_omega``, ``entropy_stop``), ``log_ratio``
-    (the policy lag, :class:`DiagnosedA2CLoss`, before the step), the gradient norm and the rate.
-
-    With a teacher (``frames``: collected before this batch) the batch is labelled and
-    ``loss_clone`` (its weight times the cross-entropy to the teacher's actions) joins the sum;
-    while imitating, the policy-gradient and entropy terms are reported but not applied, and
-    ``teacher.replay_batches`` more steps are taken on minibatches of the aggregate (DAgger)."""
-    with torch.no_grad(), set_recurrent_mode(True):
-        learner.advantage(batch)
-    losses = learner.loss(batch)
-    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
-    teacher, extra = learner.teacher, {}
-    imitating = teacher is not None and teacher.imitating(frames)
-    if teacher is not None:
-        labelled = teacher.label(batch)
-        cross_entropy, agreement = teacher.cross_entropy(labelled)
-        extra = {"clone_weight": teacher.clone_weight(frames), "teacher_agreement": float(agreement),
-                 "clone_cross_entropy": float(cross_entropy.detach())}
-        terms["loss_clone"] = extra["clone_weight"] * cross_entropy
-        if imitating:
-            teacher.add(labelled)
-    for name, value in terms.items():
-        if not torch.isfinite(value):
-            raise TrainingError(f"{name} is {value.item()} (non-finite)")
-    applied = {k: v for k, v in terms.items() if not (imitating and k in ("loss_objective", "loss_entropy"))}
-    total = sum(applied.values())
-    grad_norm = _step(learner, total, max_grad_norm)
-    learner.scheduler.step()
-    for _ in range(teacher.settings.replay_batches if imitating else 0):  # DAgger: retrain on the aggregate
-        replayed, _ = teacher.cross_entropy(teacher.replay())
-        _step(learner, replayed, max_grad_norm)
-    out = {k: float(v.detach()) for k, v in terms.items()}
-    out.update(extra)
-    entropy = losses.get("entropy", torch.tensor(float("nan")))
-    out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
-    out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio"))})
-    out["lr"] = learner.optimizer.param_groups[0]["lr"]
-    return out
-
-
-def _step(learner: Learner, loss: torch.Tensor, max_grad_norm: float) -> torch.Tensor:
-    """One Adam step on ``loss`` with the gradient clipped to ``max_grad_norm``; its norm."""
-    learner.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    grad_norm = torch.nn.utils.clip_grad_norm_(learner.agent.parameters(), max_grad_norm)
-    if not torch.isfinite(grad_norm):
-        raise TrainingError(f"the gradient norm is {grad_norm.item()} (non-finite)")
-    learner.optimizer.step()
-    return grad_norm
-
-
 def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False,
           stops: StopSignals | None = None) -> dict[str, Any]:
     """Run (or continue) a training run; returns the final counters and the checkpoint path.
@@ -256,17 +79,9 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
 
     single_threaded()
     run_dir = Path(config.logger.log_dir) / config.logger.run_name
-    learner = build_learner(config)
-    counters = {"updates": 0, "frames": 0, "episodes": 0}
-    if resume is not None:  # checked (a model-only copy, weights that do not fit) before the run folder is touched
-        state = resume_state(resume, config, learner.agent)
+    learner = build_learner(config, resume)  # a resume is checked before the run folder is touched
+    counters = learner.counters
     prepare_run_dir(run_dir, resume, overwrite)
-    if resume is not None:
-        learner.optimizer.load_state_dict(state["optimizer"])
-        learner.scheduler.load_state_dict(state["scheduler"])
-        counters.update(state["counters"])
-        if "torch_rng" in state:
-            torch.set_rng_state(state["torch_rng"])
     checkpoint = run_dir / "checkpoint.pt"
     logger = RunLogger(TensorboardLogger(exp_name=config.logger.run_name, log_dir=config.logger.log_dir), config)
     if counters["updates"] == 0:
@@ -279,7 +94,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     try:
         if stops.received is None:
             with stops.shielding_children():  # a signal to the whole group is the trainer's to handle
-                collector = make_collector(config, acting_policy(learner.agent, config), counters["frames"], stops,
+                collector = make_collector(config, learner.policy, counters["frames"], stops,
                                            counters.get("worker_restarts", 0),
                                            on_loss=lambda: save(checkpoint, learner, config, counters))
         batches = iter(collector if collector is not None else ())

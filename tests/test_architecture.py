@@ -20,6 +20,7 @@ LAYERS = [
     ["lags_rl.models", "lags_rl.agent", "lags_rl.lags_head", "lags_rl.episode", "lags_rl.loss", "lags_rl.teacher"],
     ["lags_rl.team_env"],
     ["lags_rl.rollout", "lags_rl.checkpoint", "lags_rl.collect"],
+    ["lags_rl.learner"],
     ["lags_rl.methods"],
     ["lags_rl.plots"],
     ["lags_rl.evaluation"],

@@ -49,7 +49,7 @@ def test_train_resume_that_changes_the_network_is_one_line_not_a_traceback(tmp_p
 
     from envs import GridMap
     from lags_rl.config import load_config
-    from lags_rl.train import build_learner, save
+    from lags_rl.learner import build_learner, save
 
     occ = np.ones((20, 30), dtype=bool)
     occ[1:19, 1:29] = False

@@ -84,7 +84,7 @@ REPO_CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.
 
 @pytest.mark.parametrize("path", REPO_CONFIGS, ids=lambda p: p.name)
 def test_repo_configs_load_and_their_maps_exist(path):
-    from lags_rl.train import worker_map_sources
+    from lags_rl.collect import worker_map_sources
 
     config = load_train_config(path)  # map paths relative to the repo resolve from any working directory
     assignment = worker_map_sources(config)  # every worker has maps, or its map stream

@@ -310,7 +310,7 @@ def test_episodes_cut_off_at_the_decision_cap_are_warned_about(tmp_path, capsys)
 def tiny_checkpoint(tmp_path, use_local: bool):
     """A 40x40, hidden-32 LAGS network (``scoring.use_local=true``) or GS one (false), untrained."""
     from lags_rl.config import load_config
-    from lags_rl.train import build_learner, save
+    from lags_rl.learner import build_learner, save
 
     config = load_config(None, [f"maps=[{small_maps(tmp_path)}]", "env.image_size=[40, 40]", "model.hidden=32",
                                 "env.candidate_source=frontier", f"scoring.use_local={str(use_local).lower()}",

@@ -65,7 +65,7 @@ def test_another_worker_start_or_seed_gets_other_maps(other):
 
 
 def test_each_training_worker_gets_its_own_lane_of_the_run_seed(tmp_path):
-    from lags_rl.train import worker_map_sources
+    from lags_rl.collect import worker_map_sources
 
     config = load_train_config(None, ["maps=[]", "map_stream.share=1", "collector.workers=3", "seed=5",
                                       "logger.eval_every=0"])

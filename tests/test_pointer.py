@@ -15,7 +15,8 @@ from envs.task import ExplorationTask
 from lags_rl.config import load_config
 from lags_rl.methods import EpisodeSettings, make_method
 from lags_rl.models import CandidateHead, PrivilegedValue
-from lags_rl.train import build_learner, save, train
+from lags_rl.learner import build_learner, save
+from lags_rl.train import train
 
 SETTINGS = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
 

@@ -17,7 +17,7 @@ from lags_rl.config import LagsScoring, load_config
 from lags_rl.models import candidate_features
 from lags_rl.teacher import Teacher, rule_scores, teacher_actions
 from lags_rl.team_env import GROUP, make_team_env, team_key
-from lags_rl.train import build_learner, update
+from lags_rl.learner import build_learner, update
 
 TABLE = ("candidate_mi", "candidate_distance", "candidate_clearance", "candidate_mask")
 
@@ -120,7 +120,7 @@ def test_the_cloning_weight_is_1_while_imitating_then_decays_linearly_to_0(teach
 
 def _batch(config, seed):
     from lags_rl.collect import make_collector
-    from lags_rl.train import acting_policy
+    from lags_rl.learner import acting_policy
 
     learner = build_learner(config)
     collector = make_collector(config, acting_policy(learner.agent, config), 0, None, 0, on_loss=lambda: None)

@@ -14,7 +14,8 @@ from lags_rl.checkpoint import load_checkpoint
 from lags_rl.config import ConfigError, load_config
 from lags_rl.methods import EpisodeSettings, make_method
 from lags_rl.team_env import GROUP, make_team_env, team_key
-from lags_rl.train import build_learner, train, update
+from lags_rl.learner import build_learner, update
+from lags_rl.train import train
 
 
 @pytest.fixture()
@@ -117,7 +118,7 @@ def test_team_training_writes_events_and_checkpoints_resumes_and_evaluates(team_
 def test_mr_learned_can_ignore_the_learned_stop(team_config, tmp_path, learned_stop):
     """A team policy that always stops ends at once; with learned_stop=false the robots explore on."""
     from lags_rl.models import CandidateHead
-    from lags_rl.train import save
+    from lags_rl.learner import save
 
     learner = build_learner(team_config)
     scorer = next(m for m in learner.agent.modules() if isinstance(m, CandidateHead))
@@ -192,7 +193,7 @@ def test_a_network_built_for_two_robots_runs_with_any_team_size(team_config, tmp
     4 and 8 robots, and at every size each robot's action is the network applied to that robot's
     observation alone (the robot dimension is a batch dimension, parameters shared)."""
     from envs.task import team_starts
-    from lags_rl.train import save
+    from lags_rl.learner import save
 
     learner = build_learner(team_config)
     path = tmp_path / "two_robots.pt"

@@ -17,8 +17,10 @@ from lags_rl.config import load_config
 from lags_rl.team_env import make_team_env
 from lags_rl.models import ActorHead
 from lags_rl.checkpoint import CheckpointError, export_checkpoint, load_checkpoint
-from lags_rl.train import acting_policy, build_learner, make_collector, train, update
-from lags_rl.train import save as save_checkpoint
+from lags_rl.collect import make_collector
+from lags_rl.learner import acting_policy, build_learner, update
+from lags_rl.train import train
+from lags_rl.learner import save as save_checkpoint
 
 
 @pytest.fixture()
@@ -97,7 +99,7 @@ def test_a_dead_worker_stops_training_with_its_map_and_a_checkpoint(tiny_config,
     import signal
 
     import lags_rl.train as train_module
-    from lags_rl.train import TrainingError
+    from lags_rl.learner import TrainingError
 
     tiny_config.optim.total_frames = 10_000
     made, real_make, real_update = [], train_module.make_collector, train_module.update
@@ -135,7 +137,7 @@ def test_bad_resume_file_is_a_clear_error(tmp_path):
 
 
 def test_non_finite_loss_stops_with_a_message(tiny_config):
-    from lags_rl.train import TrainingError
+    from lags_rl.learner import TrainingError
 
     learner = build_learner(tiny_config)
     batch = collect_batch(tiny_config, learner, steps=8)
@@ -297,7 +299,7 @@ def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signam
 
 
 def test_a_new_run_never_replaces_an_earlier_one_silently(tiny_config, tmp_path):
-    from lags_rl.train import TrainingError
+    from lags_rl.learner import TrainingError
 
     run_dir = tmp_path / "runs" / "smoke"
     train(tiny_config, progress=False)
@@ -327,7 +329,7 @@ def test_export_never_replaces_a_resumable_checkpoint(tiny_config, tmp_path):
 
 def test_a_failing_periodic_evaluation_saves_first_and_names_itself(tiny_config, tmp_path, monkeypatch):
     from lags_rl.monitor import RunLogger
-    from lags_rl.train import TrainingError
+    from lags_rl.learner import TrainingError
 
     def broken(self, counters, agent):
         raise FileNotFoundError("maps/gone.png")

@@ -124,7 +124,7 @@ def policy_and_batch_bytes(config) -> dict[str, int]:
 
     from envs import find_maps
     from lags_rl.collect import env_factory
-    from lags_rl.train import acting_policy, build_learner
+    from lags_rl.learner import acting_policy, build_learner
 
     learner = build_learner(config)
     policy = acting_policy(learner.agent, config)
