@@ -26,7 +26,7 @@ Cell = tuple[int, int]
 STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
 MAX_ROBOTS = 8
 CANDIDATE_PLANES = ("binary", "gain")
-REWARDS = ("paper", "path")  # TaskConfig.reward: eq. 12's information reward, or the metric's path cost
+REWARDS = ("paper", "path", "team")  # TaskConfig.reward: eq. 12's information reward, the metric's path cost, or the team's
 # "gain" plane: a candidate shows as GAIN_PLANE_FLOOR + (1 - floor) * min(MI / G_max, 1), so a
 # candidate is always visible and its brightness says how much one scan there would reveal
 GAIN_PLANE_FLOOR = 0.25
@@ -48,7 +48,7 @@ class TaskConfig:
     stop_success_reward: float = 1.0  # terminal reward for stopping above rho (eq. 12)
     stop_failure_reward: float = -0.2  # terminal reward for stopping below rho (eq. 12)
     path_weight: float = 0.1  # lambda of the path-length cost in the reward
-    reward: str = "paper"  # "paper": MI gain - path cost (eq. 12); "path": path cost + progress to rho (the metric; see ExplorationTask)
+    reward: str = "paper"  # "paper": MI gain - path cost (eq. 12); "path": path cost + progress to rho (the metric; see ExplorationTask); "team": one reward for every robot, the team's progress to rho - its time and mean path
     progress_weight: float = 1.0  # reward="path": reward for raising the explored rate from 0 to rho
     invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
@@ -299,7 +299,16 @@ class ExplorationTask:
     The progress term is a potential difference: over an episode that reaches ``rho`` it sums to
     ``progress_weight`` whatever the route, so (undiscounted) the return ranks episodes by path
     length alone, and after ``rho`` every cell driven only costs: the best stop is right after it.
-    ``stop_failure_reward`` must then outweigh the path a policy could save by stopping early. The episode also ends, terminated without a terminal reward, when no
+    ``stop_failure_reward`` must then outweigh the path a policy could save by stopping early.
+
+    ``reward="team"`` gives every robot one reward, the team's: the same progress term, minus the
+    time the decision took (``dt``, what the makespan adds up) and the robots' mean path, each at
+    half the weight, so that one robot (``dt = L``) gets exactly the ``"path"`` reward:
+
+        r = progress_weight * (min(e_t, rho) - min(e_{t-1}, rho)) / rho
+            - path_weight * (dt + sum_i L_i / N) / (2 R)
+
+    The episode also ends, terminated without a terminal reward, when no
     robot has a candidate or a target left, and is truncated after ``max_steps`` decisions.
     """
 
@@ -437,14 +446,18 @@ class ExplorationTask:
             else:
                 self.targets[i] = tuple(int(v) for v in self.team_candidates[i].points[action])
                 paths[i] = world.path_to(self.targets[i], i)
-        entropy_before, explored_before = world.entropy, world.explored_rate
+        entropy_before, explored_before, elapsed_before = world.entropy, world.explored_rate, world.elapsed
         moved = world.advance(paths)
-        if cfg.reward == "path":  # progress towards rho (a potential difference), see the class docstring
+        if cfg.reward in ("path", "team"):  # progress towards rho (a potential difference), see the class docstring
             gain = cfg.progress_weight * (min(world.explored_rate, cfg.rho) - min(explored_before, cfg.rho)) / cfg.rho
         else:  # eq. 12: the entropy drop in units of the largest gain of one scan
             gain = (entropy_before - world.entropy) / self.sensor.max_gain
+        if cfg.reward == "team":  # one reward for all: progress - (time + mean path) / 2
+            cost = (world.elapsed - elapsed_before + sum(moved.values()) / self.n_robots) / 2
+            rewards = [r + gain - cfg.path_weight * cost / self.sensor.radius for r in rewards]  # r: a penalty
         for i in paths:
-            rewards[i] = gain - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
+            if cfg.reward != "team":
+                rewards[i] = gain - cfg.path_weight * moved.get(i, 0.0) / self.sensor.radius
             if world.robots[i].position == self.targets[i]:
                 self.targets[i] = None  # arrived
             elif world.mi_gain(np.array([self.targets[i]]))[0] == 0:

@@ -77,12 +77,19 @@ class ModelConfig:
     kind: str = "lags"  # "lags": the (omega, stop) network of Table 3 (one robot); "candidate": a shared-parameter policy that picks a candidate itself (teams: env.robots > 1)
     stop_bias: float = -3.0  # initial bias of the stop logit (only a fresh network; a loaded one keeps its weights): -3 (p = 0.047) stops within 30 decisions with p = 0.76, -5 (p = 0.0067) with 0.18
     privileged_critic: bool = False  # model.kind=candidate: the critic also reads the true explored rate (the known map; training only, the actor never sees it): an asymmetric actor-critic
+    init_from: str | None = None  # a checkpoint whose weights start a new run (not a resume: a fresh optimiser and counters); every actor tensor must fit, critic tensors are taken where they fit (a team run from a single-robot pointer)
+    centralised_critic: bool = False  # model.kind=candidate: one value for the whole team, from every robot's embedding (pooled: any team size) and, with privileged_critic, the true explored rate; for env.reward=team
+    turn_order: bool = False  # model.kind=candidate: the robots of a team decision choose in turn (rotating with the decision), each without the candidates within env.teammate_radius of the targets chosen before it (lags_rl.turns)
 
     def __post_init__(self) -> None:
         _require(self.hidden >= 1, "hidden", "must be >= 1", self.hidden)
         _require(self.kind in MODEL_KINDS, "kind", f"must be one of {', '.join(MODEL_KINDS)}", self.kind)
         _require(not self.privileged_critic or self.kind == "candidate", "privileged_critic",
                  "needs model.kind=candidate (the paper's network has no separate critic input)", self.privileged_critic)
+        _require(not self.centralised_critic or self.kind == "candidate", "centralised_critic",
+                 "needs model.kind=candidate (the paper's network drives one robot)", self.centralised_critic)
+        _require(not self.turn_order or self.kind == "candidate", "turn_order",
+                 "needs model.kind=candidate (the paper's network drives one robot)", self.turn_order)
 
 
 @dataclass

@@ -56,6 +56,8 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     schedule, counters and torch generator go on from it."""
     torch.manual_seed(config.seed)
     agent = make_network(config)
+    if config.model.init_from is not None and resume is None:
+        start_from(agent, config.model.init_from)
     pointer = config.model.kind == "candidate"
     loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
@@ -70,6 +72,24 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
         if "torch_rng" in state:
             torch.set_rng_state(state["torch_rng"])
     return learner
+
+
+def start_from(agent, path: str | Path) -> None:
+    """``model.init_from``: load the weights of the checkpoint ``path`` into a new run's ``agent``.
+    Every tensor of the actor (the image encoder and the policy head) must fit, else one
+    :class:`CheckpointError` line; the critic's are taken where their shapes fit and start
+    fresh elsewhere (e.g. a team's centralised critic over a single-robot pointer)."""
+    if not Path(path).is_file():
+        raise CheckpointError(f"model.init_from={path}: no such checkpoint")
+    weights, own = load_checkpoint(path)["model"], agent.state_dict()
+    fits = {k: v for k, v in weights.items() if k in own and getattr(v, "shape", None) == own[k].shape}
+    actor = {t.data_ptr() for t in agent.get_policy_operator().state_dict().values()}
+    missing = [k for k, v in own.items() if v.data_ptr() in actor and k not in fits]
+    if missing:
+        raise CheckpointError(f"model.init_from={path}: its actor does not fit this network: {missing[0]} is "
+                              f"{tuple(getattr(weights.get(missing[0]), 'shape', ())) or 'missing'} in the file, "
+                              f"{tuple(own[missing[0]].shape)} here")
+    agent.load_state_dict({**own, **fits})
 
 
 def make_network(config: TrainConfig):
@@ -105,7 +125,7 @@ def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.o
 
 # the settings that shape the network: a resumed run that changes one cannot load its weights (not
 # env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
-NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "env.image_size")
+NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.centralised_critic", "env.image_size")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:

@@ -245,6 +245,25 @@ class PrivilegedValue(nn.Module):
         return self.linear(torch.cat([embedding, explored_rate.to(embedding.dtype)], dim=-1))
 
 
+class TeamValue(nn.Module):
+    """A centralised critic for a team with one reward: V = w . [mean_i h_i, max_i h_i, e] + b,
+    the same for every robot, from every robot's embedding ``h_i`` (``[..., N, hidden]``, pooled
+    over the robots, so it runs with any team size) and, when privileged, the true explored rate
+    ``e`` (the team's: robot 0's); else ``e`` is left out. Returns ``[..., N, 1]``."""
+
+    def __init__(self, hidden: int, privileged: bool) -> None:
+        super().__init__()
+        self.privileged = privileged
+        self.linear = nn.Linear(2 * hidden + int(privileged), 1)
+
+    def forward(self, embedding: torch.Tensor, explored_rate: torch.Tensor | None = None) -> torch.Tensor:
+        parts = [embedding.mean(-2), embedding.amax(-2)]
+        if self.privileged:
+            parts.append(explored_rate[..., 0, :].to(embedding.dtype))
+        value = self.linear(torch.cat(parts, dim=-1))
+        return value.unsqueeze(-2).expand(*embedding.shape[:-1], 1)
+
+
 def make_candidate_agent(
     in_channels: int,
     hidden: int,
@@ -258,6 +277,8 @@ def make_candidate_agent(
     stop_bias: float = -3.0,
     privileged_critic: bool = False,
     scoring: LagsScoring | None = None,
+    turn_radius: float | None = None,
+    centralised_critic: bool = False,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -272,7 +293,12 @@ def make_candidate_agent(
     value is linear in the embedding and the true explored rate (:class:`PrivilegedValue`), which
     the actor never reads: the policy stays a function of the belief, and only the advantages
     (training) use the known map. ``scoring``: the LAGS rule whose local score is a candidate
-    feature (:func:`candidate_features`; the run's ``config.scoring``).
+    feature (:func:`candidate_features`; the run's ``config.scoring``). With ``turn_radius`` the
+    robots of a decision choose in turn (:class:`lags_rl.turns.TurnOrderedCategorical`, needs
+    ``group``): each without the candidates within that many cells of the targets chosen before it.
+    With ``centralised_critic`` (needs ``group``) the value is the team's, one for every robot,
+    from all robots' embeddings (:class:`TeamValue`; with ``privileged_critic`` also the true
+    explored rate): the critic of a team rewarded as one (``env.reward=team``).
     """
     from torchrl.modules import MaskedCategorical
 
@@ -287,14 +313,26 @@ def make_candidate_agent(
                                out_keys=[key("embedding")])
     head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias, scoring),
                             in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
+    if turn_radius is None:
+        distribution, dist_keys, dist_kwargs = MaskedCategorical, {}, {}
+    else:
+        from .turns import TurnOrderedCategorical
+
+        distribution, dist_kwargs = TurnOrderedCategorical, {"radius": float(turn_radius)}
+        dist_keys = {"points": obs("candidate_points"), "step": "step_count"}
     actor = ProbabilisticActor(
         head,
-        in_keys={"logits": key("logits"), "mask": key("action_mask")},
+        in_keys={"logits": key("logits"), "mask": key("action_mask"), **dist_keys},
         out_keys=[key("action")],
-        distribution_class=MaskedCategorical,
+        distribution_class=distribution,
+        distribution_kwargs=dist_kwargs,
         return_log_prob=True,
     )
-    if privileged_critic:
+    if centralised_critic:
+        critic = ValueOperator(TeamValue(hidden, privileged_critic),
+                               in_keys=[key("embedding")] + ([obs("explored_rate")] if privileged_critic else []),
+                               out_keys=[key("state_value")])
+    elif privileged_critic:
         critic = ValueOperator(PrivilegedValue(hidden), in_keys=[key("embedding"), obs("explored_rate")],
                                out_keys=[key("state_value")])
     else:

@@ -236,4 +236,6 @@ def make_team_agent(config: TrainConfig):
                                 max_gain=float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
                                 radius=float(env.sensor_radius), group=GROUP, n_extra=2, teammates=True,
                                 stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic,
-                                scoring=config.scoring)
+                                scoring=config.scoring,
+                                turn_radius=env.teammate_radius if config.model.turn_order else None,
+                                centralised_critic=config.model.centralised_critic)

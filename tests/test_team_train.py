@@ -341,3 +341,113 @@ def test_the_group_wrapper_returns_what_torchrls_pettingzoo_wrapper_returns(team
         outputs = [env.step(outputs[i].clone().set(team_key("action"), action)).get("next")
                    for i, env in enumerate(envs)]
     assert resets >= 1  # episodes of 12 decisions: the loop crosses resets
+
+
+def test_a_turn_ordered_team_trains_on_policy_never_shares_a_fresh_target_and_evaluates(team_config, tmp_path):
+    """model.turn_order: in the collected decisions no robot drives to within env.teammate_radius
+    of a target a robot before it (in the rotating order) has just chosen, unless that left it no
+    candidate; the loss scores the stored actions as the actor sampled them (log-ratio 0 on the
+    first, on-policy update); the checkpoint evaluates with mr-learned."""
+    import dataclasses
+
+    config = dataclasses.replace(
+        team_config, model=dataclasses.replace(team_config.model, turn_order=True),
+        env=dataclasses.replace(team_config.env, robots=3, teammate_radius=3.0),
+        collector=dataclasses.replace(team_config.collector, workers=1, frames_per_batch=24),
+        optim=dataclasses.replace(team_config.optim, total_frames=48))
+    learner = build_learner(config)
+    batch = rollout(config, learner, steps=24)
+    k, radius = config.env.max_candidates, config.env.teammate_radius
+    actions = batch.get(team_key("action"))
+    points = batch.get(team_key("observation", "candidate_points"))
+    masks = batch.get(team_key("action_mask"))
+    steps = batch.get("step_count")[..., 0]
+    fresh = 0
+    for t in range(len(actions)):
+        order = [(int(steps[t]) + turn) % 3 for turn in range(3)]
+        chosen = []
+        for robot in order:
+            a = int(actions[t, robot])
+            if a < k:
+                target = points[t, robot, a]
+                clash = [c for c in chosen if (target - c).abs().max() <= radius]
+                if clash:  # only when every candidate it had was near an earlier target
+                    assert all(any((points[t, robot, j] - c).abs().max() <= radius for c in chosen)
+                               for j in range(k) if masks[t, robot, j])
+                chosen.append(target)
+                fresh += 1
+    assert fresh > len(actions)  # robots did choose targets
+    stats = update(learner, batch, config.loss.max_grad_norm)
+    assert abs(stats["log_ratio"]) < 1e-5
+    run = dataclasses.replace(config, logger=dataclasses.replace(config.logger, run_name="turns"))
+    assert train(run, progress=False)["status"] == "finished"
+    method = make_method("mr-learned", checkpoint=str(tmp_path / "runs" / "turns" / "checkpoint.pt"))
+    grid_map = load_map(find_maps(config.maps)[0])
+    settings = EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=30)
+    result = method.run(grid_map, [(5, 5), (5, 20), (12, 10)], settings, np.random.default_rng(0))
+    assert result.robots == 3 and result.steps >= 1
+
+
+def test_the_centralised_critic_is_one_value_for_the_team_at_any_size(team_config, tmp_path):
+    """model.centralised_critic: every robot of a decision gets the same value, the same whatever
+    the robots' order, from one set of weights at 1, 2 and 4 robots; a team run with the team
+    reward, the turns and this critic trains, resumes and names the critic when a resume changes it."""
+    import dataclasses
+
+    from lags_rl.checkpoint import CheckpointError
+    from lags_rl.models import TeamValue
+
+    model = dataclasses.replace(team_config.model, centralised_critic=True, privileged_critic=True, turn_order=True)
+    config = dataclasses.replace(team_config, model=model, env=dataclasses.replace(team_config.env, reward="team"))
+    learner = build_learner(config)
+    critic = learner.agent.get_value_operator()
+    head = next(m for m in learner.agent.modules() if isinstance(m, TeamValue))
+    for robots in (1, 2, 4):
+        sized = dataclasses.replace(config, env=dataclasses.replace(config.env, robots=robots))
+        with torch.no_grad():
+            td = critic(make_team_env(sized.maps[0], sized, seed=robots).reset())
+        value = td.get(team_key("state_value"))
+        assert value.shape == (robots, 1) and torch.allclose(value, value[:1].expand_as(value))
+        if robots > 1:  # the team's value whatever the robots' order
+            with torch.no_grad():
+                again = head(td.get(team_key("embedding")).flip(0), td.get(team_key("observation", "explored_rate")))
+            assert torch.allclose(again, value, atol=1e-6)
+    result = train(config, progress=False)
+    assert result["status"] == "finished"
+    checkpoint = tmp_path / "runs" / "team" / "checkpoint.pt"
+    plain = dataclasses.replace(config, model=dataclasses.replace(model, centralised_critic=False),
+                                optim=dataclasses.replace(config.optim, total_frames=64))
+    with pytest.raises(CheckpointError, match="model.centralised_critic=False"):
+        train(plain, resume=str(checkpoint), progress=False)
+
+
+def test_a_team_run_starts_from_a_single_robot_pointer(team_config, tmp_path):
+    """model.init_from: a team with a centralised critic starts from a one-robot pointer's
+    checkpoint: the same actor weights (the same logits on a team observation), its own fresh
+    critic; a network whose actor does not fit, or a missing file, is one line."""
+    import dataclasses
+
+    from lags_rl.checkpoint import CheckpointError
+    from lags_rl.learner import save
+
+    solo = dataclasses.replace(team_config, env=dataclasses.replace(team_config.env, robots=1),
+                               model=dataclasses.replace(team_config.model, privileged_critic=True))
+    source = build_learner(solo)
+    path = tmp_path / "solo.pt"
+    save(path, source, solo, {"updates": 1, "frames": 8, "episodes": 0})
+    team = dataclasses.replace(team_config, model=dataclasses.replace(
+        team_config.model, privileged_critic=True, centralised_critic=True, turn_order=True, init_from=str(path)))
+    learner = build_learner(team)
+    td = make_team_env(team.maps[0], team, seed=0).reset()
+    with torch.no_grad():
+        ours = learner.agent.get_policy_operator().module[0](td.clone()).get(team_key("embedding"))
+        theirs = source.agent.get_policy_operator().module[0](td.clone()).get(team_key("embedding"))
+    assert torch.equal(ours, theirs)
+    for a, b in zip(learner.agent.get_policy_operator().parameters(), source.agent.get_policy_operator().parameters()):
+        assert torch.equal(a, b)
+    assert learner.counters["updates"] == 0
+    wider = dataclasses.replace(team, model=dataclasses.replace(team.model, hidden=16))
+    with pytest.raises(CheckpointError, match="its actor does not fit this network"):
+        build_learner(wider)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        build_learner(dataclasses.replace(team, model=dataclasses.replace(team.model, init_from=str(tmp_path / "x.pt"))))
