@@ -23,7 +23,6 @@ model:
 loss:
   gamma: 1.0
 optim:
-  lr: 1.0e-4  # a warm start: smaller steps than from scratch
   lr_end: 1.0e-5
   decay_power: 0.25
   total_frames: 150000
