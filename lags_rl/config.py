@@ -250,10 +250,12 @@ class TrainConfig:
         if self.env.robots > 1 and self.model.kind != "candidate":
             raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")
-        if self.teacher.enabled and (self.model.kind != "candidate" or self.env.robots != 1):
-            raise ValueError(f"teacher.rule: the {self.teacher.rule} teacher labels the candidate pointer of one robot "
-                             f"(model.kind=candidate, env.robots=1), got model.kind={self.model.kind!r}, "
-                             f"env.robots={self.env.robots}")
+        if self.teacher.enabled and self.model.kind != "candidate":
+            raise ValueError(f"teacher.rule: the {self.teacher.rule} teacher labels the candidate pointer "
+                             f"(model.kind=candidate), got model.kind={self.model.kind!r}")
+        if self.teacher.enabled and self.env.robots > 1 and not self.model.turn_order:
+            raise ValueError(f"teacher.rule: a team's teacher ({self.env.robots} robots) chooses in turn: set "
+                             f"model.turn_order=true (without it every robot would be taught the same target)")
         if self.model.kind != "lags" and self.loss.mask_omega:
             raise ValueError(f"loss.mask_omega: only model.kind=lags has an omega head, "
                              f"got model.kind={self.model.kind!r}")

@@ -1,6 +1,7 @@
 """The teacher of the candidate pointer: the LAGS rule at omega = 0 on the run's own candidates,
 stopping where the true explored rate passes rho, as a batched torch function of the group env's
-observations (``teacher.rule=lags-fixed``).
+observations (``teacher.rule=lags-fixed``); for a team with ``model.turn_order``, the same rule
+taken in the policy's turns (each robot without the candidates near the targets chosen before it).
 
 :func:`rule_scores` is eq. 10-14 for every candidate slot of a batch of decisions (the numpy
 reference, one decision at a time, is :func:`lags_rl.agent.fused_scores`);
@@ -43,16 +44,31 @@ def rule_scores(mi: torch.Tensor, distance: torch.Tensor, clearance: torch.Tenso
     return torch.where(mask, score, torch.full_like(score, -torch.inf))
 
 
-def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsScoring, rho: float) -> torch.Tensor:
+def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsScoring, rho: float,
+                    step: torch.Tensor | None = None, turn_radius: float | None = None) -> torch.Tensor:
     """The teacher's action for every robot of a batch of group observations (``(..., N)`` int64):
     the best valid candidate by :func:`rule_scores` at omega = 0 (ties: the lower slot), or stop
-    (slot K) once the true explored rate is above ``rho`` or no candidate is left."""
+    (slot K) once the true explored rate is above ``rho`` or no candidate is left. With
+    ``turn_radius`` (a team with ``model.turn_order``) the robots choose in the policy's turns
+    (``step``: the team decision, :class:`lags_rl.turns.TurnOrderedCategorical`): each takes its
+    best candidate not within ``turn_radius`` of a target chosen before it in that decision."""
     mask = observation.get("candidate_mask").bool()
     scores = rule_scores(observation.get("candidate_mi"), observation.get("candidate_distance"),
                          observation.get("candidate_clearance"), mask, 0.0, max_gain, scoring)
-    best = scores.argmax(-1)  # the first of equal maxima: the lower index, as select_action
     stop = (observation.get("explored_rate")[..., 0] > rho) | ~mask.any(-1)
-    return torch.where(stop, torch.full_like(best, mask.shape[-1]), best)
+    k = mask.shape[-1]
+    if turn_radius is None:
+        best = scores.argmax(-1)  # the first of equal maxima: the lower index, as select_action
+    else:
+        from .turns import TurnOrderedCategorical
+
+        low = torch.finfo(scores.dtype).min
+        logits = torch.cat([torch.nan_to_num(scores, neginf=low), torch.full_like(scores[..., :1], low / 2),
+                            torch.full_like(scores[..., :1], low)], -1)  # stop only when no candidate is left
+        allowed = torch.cat([mask & ~stop.unsqueeze(-1), torch.ones_like(mask[..., :1]), torch.zeros_like(mask[..., :1])],
+                            -1)
+        best = TurnOrderedCategorical(logits, allowed, observation.get("candidate_points"), step, turn_radius).mode
+    return torch.where(stop, torch.full_like(best, k), best)
 
 
 class Teacher:
@@ -74,7 +90,8 @@ class Teacher:
         self.settings, self.policy, self.group = config.teacher, policy, group
         self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
         self.scoring, self.rho = config.scoring, float(config.env.rho)
-        self.keys = [key for key in policy.in_keys if isinstance(key, tuple) and key[0] == group]
+        self.keys = list(policy.in_keys)  # the group's observations, and the team decision for the turns
+        self.turn_radius = float(config.env.teammate_radius) if config.model.turn_order else None
         self.aggregate = ReplayBuffer(storage=LazyTensorStorage(self.settings.buffer_frames), sampler=RandomSampler(),
                                       batch_size=self.settings.replay_batch_size)
 
@@ -95,7 +112,8 @@ class Teacher:
         """The decisions of ``batch`` flattened, with the policy's inputs and the teacher's label
         ``(group, "teacher_action")``; added to the aggregate while imitating (``add``)."""
         flat = batch.reshape(-1)
-        labels = teacher_actions(flat.get((self.group, "observation")), self.max_gain, self.scoring, self.rho)
+        labels = teacher_actions(flat.get((self.group, "observation")), self.max_gain, self.scoring, self.rho,
+                                 flat.get("step_count", None), self.turn_radius)
         labelled = flat.select(*self.keys)
         labelled.set((self.group, self.LABEL), labels)
         return labelled
@@ -109,7 +127,7 @@ class Teacher:
         dist = self.policy.get_dist(labelled.clone(False))
         labels = labelled.get((self.group, self.LABEL))
         log_prob = dist.log_prob(labels)
-        agreement = (dist.logits.argmax(-1) == labels).float().mean().detach()
+        agreement = (dist.mode == labels).float().mean().detach()
         return -log_prob.mean(), agreement
 
     def replay(self) -> TensorDictBase | None:

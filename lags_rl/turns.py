@@ -7,8 +7,9 @@ turn. The order rotates with the team's decision count (``step_count``): at deci
 ``(s + t) % N`` has turn t, so every robot goes first as often as every other. Robot i's mask
 drops each candidate within ``radius`` cells (Chebyshev distance, ``env.teammate_radius``, the
 distance of the env's ``candidate_near_teammate`` flags) of a target chosen at an earlier turn
-of the same decision; stop is always valid, and "continue" chooses no new target. Where that
-would leave a robot no candidate, its candidates stay as the env gave them.
+of the same decision; stop is always valid, and "continue" chooses no new target. A choice that
+would leave a later robot no candidate does not narrow that robot's mask (the earlier ones still
+do).
 
 The joint log-probability is the sum of the robots' conditional ones (returned per robot, as
 torchrl's ``MaskedCategorical`` returns them, so the loss's sum over the group is the joint's).

@@ -168,13 +168,94 @@ def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config
     assert after >= 0.9 and after > before
 
 
-def test_a_teacher_needs_the_one_robot_pointer():
+def test_a_teacher_needs_the_pointer_and_a_team_needs_the_turns():
     from lags_rl.config import ConfigError
 
     with pytest.raises(ConfigError, match="teacher.rule"):
         load_config(None, ["teacher.rule=lags-fixed"])  # model.kind=lags
-    with pytest.raises(ConfigError, match="teacher.rule"):
+    with pytest.raises(ConfigError, match="model.turn_order=true"):
         load_config(None, ["teacher.rule=lags-fixed", "model.kind=candidate", "env.robots=2"])
+    assert load_config(None, ["teacher.rule=lags-fixed", "model.kind=candidate", "env.robots=2",
+                              "model.turn_order=true"]).teacher.enabled
+
+
+def team_reference(obs: dict, step: int, max_gain: float, scoring: LagsScoring, rho: float, radius: float) -> list[int]:
+    """The team teacher by hand: in the turn order of ``step``, each robot's select_action at
+    omega = 0 over its candidates not within ``radius`` of the targets chosen before it, one
+    earlier choice at a time (a choice that would leave it no candidate does not narrow it); stop
+    past rho or with no candidate."""
+    n = len(obs["candidate_mask"])
+    k = obs["candidate_mask"].shape[-1]
+    actions, chosen = [k] * n, []
+    for turn in range(n):
+        robot = (step + turn) % n
+        own = {key: np.asarray(value[robot]) for key, value in obs.items()}
+        if own["explored_rate"][0] > rho or not own["candidate_mask"].any():
+            continue
+        free = own["candidate_mask"].astype(bool)
+        for target in chosen:
+            narrower = free & np.array([np.abs(own["candidate_points"][j] - target).max() > radius for j in range(k)])
+            if narrower.any():
+                free = narrower
+        own["candidate_mask"] = free
+        actions[robot] = select_action(own, 0.0, False, max_gain, scoring)
+        chosen.append(own["candidate_points"][actions[robot]])
+    return actions
+
+
+def test_the_team_teacher_takes_the_rule_in_the_policys_turns(teacher_config):
+    """Three robots, turns: teacher_actions equals team_reference decision by decision on the
+    team env's observations, and no two robots of a decision are taught targets within the radius
+    unless one had no other candidate."""
+    import dataclasses
+
+    config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=3),
+                                 model=dataclasses.replace(teacher_config.model, turn_order=True))
+    env = make_team_env(config.maps, config, seed=2)
+    rng = np.random.default_rng(2)
+    max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+    td, checked, radius = env.reset(), 0, 4.0
+    for _ in range(30):
+        obs = td.get(team_key("observation"))
+        step = int(td.get("step_count")[0])
+        got = teacher_actions(obs, max_gain, config.scoring, config.env.rho, td.get("step_count"), radius)
+        numpy_obs = {key: obs.get(key).numpy() for key in ("candidate_mask", "candidate_mi", "candidate_distance",
+                                                            "candidate_clearance", "candidate_points",
+                                                            "explored_rate", "candidate_is_local")}
+        assert got.tolist() == team_reference(numpy_obs, step, max_gain, config.scoring, config.env.rho, radius)
+        checked += 1
+        mask = td.get(team_key("action_mask"))[:, :-2].numpy()
+        action = [int(rng.choice(np.flatnonzero(row))) if row.any() else mask.shape[1] for row in mask]
+        td.set(team_key("action"), torch.tensor(action))
+        td = env.step(td).get("next")
+        if td.get("done").any():
+            td = env.reset()
+    assert checked == 30
+
+
+def test_dagger_teaches_a_turn_ordered_team(teacher_config):
+    """A 2-robot team with turns: the labels go through the turn-ordered distribution and DAgger
+    on a fixed batch drives the agreement (the student's mode equals the teacher's) to 0.9."""
+    import dataclasses
+
+    config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=2),
+                                 model=dataclasses.replace(teacher_config.model, turn_order=True))
+    batch = _batch(config, 0)
+    learner = build_learner(config)
+    teacher = learner.teacher
+    labelled = teacher.label(batch)
+    assert labelled.get((GROUP, Teacher.LABEL)).shape == (batch.numel(), 2)
+    teacher.add(labelled)
+    _, before = teacher.cross_entropy(labelled)
+    for group in learner.optimizer.param_groups:
+        group["lr"] = 3e-3
+    for _ in range(150):
+        loss, _ = teacher.cross_entropy(teacher.replay())
+        learner.optimizer.zero_grad()
+        loss.backward()
+        learner.optimizer.step()
+    _, after = teacher.cross_entropy(labelled)
+    assert after >= 0.9 and after > before
 
 
 def test_the_team_picture_of_a_map_larger_than_the_image_shows_it_reduced():
