@@ -149,9 +149,11 @@ def test_while_imitating_the_actor_learns_the_teachers_labels_only(teacher_confi
     assert not torch.equal(head_after(batch, 64)[0], head_after(scrambled, 64)[0])
 
 
-def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config):
-    batch = _batch(teacher_config, 0)
-    learner = build_learner(teacher_config)
+def dagger_on_one_batch(config, steps: int):
+    """Label one collected batch, aggregate it, take ``steps`` cross-entropy steps on replayed
+    minibatches; (labelled batch, agreement before, agreement after)."""
+    batch = _batch(config, 0)
+    learner = build_learner(config)
     teacher = learner.teacher
     labelled = teacher.label(batch)
     teacher.add(labelled)
@@ -159,12 +161,17 @@ def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config
     _, before = teacher.cross_entropy(labelled)
     for group in learner.optimizer.param_groups:
         group["lr"] = 3e-3
-    for _ in range(100):
+    for _ in range(steps):
         loss, _ = teacher.cross_entropy(teacher.replay())
         learner.optimizer.zero_grad()
         loss.backward()
         learner.optimizer.step()
     _, after = teacher.cross_entropy(labelled)
+    return labelled, before, after
+
+
+def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config):
+    _, before, after = dagger_on_one_batch(teacher_config, 100)
     assert after >= 0.9 and after > before
 
 
@@ -240,21 +247,8 @@ def test_dagger_teaches_a_turn_ordered_team(teacher_config):
 
     config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=2),
                                  model=dataclasses.replace(teacher_config.model, turn_order=True))
-    batch = _batch(config, 0)
-    learner = build_learner(config)
-    teacher = learner.teacher
-    labelled = teacher.label(batch)
-    assert labelled.get((GROUP, Teacher.LABEL)).shape == (batch.numel(), 2)
-    teacher.add(labelled)
-    _, before = teacher.cross_entropy(labelled)
-    for group in learner.optimizer.param_groups:
-        group["lr"] = 3e-3
-    for _ in range(150):
-        loss, _ = teacher.cross_entropy(teacher.replay())
-        learner.optimizer.zero_grad()
-        loss.backward()
-        learner.optimizer.step()
-    _, after = teacher.cross_entropy(labelled)
+    labelled, before, after = dagger_on_one_batch(config, 150)
+    assert labelled.get((GROUP, Teacher.LABEL)).shape == (config.collector.frames_per_batch, 2)
     assert after >= 0.9 and after > before
 
 
