@@ -9,11 +9,11 @@ the (omega, stop) head the omega distribution, the stop rate and the share of st
 mattered (``omega_matters_rate``, the steps whose omega term ``loss.mask_omega`` keeps); with the
 candidate pointer the share of robot decisions that chose stop, "continue" and a candidate.
 
-Every finished episode (``episode/...``): with one robot on the (omega, stop) env its return,
-path length, explored rate, efficiency, steps and whether it ended by the stop action; on the
-group env the team return (the sum of the robots' returns), the mean robot return, the makespan
-(the team's elapsed time, info ``elapsed``), the total path of all robots, the explored rate at
-the end, whether every robot stopped (``stopped``) and the team decisions (``steps``).
+Every finished episode (``episode/...``), for every model kind on the group env (one robot is a
+team of one: its return is the team return, its path the total path): the team return (the sum
+of the robots' returns), the mean robot return, the makespan (the team's elapsed time, info
+``elapsed``), the total path of all robots, the explored rate at the end, whether every robot
+stopped (``stopped``) and the team decisions (``steps``).
 
 Every ``image_every`` updates: a picture of the batch's last belief with every robot's driven
 path, its cell and its candidates or current target. Every ``eval_every`` updates: the
@@ -69,16 +69,6 @@ def episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     if not done.any():
         return {}
     nxt = batch.get("next")
-    if GROUP not in batch.keys():
-        pick = lambda key: nxt.get(key).reshape(len(done), -1)[done, 0].float()  # noqa: E731
-        return {
-            "return": pick("episode_reward"),
-            "path_length": pick("path_length"),
-            "explored_rate": pick("explored_rate"),
-            "efficiency": pick("efficiency"),
-            "stopped": (pick("stop_reason") == TERMINAL).float(),
-            "steps": pick("step_count"),
-        }
     returns = nxt.get(team_key("episode_reward")).reshape(len(done), -1)[done].float()
 
     def info(name: str) -> torch.Tensor:  # a team value: every robot holds the same, take robot 0's

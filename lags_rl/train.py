@@ -132,7 +132,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             counters["updates"] += 1
             counters["frames"] += frames
             episodes = episode_stats(batch)
-            counters["episodes"] += len(episodes.get("return", episodes.get("team_return", ())))
+            counters["episodes"] += len(episodes.get("team_return", ()))
             elapsed = time.perf_counter() - started
             stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
             stats["learner_busy"] = learner_s / max(elapsed, 1e-9)  # << 1: the workers set the pace
