@@ -93,6 +93,23 @@ def test_reference_ratio_and_end_over_95_are_ratios_of_sums(tmp_path):
         run_eval(tmp_path, "--reference", "mi", out="bad")
 
 
+def test_the_reference_ratios_interval_resamples_the_maps():
+    """interval_over_maps: with three maps the 27 resamples of maps are each 1/27 > 2.5 % likely,
+    so the 95 % percentile interval runs from the smallest per-map ratio to the largest; a map's
+    episodes stay together (its ratio is of its sums); one map gives no interval."""
+    from lags_rl.evaluation.summary import interval_over_maps
+
+    pairs = [("a", 10.0, 10.0), ("a", 30.0, 10.0),  # map a: 40 / 20 = 2.0
+             ("b", 9.0, 10.0),  # map b: 0.9
+             ("c", 12.0, 10.0), ("c", None, 10.0), ("c", 5.0, None)]  # map c: 1.2 (unpaired episodes left out)
+    low, high = interval_over_maps(pairs)
+    assert low == pytest.approx(0.9) and high == pytest.approx(2.0)
+    same = [(name, 1.5 * b, b) for name, b in (("a", 10.0), ("b", 20.0), ("c", 7.0))]
+    assert interval_over_maps(same) == pytest.approx((1.5, 1.5))
+    assert interval_over_maps([("a", 1.0, 2.0), ("a", 3.0, 2.0)]) == (None, None)
+    assert interval_over_maps(pairs) == interval_over_maps(pairs)  # seeded
+
+
 def test_same_seed_same_rows_and_workers_do_not_matter(tmp_path):
     _, one = run_eval(tmp_path, out="one")
     _, two = run_eval(tmp_path, "--workers", "2", out="two")
@@ -405,5 +422,9 @@ def test_an_evaluation_gives_the_episodes_and_summaries_of_the_code_before_the_l
                  "--out", str(out)]) == 0
     rows = [{k: v for k, v in r.items() if k != "decision_ms"} for r in read_rows(out)]
     assert rows == [json.loads(line) for line in (BEFORE / f"{kind}_episodes.jsonl").read_text().splitlines()]
+    added = ("ratio_to_reference_95_low", "ratio_to_reference_95_high")  # columns the summaries gained since
     for name in files:
-        assert drop_column((out / name).read_text(), "decision_ms") == (BEFORE / f"{kind}_{name}").read_text(), name
+        text = drop_column((out / name).read_text(), "decision_ms")
+        for column in added if text.startswith("method,map,") else ():
+            text = drop_column(text, column)
+        assert text == (BEFORE / f"{kind}_{name}").read_text(), name

@@ -24,8 +24,10 @@ from lags_rl.episode import path_length_to
 SUMMARY_FIELDS = [
     "method", "map", "episodes", "path_length", "explored_rate", "efficiency",
     "path_length_to_95", "reached_95", "ratio_to_nf_95", "ratio_to_oracle_95", "ratio_to_reference_95",
-    "end_over_95", "decision_ms",
+    "ratio_to_reference_95_low", "ratio_to_reference_95_high", "end_over_95", "decision_ms",
 ]
+
+BOOTSTRAP_DRAWS = 2000  # resamples of the maps for the interval of ratio_to_reference_95 (seed 0)
 
 TEAM_SUMMARY_FIELDS = [
     "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
@@ -62,6 +64,27 @@ def ratio_of_sums(pairs: Iterable[tuple[float | None, float | None]]) -> float |
     return sum(a for a, _ in kept) / sum(b for _, b in kept) if kept else None
 
 
+def interval_over_maps(pairs: Iterable[tuple[str, float | None, float | None]]) -> tuple[float | None, float | None]:
+    """The 95 % percentile bootstrap interval of the ratio of sums over ``(map, a, b)`` pairs,
+    resampling the maps (each map's pairs stay together; :data:`BOOTSTRAP_DRAWS` draws, seed 0,
+    ``scipy.stats.bootstrap``); ``(None, None)`` with fewer than two maps."""
+    import numpy as np
+    from scipy.stats import bootstrap
+
+    a_sums: dict[str, float] = defaultdict(float)
+    b_sums: dict[str, float] = defaultdict(float)
+    for name, a, b in pairs:
+        if a is not None and b:
+            a_sums[name] += a
+            b_sums[name] += b
+    if len(a_sums) < 2:
+        return None, None
+    a, b = np.array(list(a_sums.values())), np.array([b_sums[name] for name in a_sums])
+    result = bootstrap((a, b), lambda x, y, axis=-1: x.sum(axis) / y.sum(axis), paired=True, vectorized=True,
+                       n_resamples=BOOTSTRAP_DRAWS, method="percentile", rng=np.random.default_rng(0))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
 def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None = None) -> list[dict[str, Any]]:
     """One row per (method, ``row[key]``): means over episodes, and path-to-95 ratios.
 
@@ -69,7 +92,9 @@ def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None
     0.95 tour, or ``reference_method``: ``--reference``) reached 95 %: mean path of the method
     / mean path of the reference. ``end_over_95``: over the method's episodes that reached 95 %
     after driving, the path at its end (where it stopped) over its path to 95 %, a ratio of sums;
-    1.0 is a stop right at 95 %.
+    1.0 is a stop right at 95 %. ``ratio_to_reference_95_low`` / ``_high``: the 95 % bootstrap
+    interval of ``ratio_to_reference_95`` over the group's maps (:func:`interval_over_maps`; empty
+    for one map).
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
@@ -81,6 +106,9 @@ def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None
 
     out = []
     for (method, name), group in groups.items():
+        low, high = (interval_over_maps((r["map"], r["path_length_to_95"],
+                                         reference.get((r["map"], r["episode"], reference_method))) for r in group)
+                     if reference_method else (None, None))
         out.append({
             "method": method,
             "map": name,
@@ -95,6 +123,8 @@ def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None
             "ratio_to_reference_95": ratio(group, reference_method) if reference_method else None,
             "end_over_95": ratio_of_sums((r["path_length"], r["path_length_to_95"]) for r in group),
             "decision_ms": _mean(r["decision_ms"] for r in group),
+            "ratio_to_reference_95_low": low,
+            "ratio_to_reference_95_high": high,
         })
     return out
 
