@@ -263,10 +263,12 @@ class TrainConfig:
 
 def episode_on_map(config: TrainConfig, env: TaskConfig, map_name: str) -> TrainConfig:
     """``config`` for one evaluation episode on a given map (``map_name``) with the task ``env``
-    (its starts, sensor, cap, image): no map stream (the map is given; a stream-trained run's
-    config would refuse fixed starts), and the training maps kept, or the map's name where the
-    run trained on the stream alone, so that the copy is a valid config."""
-    return dataclasses.replace(config, env=env, map_stream=MapStreamConfig(), maps=list(config.maps) or [map_name])
+    (its starts, sensor, cap, image, team size): no map stream (the map is given; a stream-trained
+    run's config would refuse fixed starts), no teacher (a training setting: a one-robot run's
+    teacher would refuse the team an evaluation runs it with), and the training maps kept, or the
+    map's name where the run trained on the stream alone, so that the copy is a valid config."""
+    return dataclasses.replace(config, env=env, map_stream=MapStreamConfig(), teacher=TeacherConfig(),
+                               maps=list(config.maps) or [map_name])
 
 
 def _require(ok: bool, name: str, rule: str, value: Any) -> None:

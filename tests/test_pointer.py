@@ -260,3 +260,17 @@ def test_the_shipped_teacher_pointer_gives_its_published_episode(houseexpo_dir, 
     assert row["start"] == [52, 68] and row["steps"] == 14 and row["stop_reason"] == "no_candidates"
     assert row["path_length_to_95"] == pytest.approx(257.9238815542511, abs=1e-9)
     assert row["path_length"] == pytest.approx(419.350288425444, abs=1e-9)
+
+
+def test_a_pointer_trained_alone_with_a_teacher_drives_a_team():
+    """A one-robot run's teacher is a training setting: the shipped teacher-trained pointer runs on
+    every robot of a team (it was refused: a team's teacher needs the turns)."""
+    from envs.task import EMBEDDED_MAPS, team_starts
+    from lags_rl.methods.lags import SHIPPED
+
+    grid_map = load_map(EMBEDDED_MAPS / "test" / "gen_60x80_s1_0.png")
+    method = make_method("pointer", 2, checkpoint=str(SHIPPED / "lags_pointer_teacher.pt"), learned_stop=False)
+    starts = team_starts(grid_map, 2, np.random.default_rng(0))
+    result = method.run(grid_map, starts, EpisodeSettings(max_steps=6), np.random.default_rng(0))
+    assert result.robots == 2 and result.steps >= 1 and result.explored_rate > 0.1
+    assert method._config.teacher.rule == "lags-fixed"  # the checkpoint keeps its training config
