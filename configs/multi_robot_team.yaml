@@ -1,7 +1,7 @@
 # A team trained as one: robots choose in turn within a team decision, share one reward (the team's
 # progress minus its time and mean path), and learn with a centralised, privileged critic, starting
 # from a single-robot pointer (python -m lags_rl.train --config configs/multi_robot_team.yaml
-# model.init_from=runs/lags_pointer_teacher/checkpoint.pt). docs/teams.md "A team trained as one".
+# model.init_from=checkpoints/lags_pointer_teacher.pt). docs/teams.md "A team trained as one".
 # Only what differs from the defaults (--show-config prints them all).
 maps: []  # no fixed maps: every episode on a generated one (docs/maps.md)
 map_stream:
