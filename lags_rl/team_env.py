@@ -92,8 +92,8 @@ class RobotGroupWrapper(PettingZooWrapper):
     whose reset and step fill the group's tensors key by key from the robots' stacked arrays.
 
     The stock wrapper encodes each robot's observation through a spec it indexes anew at every step
-    (``observation_spec[group, "observation"][i]``), which cost as much as the env's own step (2.3 of
-    4.5 ms per decision, ``python -m lags_rl.bench --only train_pointer``). The output is the same
+    (``observation_spec[group, "observation"][i]``), most of the 2.3 ms that a 4.5 ms step spent
+    around the task's own (docs/benchmarks.md). The output is the same
     tensor for tensor (``tests/test_team_env.py`` steps both side by side); it holds for what this
     env is: parallel, one group, no robot leaving it before the episode ends, the action mask in the
     observation.
