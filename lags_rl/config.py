@@ -261,6 +261,12 @@ class TrainConfig:
                              f"got model.kind={self.model.kind!r}")
 
 
+def turn_radius(config: TrainConfig) -> float | None:
+    """How near (cells) to a target chosen earlier in a team decision a robot's candidates are
+    left out (``env.teammate_radius``), or None without ``model.turn_order`` (lags_rl.turns)."""
+    return float(config.env.teammate_radius) if config.model.turn_order else None
+
+
 def episode_on_map(config: TrainConfig, env: TaskConfig, map_name: str) -> TrainConfig:
     """``config`` for one evaluation episode on a given map (``map_name``) with the task ``env``
     (its starts, sensor, cap, image, team size): no map stream (the map is given; a stream-trained

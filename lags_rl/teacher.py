@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from .config import LagsScoring
+from .config import LagsScoring, turn_radius
 
 
 def local_scores(mi: torch.Tensor, clearance: torch.Tensor, max_gain: float, scoring: LagsScoring) -> torch.Tensor:
@@ -62,9 +62,8 @@ def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsS
     else:
         from .turns import TurnOrderedCategorical
 
-        low = torch.finfo(scores.dtype).min
-        logits = torch.cat([torch.nan_to_num(scores, neginf=low), torch.full_like(scores[..., :1], low / 2),
-                            torch.full_like(scores[..., :1], low)], -1)  # stop only when no candidate is left
+        low = torch.finfo(scores.dtype).min  # stop (and continue, never allowed) below every candidate
+        logits = torch.cat([torch.nan_to_num(scores, neginf=low), torch.full_like(scores[..., :2], low / 2)], -1)
         allowed = torch.cat([mask & ~stop.unsqueeze(-1), torch.ones_like(mask[..., :1]), torch.zeros_like(mask[..., :1])],
                             -1)
         best = TurnOrderedCategorical(logits, allowed, observation.get("candidate_points"), step, turn_radius).mode
@@ -91,7 +90,7 @@ class Teacher:
         self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
         self.scoring, self.rho = config.scoring, float(config.env.rho)
         self.keys = list(policy.in_keys)  # the group's observations, and the team decision for the turns
-        self.turn_radius = float(config.env.teammate_radius) if config.model.turn_order else None
+        self.turn_radius = turn_radius(config)
         self.aggregate = ReplayBuffer(storage=LazyTensorStorage(self.settings.buffer_frames), sampler=RandomSampler(),
                                       batch_size=self.settings.replay_batch_size)
 

@@ -38,7 +38,7 @@ from torchrl.envs import (Compose, InitTracker, PettingZooWrapper, RewardSum, St
 from envs import BeamSensor, GridMap
 from envs.multi_robot import MultiRobotExplorationEnv
 
-from .config import TrainConfig
+from .config import TrainConfig, turn_radius
 from .models import RECURRENT_KEYS, make_candidate_agent
 
 GROUP = "robot"
@@ -94,7 +94,7 @@ class RobotGroupWrapper(PettingZooWrapper):
     The stock wrapper encodes each robot's observation through a spec it indexes anew at every step
     (``observation_spec[group, "observation"][i]``), most of the 2.3 ms that a 4.5 ms step spent
     around the task's own (docs/benchmarks.md). The output is the same
-    tensor for tensor (``tests/test_team_env.py`` steps both side by side); it holds for what this
+    tensor for tensor (``tests/test_team_train.py`` steps both side by side); it holds for what this
     env is: parallel, one group, no robot leaving it before the episode ends, the action mask in the
     observation.
 
@@ -237,5 +237,5 @@ def make_team_agent(config: TrainConfig):
                                 radius=float(env.sensor_radius), group=GROUP, n_extra=2, teammates=True,
                                 stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic,
                                 scoring=config.scoring,
-                                turn_radius=env.teammate_radius if config.model.turn_order else None,
+                                turn_radius=turn_radius(config),
                                 centralised_critic=config.model.centralised_critic)

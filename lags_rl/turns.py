@@ -39,7 +39,9 @@ class TurnOrderedCategorical(Distribution):
         n = logits.shape[-2]
         offset = (torch.zeros(logits.shape[:-2], dtype=torch.long, device=logits.device) if step is None
                   else step.reshape(logits.shape[:-2]).long() % n)
-        self.turn_robot = (torch.arange(n, device=logits.device) + offset.unsqueeze(-1)) % n  # [..., N]: who has turn t
+        turns = torch.arange(n, device=logits.device)
+        self.turn_robot = (turns + offset.unsqueeze(-1)) % n  # [..., N]: the robot whose turn t is
+        self.turn_of = (turns - offset.unsqueeze(-1)) % n  # [..., N]: the turn of robot i (the inverse)
         self._masks = self.env_mask
         super().__init__(batch_shape=logits.shape[:-1], validate_args=False)
 
@@ -65,18 +67,12 @@ class TurnOrderedCategorical(Distribution):
             target = pick(self.points).gather(-2, action.clamp(max=k - 1).reshape(*action.shape, 1, 1)
                                               .expand(*action.shape, 1, 2)).squeeze(-2)  # [..., 2]
             near = (self.points - target.unsqueeze(-2).unsqueeze(-2)).abs().amax(-1) <= self.radius  # [..., N, K]
-            later = (self._turn_of() > t) & chose.unsqueeze(-1)  # [..., N]: robots still to choose
+            later = (self.turn_of > t) & chose.unsqueeze(-1)  # [..., N]: robots still to choose
             drop = near & later.unsqueeze(-1)
             kept = masks[..., :k] & ~drop
-            some_left = kept.any(-1, keepdim=True)  # else the env's candidates stay
+            some_left = kept.any(-1, keepdim=True)  # else this choice does not narrow the mask
             masks = torch.cat([torch.where(some_left, kept, masks[..., :k]), masks[..., k:]], -1)
         return actions, masks
-
-    def _turn_of(self) -> torch.Tensor:
-        """The turn of each robot ``[..., N]`` (the inverse of ``turn_robot``)."""
-        n = self.turn_robot.shape[-1]
-        turns = torch.arange(n, device=self.turn_robot.device).expand_as(self.turn_robot)
-        return torch.empty_like(self.turn_robot).scatter_(-1, self.turn_robot, turns)
 
     @staticmethod
     def logits_under(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
