@@ -43,6 +43,7 @@ def test_yaml_file_round_trip(tmp_path):
         ("optim=3", "optim: expected a mapping"),
         ("collector.workers=two", "collector.workers"),
         ("novalue", "expected key=value"),
+        ("maps='[maps/train]", "override .*: the value of 'maps' is not valid YAML"),
         ("env.candidate_plane=colour", "env.candidate_plane: expected one of binary, gain"),
         # checked when the config is read, not inside a worker
         ("collector.frames_per_batch=0", "collector.frames_per_batch: must be >= 1, got 0"),
