@@ -120,11 +120,12 @@ def test_shipped_checkpoints_load_and_explore(name, checkpoint):
 @pytest.mark.parametrize("new, old, robots", [
     (("pointer", {}), ("lags-pointer", {}), 1),
     (("pointer", {}), ("mr-pointer", {}), 2),
-    (("pointer", {"checkpoint": "multi_robot.pt"}), ("mr-learned", {}), 2),
-    (("pointer", {"checkpoint": "multi_robot.pt"}), ("mr-learned", {}), 1),
+    (("pointer", {"checkpoint": "multi_robot_team.pt"}), ("mr-learned", {}), 2),
+    (("pointer", {"checkpoint": "multi_robot_team.pt"}), ("mr-learned", {}), 1),
+    (("pointer", {"checkpoint": "multi_robot.pt"}), ("mr-learned", {"checkpoint": "multi_robot.pt"}), 2),
 ])
 def test_the_shipped_pointer_checkpoints_give_the_same_episodes_under_their_new_name(new, old, robots):
-    """``pointer`` (with ``checkpoint=multi_robot.pt``, the old ``mr-learned``) drives one robot or a
+    """``pointer`` (with ``checkpoint=multi_robot_team.pt``, the old ``mr-learned``) drives one robot or a
     team exactly as the old names did."""
     from envs import load_map
     from envs.task import EMBEDDED_MAPS, team_starts

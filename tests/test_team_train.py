@@ -140,7 +140,7 @@ def test_mr_learned_can_ignore_the_learned_stop(team_config, tmp_path, learned_s
 def test_the_shipped_team_checkpoint_loads_and_explores():
     from kit import TEST_MAPS_DIR
 
-    method = make_method("mr-learned")  # checkpoints/multi_robot.pt
+    method = make_method("mr-learned")  # checkpoints/multi_robot_team.pt
     grid_map = load_map(TEST_MAPS_DIR / "gen_60x80_s1_0.png")
     from envs.task import team_starts
 

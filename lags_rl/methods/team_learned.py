@@ -1,5 +1,8 @@
 """``mr-learned``: a shared-parameter team policy trained by ``python -m lags_rl.train`` with
-``model.kind=candidate`` (``configs/multi_robot.yaml``), as a team evaluation method.
+``model.kind=candidate``, as a team evaluation method; by default the best shipped team policy,
+``checkpoints/multi_robot_team.pt`` (``configs/multi_robot_team.yaml``: turns, one team reward, a
+centralised critic). The older ``checkpoints/multi_robot.pt`` (``configs/multi_robot.yaml``)
+runs as ``mr-learned:checkpoint=checkpoints/multi_robot.pt``.
 
 Every robot runs the same network on its own observation of the team task
 (:mod:`envs.multi_robot`, through :func:`lags_rl.team_env.make_team_env`) and acts
@@ -42,7 +45,7 @@ def load_team_agent(config: TrainConfig):
     return agent
 
 
-@register_method("mr-learned", deprecated="pointer:checkpoint=checkpoints/multi_robot.pt")
+@register_method("mr-learned", deprecated="pointer:checkpoint=checkpoints/multi_robot_team.pt")
 @dataclass
 class TeamLearned:
     """A trained shared-parameter team policy (``--methods mr-learned:checkpoint=PATH``).
@@ -51,7 +54,7 @@ class TeamLearned:
     but never lets a robot stop while it has anything else to do, as the baselines do.
     """
 
-    checkpoint: str = str(SHIPPED / "multi_robot.pt")
+    checkpoint: str = str(SHIPPED / "multi_robot_team.pt")  # the best shipped team policy
     learned_stop: bool = True
     team = True
     team_sizes = ANY_TEAM
