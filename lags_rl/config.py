@@ -394,15 +394,15 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
         raise ConfigError(f"override {text!r}: expected key=value")
     key, raw = text.split("=", 1)
-    if not key.strip():
+    key = key.strip()
+    if not key:
         raise ConfigError(f"override {text!r}: empty key")
-    if not raw.strip():
-        return key.strip().split("."), ""
     try:
-        return key.strip().split("."), yaml.safe_load(raw)
+        value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError as exc:
         reason = " ".join(str(exc).split())
-        raise ConfigError(f"override {text!r}: the value of {key.strip()!r} is not valid YAML ({reason})") from None
+        raise ConfigError(f"override {text!r}: the value of {key!r} is not valid YAML ({reason})") from None
+    return key.split("."), value
 
 
 def check_override_keys(cls: type, overrides: Sequence[str]) -> None:
