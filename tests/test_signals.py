@@ -208,12 +208,13 @@ def test_a_signal_to_an_evaluations_process_group_stops_it_in_one_line_and_resum
     if signame == "SIGTERM":
         return  # the stop is the same code path; resuming is checked once (it costs a whole evaluation)
 
-    resumed = subprocess.run([*command, "--out", str(out), "--resume", "--quiet"], capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr
-    whole = subprocess.run([*command, "--out", str(tmp_path / "whole"), "--quiet"], capture_output=True, text=True, timeout=300)
-    assert whole.returncode == 0, whole.stderr
-    # the pool's terminate signals workers already in their exit handlers: no traceback, no hang (it hung in CI)
-    assert "Traceback" not in resumed.stderr + whole.stderr, whole.stderr[-2000:]
+    # the resumed run and an uninterrupted one side by side (the episodes do not depend on the timing)
+    runs = [subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            for args in ([*command, "--out", str(out), "--resume", "--quiet"],
+                         [*command, "--out", str(tmp_path / "whole"), "--quiet"])]
+    resumed_err, whole_err = (run.communicate(timeout=300)[1] for run in runs)
+    assert [run.returncode for run in runs] == [0, 0], resumed_err + whole_err
+    assert "Traceback" not in resumed_err + whole_err, whole_err[-2000:]
 
     def rows(path):
         timing = {"decision_ms"}

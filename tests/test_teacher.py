@@ -171,7 +171,7 @@ def dagger_on_one_batch(config, steps: int):
 
 
 def test_dagger_on_a_fixed_labelled_batch_drives_the_agreement_up(teacher_config):
-    _, before, after = dagger_on_one_batch(teacher_config, 100)
+    _, before, after = dagger_on_one_batch(teacher_config, 70)
     assert after >= 0.9 and after > before
 
 
@@ -247,7 +247,7 @@ def test_dagger_teaches_a_turn_ordered_team(teacher_config):
 
     config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=2),
                                  model=dataclasses.replace(teacher_config.model, turn_order=True))
-    labelled, before, after = dagger_on_one_batch(config, 150)
+    labelled, before, after = dagger_on_one_batch(config, 70)
     assert labelled.get((GROUP, Teacher.LABEL)).shape == (config.collector.frames_per_batch, 2)
     assert after >= 0.9 and after > before
 

@@ -302,6 +302,7 @@ def test_a_new_run_never_replaces_an_earlier_one_silently(tiny_config, tmp_path)
     from lags_rl.learner import TrainingError
 
     run_dir = tmp_path / "runs" / "smoke"
+    tiny_config.collector.workers = 1  # in-process: the guard is before any worker starts
     train(tiny_config, progress=False)
     first = load_checkpoint(run_dir / "checkpoint.pt")
     with pytest.raises(TrainingError, match=r"already holds a run.*--resume .*checkpoint.pt.*--overwrite"):
