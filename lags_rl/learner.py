@@ -125,7 +125,8 @@ def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.o
 
 # the settings that shape the network: a resumed run that changes one cannot load its weights (not
 # env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
-NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.centralised_critic", "env.image_size")
+NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.centralised_critic", "model.candidate_attention",
+                "env.image_size")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:

@@ -197,6 +197,26 @@ def candidate_features(position, points, mi, distance, clearance, is_local, near
     return torch.cat([scalars, offset, share.unsqueeze(-1), local.unsqueeze(-1)], dim=-1)
 
 
+class CandidateAttention(nn.Module):
+    """``layers`` transformer encoder layers (``torch.nn.TransformerEncoderLayer``, 4 heads, no
+    dropout) over the candidate slots: each candidate's embedding ``phi_i`` attends to every valid
+    candidate's, so its score can depend on the others (the last candidate left in a room against
+    one of many in a hall); a greedy rule scores each alone. Empty slots are no one's keys."""
+
+    def __init__(self, width: int, layers: int) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(nn.TransformerEncoderLayer(width, nhead=4, dim_feedforward=2 * width, dropout=0.0,
+                                                               batch_first=True) for _ in range(layers))
+
+    def forward(self, phi: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        batch, (slots, width) = phi.shape[:-2], phi.shape[-2:]
+        x, ignored = phi.reshape(-1, slots, width), ~valid.reshape(-1, slots)
+        ignored = ignored & ~ignored.all(-1, keepdim=True)  # a state with no candidate: its (unused) scores stay finite
+        for layer in self.layers:
+            x = layer(x, src_key_padding_mask=ignored)
+        return x.reshape(*batch, slots, width)
+
+
 class CandidateHead(nn.Module):
     """Image embedding + candidates -> logits of every action (K candidates, then ``n_extra``).
 
@@ -204,30 +224,40 @@ class CandidateHead(nn.Module):
     candidate's normalised features, then an MLP over it concatenated with the image embedding,
     so the same weights score any number of slots. The extra actions (stop, and with a team
     "continue") get their logits from the embedding alone; stop starts at ``stop_bias`` (-3: a
-    fresh policy rarely stops), continue at 0.
+    fresh policy rarely stops), continue at 0. With ``attention`` layers (:class:`CandidateAttention`)
+    the ``phi_i`` first attend to each other, and the extra logits also read the valid candidates'
+    largest ``phi`` (stop can weigh the best gain left); the forward then needs ``valid``, the
+    candidates' part of the action mask.
     """
 
     def __init__(self, hidden: int, max_gain: float, radius: float, n_extra: int = 2, candidate_hidden: int = 64,
-                 stop_bias: float = -3.0, scoring: LagsScoring | None = None) -> None:
+                 stop_bias: float = -3.0, scoring: LagsScoring | None = None, attention: int = 0) -> None:
         super().__init__()
         self.max_gain, self.radius = float(max_gain), float(radius)
         self.scoring = scoring if scoring is not None else LagsScoring()
         self.phi = nn.Sequential(nn.Linear(CANDIDATE_FEATURES, candidate_hidden), nn.ReLU(),
                                  nn.Linear(candidate_hidden, candidate_hidden), nn.ReLU())
+        self.attention = CandidateAttention(candidate_hidden, attention) if attention else None
         self.score = nn.Sequential(nn.Linear(candidate_hidden + hidden, candidate_hidden), nn.ReLU(),
                                    nn.Linear(candidate_hidden, 1))
-        self.extra = nn.Linear(hidden, n_extra)
+        self.extra = nn.Linear(hidden + (candidate_hidden if attention else 0), n_extra)
         with torch.no_grad():
             self.extra.bias.zero_()
             self.extra.bias[0].fill_(stop_bias)
 
-    def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None):
+    def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None, valid=None):
         features = candidate_features(position, points, mi, distance, clearance, is_local, near_teammate,
                                       self.max_gain, self.radius, self.scoring)
         phi = self.phi(features)
+        summary = embedding
+        if self.attention is not None:
+            valid = valid[..., :phi.shape[-2]].bool()
+            phi = self.attention(phi, valid)
+            best = phi.masked_fill(~valid.unsqueeze(-1), -torch.inf).amax(-2)
+            summary = torch.cat([embedding, torch.where(torch.isfinite(best), best, torch.zeros_like(best))], dim=-1)
         context = embedding.unsqueeze(-2).expand(*phi.shape[:-1], embedding.shape[-1])
         scores = self.score(torch.cat([phi, context], dim=-1)).squeeze(-1)
-        return torch.cat([scores, self.extra(embedding)], dim=-1)
+        return torch.cat([scores, self.extra(summary)], dim=-1)
 
 
 class PrivilegedValue(nn.Module):
@@ -279,6 +309,7 @@ def make_candidate_agent(
     scoring: LagsScoring | None = None,
     turn_radius: float | None = None,
     centralised_critic: bool = False,
+    candidate_attention: int = 0,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -298,7 +329,9 @@ def make_candidate_agent(
     ``group``): each without the candidates within that many cells of the targets chosen before it.
     With ``centralised_critic`` (needs ``group``) the value is the team's, one for every robot,
     from all robots' embeddings (:class:`TeamValue`; with ``privileged_critic`` also the true
-    explored rate): the critic of a team rewarded as one (``env.reward=team``).
+    explored rate): the critic of a team rewarded as one (``env.reward=team``). With
+    ``candidate_attention`` layers the candidates attend to each other before they are scored
+    (:class:`CandidateAttention`).
     """
     from torchrl.modules import MaskedCategorical
 
@@ -311,7 +344,12 @@ def make_candidate_agent(
     candidate_in = [obs(k) for k in CANDIDATE_KEYS] + ([obs("candidate_near_teammate")] if teammates else [])
     encoder = TensorDictModule(PooledConvEncoder(in_channels, hidden), in_keys=[obs("image")],
                                out_keys=[key("embedding")])
-    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias, scoring),
+    if candidate_attention:
+        if not teammates:
+            raise ValueError("candidate_attention needs teammates=True (the mask follows near_teammate)")
+        candidate_in.append(key("action_mask"))
+    head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias, scoring,
+                                          candidate_attention),
                             in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
     if turn_radius is None:
         distribution, dist_keys, dist_kwargs = MaskedCategorical, {}, {}

@@ -238,4 +238,5 @@ def make_team_agent(config: TrainConfig):
                                 stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic,
                                 scoring=config.scoring,
                                 turn_radius=turn_radius(config),
-                                centralised_critic=config.model.centralised_critic)
+                                centralised_critic=config.model.centralised_critic,
+                                candidate_attention=config.model.candidate_attention)

@@ -274,3 +274,37 @@ def test_a_pointer_trained_alone_with_a_teacher_drives_a_team():
     result = method.run(grid_map, starts, EpisodeSettings(max_steps=6), np.random.default_rng(0))
     assert result.robots == 2 and result.steps >= 1 and result.explored_rate > 0.1
     assert method._config.teacher.rule == "lags-fixed"  # the checkpoint keeps its training config
+
+
+@pytest.mark.parametrize("attention", [0, 1])
+def test_with_candidate_attention_a_score_reads_the_other_valid_candidates_and_no_empty_slot(attention):
+    """Without attention candidate 0's logit is a function of its own features (and the image);
+    with ``model.candidate_attention`` it changes with another valid candidate's MI, never with an
+    empty slot's contents, and so does the stop logit (it reads the candidates' largest phi)."""
+    torch.manual_seed(0)
+    head = CandidateHead(hidden=8, max_gain=100.0, radius=6.0, n_extra=2, attention=attention)
+    k = 5
+    position = torch.tensor([10, 10])
+    points = torch.tensor([[12, 10], [10, 15], [5, 5], [14, 14], [0, 0]])
+    mi, distance = torch.tensor([40.0, 10.0, 60.0, 5.0, 0.0]), torch.tensor([2.0, 5.0, 7.0, 6.0, 0.0])
+    clearance, is_local = torch.tensor([3.0, 2.0, 4.0, 1.0, 0.0]), torch.tensor([1, 1, 0, 1, 0])
+    valid = torch.tensor([True, True, True, True, False, True, False])  # slot 4 is empty; stop valid, continue not
+    embedding = torch.randn(8)
+
+    def logits(mi_, points_=points):
+        with torch.no_grad():
+            return head(embedding, position, points_, mi_, distance, clearance, is_local, torch.zeros(k), valid)
+
+    base = logits(mi)
+    other = logits(mi.clone().index_fill_(0, torch.tensor([2]), 5.0))  # a valid candidate changes
+    empty = logits(mi.clone().index_fill_(0, torch.tensor([4]), 90.0), points.clone().index_fill_(0, torch.tensor([4]), 3))
+    assert torch.isfinite(base).all()
+    if attention:
+        assert not torch.isclose(base[0], other[0]) and not torch.isclose(base[k], other[k])
+        assert torch.allclose(base[:4], empty[:4], atol=1e-6) and torch.allclose(base[k:], empty[k:], atol=1e-6)
+    else:
+        assert torch.allclose(base[[0, 1, 3]], other[[0, 1, 3]]) and torch.allclose(base[k:], other[k:])
+    batched = head(embedding.expand(3, 8), position.expand(3, 2), points.expand(3, k, 2), mi.expand(3, k),
+                   distance.expand(3, k), clearance.expand(3, k), is_local.expand(3, k), torch.zeros(3, k),
+                   torch.zeros(3, k + 2, dtype=torch.bool) if attention else None)  # no valid slot: still finite
+    assert torch.isfinite(batched).all()

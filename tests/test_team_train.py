@@ -469,3 +469,26 @@ def test_the_shipped_turn_ordered_team_gives_its_published_episode(houseexpo_dir
     assert row["starts"] == [[82, 8], [87, 8]] and row["steps"] == 22 and row["stop_reason"] == "no_candidates"
     assert row["makespan_to_95"] == pytest.approx(297.6934341759517, abs=1e-9)
     assert row["path_length"] == pytest.approx(976.0386719675125, abs=1e-9)
+
+
+def test_a_team_with_candidate_attention_acts_within_its_masks_and_a_resume_keeps_the_setting(team_config, tmp_path):
+    """model.candidate_attention with turns: every robot's sampled action is valid under its mask
+    (the attention reads the env's mask; the empty slots are no one's keys), and a resume that drops
+    the attention is one line naming the setting."""
+    import dataclasses
+
+    from lags_rl.checkpoint import CheckpointError
+    from lags_rl.learner import resume_state, save
+
+    config = dataclasses.replace(team_config, model=dataclasses.replace(team_config.model, candidate_attention=1,
+                                                                        turn_order=True))
+    learner = build_learner(config)
+    data = rollout(config, learner)
+    action, mask = data.get(team_key("action")), data.get(team_key("action_mask"))
+    assert action.shape == (24, 2) and mask.gather(-1, action.unsqueeze(-1)).all()
+    assert torch.isfinite(data.get(team_key("logits"))[mask]).all()
+    path = tmp_path / "attention.pt"
+    save(path, learner, config, {"updates": 1, "frames": 24, "episodes": 0})
+    plain = dataclasses.replace(config, model=dataclasses.replace(config.model, candidate_attention=0))
+    with pytest.raises(CheckpointError, match="model.candidate_attention=0 .the checkpoint has 1."):
+        resume_state(path, plain)
