@@ -243,10 +243,15 @@ def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_
     assert not td.get(team_key("action_mask"))[..., k + 1].any()  # "continue" is masked with one robot
 
 
-def test_the_shipped_teacher_pointer_gives_its_published_episode(houseexpo_dir, tmp_path):
-    """checkpoints/lags_pointer_teacher.pt (exported from the run on docs/methods/lags_pointer_teacher.md)
-    replays episode 0 of the published evaluation on one HouseExpo map exactly: the same start,
-    decisions and path (the run's episodes.jsonl, 5 episodes per map, common random numbers, seed 0)."""
+@pytest.mark.parametrize("checkpoint, steps, to_95, path", [
+    ("lags_pointer_teacher.pt", 14, 257.9238815542511, 419.350288425444),
+    ("lags_pointer_attention.pt", 15, 255.4386001800126, 522.3624817342638),
+])
+def test_a_shipped_teacher_pointer_gives_its_published_episode(houseexpo_dir, tmp_path, checkpoint, steps, to_95, path):
+    """checkpoints/lags_pointer_teacher.pt and lags_pointer_attention.pt (exported from the runs on
+    docs/methods/lags_pointer_teacher.md) replay episode 0 of their published evaluations on one
+    HouseExpo map exactly: the same start, decisions and path (the runs' episodes.jsonl, 5 episodes
+    per map, common random numbers, seed 0)."""
     import json
 
     from lags_rl.evaluate import main
@@ -254,12 +259,12 @@ def test_the_shipped_teacher_pointer_gives_its_published_episode(houseexpo_dir, 
     out = tmp_path / "replay"
     assert main(["--maps", str(houseexpo_dir / "60x80" / "00922f91aa09dbdda3a74489ea0e21eb.png"), "--episodes", "1",
                  "--seed", "0", "--common-random-numbers", "--methods",
-                 "pointer:checkpoint=checkpoints/lags_pointer_teacher.pt:learned_stop=false", "--workers", "1",
+                 f"pointer:checkpoint=checkpoints/{checkpoint}:learned_stop=false", "--workers", "1",
                  "--quiet", "--no-figures", "--out", str(out)]) == 0
     row = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
-    assert row["start"] == [52, 68] and row["steps"] == 14 and row["stop_reason"] == "no_candidates"
-    assert row["path_length_to_95"] == pytest.approx(257.9238815542511, abs=1e-9)
-    assert row["path_length"] == pytest.approx(419.350288425444, abs=1e-9)
+    assert row["start"] == [52, 68] and row["steps"] == steps and row["stop_reason"] == "no_candidates"
+    assert row["path_length_to_95"] == pytest.approx(to_95, abs=1e-9)
+    assert row["path_length"] == pytest.approx(path, abs=1e-9)
 
 
 def test_a_pointer_trained_alone_with_a_teacher_drives_a_team():
