@@ -10,6 +10,7 @@ tests do not share map objects); a file that uses one size throughout binds it o
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,15 @@ TEST_MAPS = sorted(TEST_MAPS_DIR.glob("*.png"))
 TRAIN_MAPS_DIR = MAPS / "train"
 TRAIN_MAP = TRAIN_MAPS_DIR / "gen_60x80_s0_0.png"  # one 60x80 training map
 HOUSEEXPO = REPO.parent / "shared" / "maps" / "houseexpo"  # optional, beside the repo
+
+
+def run_together(*commands: list[str], timeout: float = 300) -> list[subprocess.CompletedProcess]:
+    """Each command in its own process, all started at once (a CLI run spends most of its time
+    importing torch: the two cores take two); their results, output as text, in the commands' order."""
+    procs = [subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for args in commands]
+    outputs = [proc.communicate(timeout=timeout) for proc in procs]
+    return [subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+            for proc, (out, err) in zip(procs, outputs)]
 
 
 def room(rows: int, cols: int, name: str = "room") -> GridMap:

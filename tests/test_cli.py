@@ -8,18 +8,11 @@ import sys
 
 from PIL import Image
 
+from kit import run_together
+
 
 def run(*args: str, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
-
-
-def run_together(*commands: list[str]) -> list[subprocess.CompletedProcess]:
-    """Each command (python's arguments) in its own process, all started at once (each spends most
-    of its time importing torch: the two cores take two); their results in the commands' order."""
-    procs = [subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for args in commands]
-    outputs = [proc.communicate(timeout=300) for proc in procs]
-    return [subprocess.CompletedProcess(proc.args, proc.returncode, out, err) for proc, (out, err) in zip(procs, outputs)]
 
 
 def test_bench_quick_writes_json(tmp_path, test_maps_dir):
@@ -34,8 +27,9 @@ def test_bench_quick_writes_json(tmp_path, test_maps_dir):
 
 
 def test_bench_rejects_unknown_group_and_missing_maps(tmp_path):
-    unknown, result = run_together(["-m", "lags_rl.bench", "--only", "nope"],
-                                   ["-m", "lags_rl.bench", "--maps", str(tmp_path / "none"), "--out", str(tmp_path / "b.json")])
+    bench = [sys.executable, "-m", "lags_rl.bench"]
+    unknown, result = run_together([*bench, "--only", "nope"],
+                                   [*bench, "--maps", str(tmp_path / "none"), "--out", str(tmp_path / "b.json")])
     assert unknown.returncode != 0 and "nope" in unknown.stderr
     assert result.returncode == 1 and "none" in result.stderr
     assert not (tmp_path / "b.json").exists()
@@ -43,10 +37,10 @@ def test_bench_rejects_unknown_group_and_missing_maps(tmp_path):
 
 def test_candidates_figure(tmp_path, test_maps_dir):
     out = tmp_path / "fig3.png"
-    result, bad = run_together(["-m", "lags_rl.plots", "candidates", "--map", str(test_maps_dir / "gen_60x80_s1_0.png"),
-                                "--seed", "2", "--rate", "0.4", "--out", str(out)],
-                               ["-m", "lags_rl.plots", "candidates", "--map", str(tmp_path / "missing.png"),
-                                "--out", str(tmp_path / "not_drawn.png")])
+    candidates = [sys.executable, "-m", "lags_rl.plots", "candidates"]
+    result, bad = run_together([*candidates, "--map", str(test_maps_dir / "gen_60x80_s1_0.png"), "--seed", "2",
+                                "--rate", "0.4", "--out", str(out)],
+                               [*candidates, "--map", str(tmp_path / "missing.png"), "--out", str(tmp_path / "not_drawn.png")])
     assert result.returncode == 0, result.stderr
     width, height = Image.open(out).size
     assert width > 600 and height > 400

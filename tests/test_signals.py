@@ -18,7 +18,7 @@ import time
 import pytest
 import yaml
 
-from kit import write_training_maps
+from kit import run_together, write_training_maps
 from lags_rl.checkpoint import load_checkpoint
 from lags_rl.config import load_config, to_dict
 from lags_rl.stopping import RunInterrupted, StopRequested, StopSignals
@@ -209,12 +209,10 @@ def test_a_signal_to_an_evaluations_process_group_stops_it_in_one_line_and_resum
         return  # the stop is the same code path; resuming is checked once (it costs a whole evaluation)
 
     # the resumed run and an uninterrupted one side by side (the episodes do not depend on the timing)
-    runs = [subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            for args in ([*command, "--out", str(out), "--resume", "--quiet"],
-                         [*command, "--out", str(tmp_path / "whole"), "--quiet"])]
-    resumed_err, whole_err = (run.communicate(timeout=300)[1] for run in runs)
-    assert [run.returncode for run in runs] == [0, 0], resumed_err + whole_err
-    assert "Traceback" not in resumed_err + whole_err, whole_err[-2000:]
+    resumed, whole = run_together([*command, "--out", str(out), "--resume", "--quiet"],
+                                  [*command, "--out", str(tmp_path / "whole"), "--quiet"])
+    assert (resumed.returncode, whole.returncode) == (0, 0), resumed.stderr + whole.stderr
+    assert "Traceback" not in resumed.stderr + whole.stderr, whole.stderr[-2000:]
 
     def rows(path):
         timing = {"decision_ms"}
