@@ -8,7 +8,7 @@ import sys
 
 from PIL import Image
 
-from kit import run_together
+from kit import REPO, run_together
 
 
 def run(*args: str, cwd=None) -> subprocess.CompletedProcess:
@@ -76,12 +76,22 @@ def test_train_resume_that_changes_the_network_is_one_line_not_a_traceback(tmp_p
 
 def test_the_pointer_profile_finds_each_share_by_file_and_function():
     """``lags_rl.bench.profile_shares`` reads the cumulative time of the outermost frame of each
-    share (the learner's ``update`` in lags_rl/train.py, not an ``update`` of another file)."""
+    share (the learner's ``update`` in lags_rl/learner.py, not an ``update`` of another file), and
+    each share of this repo's code names a function its file defines (a moved function reads 0 %)."""
+    import ast
+
     from lags_rl.bench import PROFILE_SHARES, profile_shares
+
+    for name, suffix, function in PROFILE_SHARES:
+        if suffix.startswith(("lags_rl/", "envs/")):
+            tree = ast.parse((REPO / suffix).read_text())
+            defined = {node.name for node in ast.walk(tree) if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))}
+            assert function in defined, f"{name}: {suffix} defines no {function}"
 
     class Stats:  # the part of pstats.Stats it reads: (file, line, function) -> (cc, nc, tt, cumulative, callers)
         stats = {
-            ("/x/lags_rl/train.py", 228, "update"): (1, 1, 0.1, 3.0, {}),
+            ("/x/lags_rl/learner.py", 228, "update"): (1, 1, 0.1, 3.0, {}),
+            ("/x/lags_rl/train.py", 90, "update"): (1, 1, 0.1, 5.0, {}),  # not the learner's file
             ("/x/lags_rl/progress.py", 10, "update"): (1, 1, 0.1, 9.0, {}),  # another file's update
             ("/x/envs/task.py", 481, "_refresh_candidates"): (1, 1, 0.2, 1.5, {}),
             ("/x/envs/task.py", 481, "_refresh_candidates "): (1, 1, 0.2, 7.0, {}),  # not the name

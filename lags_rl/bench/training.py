@@ -60,7 +60,7 @@ PROFILE_SHARES = (
     ("candidates", "envs/task.py", "_refresh_candidates"),
     ("env_step", "lags_rl/team_env.py", "_step"),
     ("collecting", "torchrl/collectors/_single.py", "rollout"),
-    ("learner_update", "lags_rl/train.py", "update"),
+    ("learner_update", "lags_rl/learner.py", "update"),
 )
 
 
