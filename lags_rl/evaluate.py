@@ -25,8 +25,8 @@ do not change them; ``--common-random-numbers`` leaves the label out of that key
 Outputs in ``--out`` (checked to be writable before the first episode; a folder that already
 holds results needs ``--resume`` or ``--overwrite``): ``episodes.jsonl`` and ``figure_data.jsonl``
 (each episode as it finishes), ``summary_by_robots.csv`` (one row per method, robot count and
-size class, every episode), ``summary.csv`` / ``summary_by_size.csv`` (the one-robot episodes:
-Table 4 per map / size class), ``summary_team.csv`` (the team episodes), ``coverage.png``
+size class, every episode), ``summary.csv`` / ``summary_by_size.csv`` / ``summary_pooled.csv``
+(the one-robot episodes: Table 4 per map / size class / over every map), ``summary_team.csv`` (the team episodes), ``coverage.png``
 (Figure 6), ``paths_<map>.png`` (Figure 7), ``scaling.png`` and ``paths_<map>_<N>robots.png``.
 A method that fails on a map is reported in one line and the rest goes on (exit status 1).
 """
@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     written = ["episodes.jsonl"]
     if summary["by_size"]:
         print(markdown_table(summary["by_size"], SUMMARY_FIELDS))
-        written += ["summary.csv", "summary_by_size.csv"]
+        written += ["summary.csv", "summary_by_size.csv", "summary_pooled.csv"]
     if summary["team"]:
         print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
         written += ["summary_team.csv"]

@@ -86,6 +86,17 @@ def test_reference_ratio_and_end_over_95_are_ratios_of_sums(tmp_path):
         reached = [r for r in mine.values() if r["path_length_to_95"]]  # 0: the first scan saw 95 %
         end = sum(r["path_length"] for r in reached) / sum(r["path_length_to_95"] for r in reached)
         assert float(row["end_over_95"]) == pytest.approx(end, abs=1e-4) and end >= 1.0
+    with open(out / "summary_pooled.csv") as fh:  # every map at once: one row per method
+        pooled = {r["method"]: r for r in csv.DictReader(fh)}
+    mine = {(r["map"], r["episode"]): r["path_length_to_95"] for r in rows if r["method"] == "nf"}
+    ref = {(r["map"], r["episode"]): r["path_length_to_95"] for r in rows if r["method"] == "ls"}
+    both = [k for k in mine if mine[k] is not None and ref[k]]
+    assert {r["map"] for r in pooled.values()} == {"all"} and set(pooled) == {r["method"] for r in rows}
+    assert float(pooled["nf"]["ratio_to_reference_95"]) == pytest.approx(
+        sum(mine[k] for k in both) / sum(ref[k] for k in both), abs=1e-4)
+    assert int(pooled["nf"]["episodes"]) == len(mine)
+    low, high = float(pooled["nf"]["ratio_to_reference_95_low"]), float(pooled["nf"]["ratio_to_reference_95_high"])
+    assert low <= float(pooled["nf"]["ratio_to_reference_95"]) <= high  # two maps resampled: an interval
     _, plain = run_eval(tmp_path, out="plain")
     with open(plain / "summary.csv") as fh:
         assert all(r["ratio_to_reference_95"] == "" for r in csv.DictReader(fh))
@@ -108,6 +119,10 @@ def test_the_reference_ratios_interval_resamples_the_maps():
     assert interval_over_maps(same) == pytest.approx((1.5, 1.5))
     assert interval_over_maps([("a", 1.0, 2.0), ("a", 3.0, 2.0)]) == (None, None)
     assert interval_over_maps(pairs) == interval_over_maps(pairs)  # seeded
+    rng = np.random.default_rng(1)  # twelve maps: the interval lies inside the per-map ratios, set by the draws
+    many = [(f"map{i:02d}", float(a), 10.0) for i, a in enumerate(rng.uniform(5.0, 20.0, 12)) for _ in range(2)]
+    shuffled = [many[i] for i in rng.permutation(len(many))]
+    assert interval_over_maps(shuffled) == interval_over_maps(many)  # the rows' order does not move the draws
 
 
 def test_same_seed_same_rows_and_workers_do_not_matter(tmp_path):

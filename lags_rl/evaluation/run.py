@@ -94,11 +94,13 @@ def run_evaluation(
     team_rows = [r["row"] for job, r in zip(jobs, results) if job.robots]
     by_map = summarise(single_rows, "map", reference)
     by_size = summarise(add_sizes(single_rows, maps), "size", reference)
+    pooled = summarise([{**r, "maps": "all"} for r in single_rows], "maps", reference)  # every map at once
     by_team = summarise_team(team_rows, maps)
     by_robots = summarise_team(as_team_rows(results), maps)
     if single_rows:
         write_text_atomic(out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
         write_text_atomic(out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))
+        write_text_atomic(out / "summary_pooled.csv", csv_text(pooled, SUMMARY_FIELDS))
     if team_rows:
         write_text_atomic(out / "summary_team.csv", csv_text(by_team, TEAM_SUMMARY_FIELDS))
     if rows:
@@ -107,5 +109,5 @@ def run_evaluation(
     if tensorboard is not None:
         log_to_tensorboard(tensorboard, by_map, by_size, {k: out / v for k, v in written.items()}, by_team)
     capped = sorted({(r["method"], r["map"]) for r in rows if r["stop_reason"] == "max_steps"})
-    return {"by_map": by_map, "by_size": by_size, "team": by_team, "by_robots": by_robots, "failures": failures,
+    return {"by_map": by_map, "by_size": by_size, "pooled": pooled, "team": by_team, "by_robots": by_robots, "failures": failures,
             "capped": capped}

@@ -67,7 +67,9 @@ def ratio_of_sums(pairs: Iterable[tuple[float | None, float | None]]) -> float |
 def interval_over_maps(pairs: Iterable[tuple[str, float | None, float | None]]) -> tuple[float | None, float | None]:
     """The 95 % percentile bootstrap interval of the ratio of sums over ``(map, a, b)`` pairs,
     resampling the maps (each map's pairs stay together; :data:`BOOTSTRAP_DRAWS` draws, seed 0,
-    ``scipy.stats.bootstrap``); ``(None, None)`` with fewer than two maps."""
+    ``scipy.stats.bootstrap``); ``(None, None)`` with fewer than two maps. The maps are taken in
+    name order, so the interval does not depend on the order of the pairs (of the rows of
+    ``episodes.jsonl``, which a resumed evaluation appends to)."""
     import numpy as np
     from scipy.stats import bootstrap
 
@@ -79,7 +81,8 @@ def interval_over_maps(pairs: Iterable[tuple[str, float | None, float | None]]) 
             b_sums[name] += b
     if len(a_sums) < 2:
         return None, None
-    a, b = np.array(list(a_sums.values())), np.array([b_sums[name] for name in a_sums])
+    names = sorted(a_sums)
+    a, b = np.array([a_sums[name] for name in names]), np.array([b_sums[name] for name in names])
     result = bootstrap((a, b), lambda x, y, axis=-1: x.sum(axis) / y.sum(axis), paired=True, vectorized=True,
                        n_resamples=BOOTSTRAP_DRAWS, method="percentile", rng=np.random.default_rng(0))
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
