@@ -26,8 +26,9 @@ Outputs in ``--out`` (checked to be writable before the first episode; a folder 
 holds results needs ``--resume`` or ``--overwrite``): ``episodes.jsonl`` and ``figure_data.jsonl``
 (each episode as it finishes), ``summary_by_robots.csv`` (one row per method, robot count and
 size class, every episode), ``summary.csv`` / ``summary_by_size.csv`` / ``summary_pooled.csv``
-(the one-robot episodes: Table 4 per map / size class / over every map), ``summary_team.csv`` (the team episodes), ``coverage.png``
-(Figure 6), ``paths_<map>.png`` (Figure 7), ``scaling.png`` and ``paths_<map>_<N>robots.png``.
+(the one-robot episodes: Table 4 per map / size class / over every map), ``summary_team.csv``
+(the team episodes), ``coverage.png`` (Figure 6), ``paths_<map>.png`` (Figure 7), ``scaling.png``
+and ``paths_<map>_<N>robots.png``.
 A method that fails on a map is reported in one line and the rest goes on (exit status 1).
 """
 

@@ -36,7 +36,7 @@ from envs import find_maps, load_map
 from envs.multi_robot import ROBOT_COLOURS
 
 from .config import TrainConfig, dump_config, to_dict
-from .evaluation import add_sizes, make_jobs, run_episode, summarise, summarise_team
+from .evaluation import add_sizes, make_jobs, run_episode, summarise, summarise_pooled, summarise_team
 from .methods import EpisodeSettings, LagsMethod, make_method
 from .methods.team_learned import TeamPointer
 from .team_env import GROUP, team_key
@@ -265,7 +265,7 @@ class RunLogger:
         else:
             rows = add_sizes(rows, grid_maps)
             pairs = [(f"eval/{s['map']}", s) for s in summarise(rows, "size")]  # summarise keeps the group in "map"
-            pairs += [("eval", s) for s in summarise([{**r, "all": "all"} for r in rows], "all")]
+            pairs += [("eval", s) for s in summarise_pooled(rows)]
         return [(prefix, s) for prefix, s in pairs if s["method"] == label]
 
     def close(self) -> None:

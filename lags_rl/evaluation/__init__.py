@@ -40,6 +40,7 @@ from .summary import (
     ratio_of_sums,
     size_of,
     summarise,
+    summarise_pooled,
     summarise_team,
 )
 
@@ -49,6 +50,6 @@ __all__ = [
     "episode_starts", "option_types",
     "figure_record", "job_key", "log_to_tensorboard", "make_jobs", "markdown_table", "method_rng",
     "parse_checkpoints", "parse_method_spec", "parse_method_specs", "prepare_out", "ratio_of_sums", "row_key",
-    "run_episode", "run_evaluation", "run_jobs", "size_of", "stable_id", "summarise", "summarise_team",
+    "run_episode", "run_evaluation", "run_jobs", "size_of", "stable_id", "summarise", "summarise_pooled", "summarise_team",
     "team_episode_starts", "write_figures", "write_team_figures",
 ]

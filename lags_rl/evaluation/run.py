@@ -25,6 +25,7 @@ from .summary import (
     as_team_rows,
     csv_text,
     summarise,
+    summarise_pooled,
     summarise_team,
 )
 
@@ -94,7 +95,7 @@ def run_evaluation(
     team_rows = [r["row"] for job, r in zip(jobs, results) if job.robots]
     by_map = summarise(single_rows, "map", reference)
     by_size = summarise(add_sizes(single_rows, maps), "size", reference)
-    pooled = summarise([{**r, "maps": "all"} for r in single_rows], "maps", reference)  # every map at once
+    pooled = summarise_pooled(single_rows, reference)
     by_team = summarise_team(team_rows, maps)
     by_robots = summarise_team(as_team_rows(results), maps)
     if single_rows:

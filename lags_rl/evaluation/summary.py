@@ -132,6 +132,12 @@ def summarise(rows: list[dict[str, Any]], key: str, reference_method: str | None
     return out
 
 
+def summarise_pooled(rows: list[dict[str, Any]], reference_method: str | None = None) -> list[dict[str, Any]]:
+    """:func:`summarise` over every map at once: one row per method, ``map`` = ``"all"``, its
+    interval resampling all the maps (``summary_pooled.csv``, the eval/ curves of a training run)."""
+    return summarise([{**r, "pooled": "all"} for r in rows], "pooled", reference_method)
+
+
 def as_team_rows(results: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """The rows of episode results (``{"row": ..., "trace": ...}``) with the team fields: a team
     episode's row as it is, a single-robot one's as a team of one: ``robots`` 1, the makespan its
