@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source
+from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source, without_clearance
 from .map_stream import MapStream
 from .maps import GridMap, MapError, load_map
 from .resources import data_path
@@ -42,6 +42,7 @@ class TaskConfig:
     max_steps: int = 60  # decisions before the episode is truncated
     candidate_source: str = "frontier"  # where candidates come from: bo (the paper's), dense, frontier or lattice
     candidate_options: dict[str, Any] = field(default_factory=dict)  # options of the candidate source
+    clearance_fallback: bool = True  # a source that offers nothing is asked again without its clearance filter (min_clearance 0): corridors too narrow for it stay reachable
     sensor_radius: float = 20.0  # range of the beam sensor, in cells
     sensor_beams: int = 720  # beams of the sensor (0.5 degree apart)
     rho: float = 0.95  # explored rate above which stopping is a success (eq. 12)
@@ -308,8 +309,11 @@ class ExplorationTask:
         r = progress_weight * (min(e_t, rho) - min(e_{t-1}, rho)) / rho
             - path_weight * (dt + sum_i L_i / N) / (2 R)
 
-    The episode also ends, terminated without a terminal reward, when no
-    robot has a candidate or a target left, and is truncated after ``max_steps`` decisions.
+    A robot whose candidate source offers nothing (every safe cell sees nothing new) is offered
+    the same source's candidates without its clearance filter (``clearance_fallback``), so rooms
+    behind a corridor too narrow for the filter stay reachable. The episode also ends,
+    terminated without a terminal reward, when no robot has a candidate or a target left, and
+    is truncated after ``max_steps`` decisions.
     """
 
     def __init__(self, maps: GridMap | str | MapStream | Sequence[GridMap | str | MapStream],
@@ -318,6 +322,7 @@ class ExplorationTask:
         self.maps, self.stream = map_sources(maps)
         self.sensor = BeamSensor(self.config.sensor_radius, self.config.sensor_beams)
         self.candidate_source = make_candidate_source(self.config.candidate_source, **self.config.candidate_options)
+        self.fallback_source = without_clearance(self.candidate_source) if self.config.clearance_fallback else None
         shapes = [m.shape for m in self.maps] + ([self.stream.max_shape] if self.stream is not None else [])
         largest = (max(h for h, _ in shapes), max(w for _, w in shapes))
         if self.config.image_size is not None:
@@ -500,6 +505,8 @@ class ExplorationTask:
                 continue
             tic = time.perf_counter()
             candidates = self.candidate_source(world, rng, robot=i)
+            if not len(candidates) and self.fallback_source is not None:
+                candidates = self.fallback_source(world, rng, robot=i)
             self.sampling_s += time.perf_counter() - tic
             if len(candidates) > k:
                 candidates = CandidateSet(candidates.points[:k], candidates.is_local[:k], candidates.mi[:k])

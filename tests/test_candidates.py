@@ -8,7 +8,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import Matern
 
 from envs import BeamSensor, ExplorationWorld, GridMap, TaskConfig
-from envs.candidates import BOSource, DenseSource, FrontierSource, mi_surface, sample_candidates
+from envs.candidates import BOSource, DenseSource, FrontierSource, make_candidate_source, mi_surface, sample_candidates
 from envs.candidates.domain import near_robot, safe_cells, select_spaced, spaced_global_and_local
 from envs.candidates.sobol import sobol_draws
 from envs.candidates.gp import IncrementalGP, log_marginal_likelihood, matern
@@ -363,3 +363,52 @@ def test_sobol_cells_of_bo_and_ls_lie_in_their_domains_and_follow_the_seed(mid_w
     assert len(np.unique(a, axis=0)) == len(a)
     np.testing.assert_array_equal(a, ls.sample(mid_world, np.random.default_rng(0)))
     assert not np.array_equal(a, ls.sample(mid_world, np.random.default_rng(1)))
+
+
+def narrow_corridor_rooms() -> GridMap:
+    """Two 15 x 15 rooms joined by a corridor 2 cells wide and 30 long (rows 8-9): no corridor
+    cell has the clearance of a safe cell (2), and a 6-cell sensor cannot see across it."""
+    occ = np.ones((17, 62), dtype=bool)
+    occ[1:16, 1:16] = False
+    occ[8:10, 16:46] = False
+    occ[1:16, 46:61] = False
+    return GridMap.from_array(occ, name="narrow_corridor")
+
+
+def drive_greedily(task: ExplorationTask) -> dict:
+    """Always the first candidate (the best MI gain of the lattice's global ones) until the end."""
+    rng = np.random.default_rng(0)
+    task.reset(rng)
+    for _ in range(200):
+        _, _, terminated, truncated, info = task.step(0, rng)
+        if terminated or truncated:
+            return info
+    raise AssertionError("the episode did not end")
+
+
+@pytest.mark.parametrize("source", ["lattice", "bo"])
+def test_candidates_without_clearance_take_the_robot_through_a_narrow_corridor(source):
+    from envs.candidates import without_clearance
+
+    grid = narrow_corridor_rooms()
+    base = dict(candidate_source=source, start=(8, 8), sensor_radius=6, sensor_beams=360, max_steps=200)
+    strict = drive_greedily(ExplorationTask([grid], TaskConfig(**base, clearance_fallback=False)))
+    assert strict["stop_reason"] == "no_candidates" and strict["explored_rate"] < 0.6  # the right room unseen
+    relaxed = drive_greedily(ExplorationTask([grid], TaskConfig(**base)))
+    assert relaxed["explored_rate"] > 0.95
+    assert relaxed["path_length"] > 45  # it drove to the right room
+    # the fallback is the same source without its clearance filter, and only where there is one
+    assert without_clearance(make_candidate_source(source)).min_clearance == 0
+    assert without_clearance(make_candidate_source(source, min_clearance=0)) is None
+    assert without_clearance(FrontierSource()) is None
+
+
+def test_mi_looks_next_to_obstacles_before_it_gives_up():
+    from lags_rl.methods import EpisodeSettings, make_method
+
+    settings = EpisodeSettings(sensor_radius=6, sensor_beams=360, max_steps=200)
+    strict = make_method("mi", clearance_fallback=False).run(narrow_corridor_rooms(), (8, 8), settings,
+                                                                np.random.default_rng(0))
+    relaxed = make_method("mi").run(narrow_corridor_rooms(), (8, 8), settings, np.random.default_rng(0))
+    assert strict.explored_rate < 0.6
+    assert relaxed.explored_rate > 0.95 and relaxed.path_length_to_95 is not None

@@ -7,6 +7,7 @@ from .base import (
     make_candidate_source,
     register_source,
     sample_candidates,
+    without_clearance,
 )
 from .bo import BORun, BOSource
 from .dense import DenseSource, mi_surface
@@ -28,4 +29,5 @@ __all__ = [
     "make_candidate_source",
     "register_source",
     "sample_candidates",
+    "without_clearance",
 ]

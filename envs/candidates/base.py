@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Callable, Protocol
 
 import numpy as np
@@ -71,3 +71,12 @@ def make_candidate_source(name: str, **options) -> CandidateSource:
 def sample_candidates(world: ExplorationWorld, source: str = "frontier", seed: int = 0, **options) -> CandidateSet:
     """Candidates for the world's current state from the named source, seeded."""
     return make_candidate_source(source, **options)(world, np.random.default_rng(seed))
+
+
+def without_clearance(source: CandidateSource) -> CandidateSource | None:
+    """The same source with ``min_clearance=0`` (candidates on any known-free reachable cell), or
+    None if it has no clearance filter to drop (e.g. frontier candidates)."""
+    names = {f.name for f in fields(source)} if hasattr(source, "__dataclass_fields__") else set()
+    if "min_clearance" not in names or source.min_clearance <= 0:
+        return None
+    return replace(source, min_clearance=0)
