@@ -313,3 +313,32 @@ def test_with_candidate_attention_a_score_reads_the_other_valid_candidates_and_n
                    distance.expand(3, k), clearance.expand(3, k), is_local.expand(3, k), torch.zeros(3, k),
                    torch.zeros(3, k + 2, dtype=torch.bool) if attention else None)  # no valid slot: still finite
     assert torch.isfinite(batched).all()
+
+
+def test_a_higher_stop_threshold_stops_later_on_the_same_path():
+    """``stop_threshold`` only decides when the robot stops: before it the episode is the one of
+    ``learned_stop=false`` (the same decisions), so the path at the stop grows with the threshold
+    and never passes the path with the stop ignored; a threshold below every stop probability
+    stops at the first decision."""
+    from envs.task import EMBEDDED_MAPS
+    from lags_rl.methods.lags import SHIPPED
+
+    grid_map = load_map(EMBEDDED_MAPS / "test" / "gen_60x80_s1_0.png")
+    checkpoint = str(SHIPPED / "lags_pointer_attention.pt")
+    settings = EpisodeSettings(max_steps=40)
+    start = grid_map.random_start(np.random.default_rng(0))
+
+    def run(**options):
+        method = make_method("pointer", checkpoint=checkpoint, **options)
+        return method.run(grid_map, [start], settings, np.random.default_rng(0))
+
+    ignored = run(learned_stop=False)
+    first = run(stop_threshold=1e-9)
+    assert first.stop_reason == "terminal" and first.steps == 1 and first.path_length == 0
+    paths = [run(stop_threshold=t).path_length for t in (0.3, 0.6, 0.9, 0.99)]
+    assert paths == sorted(paths) and paths[-1] <= ignored.path_length + 1e-9
+    assert paths[0] < ignored.path_length  # the policy does stop before the end on this map
+    with pytest.raises(ValueError, match="stop_threshold must be in"):
+        make_method("pointer", checkpoint=checkpoint, stop_threshold=1.5)
+    with pytest.raises(ValueError, match="learned_stop=false"):
+        make_method("pointer", checkpoint=checkpoint, stop_threshold=0.5, learned_stop=False)

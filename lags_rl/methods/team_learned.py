@@ -52,14 +52,28 @@ class TeamLearned:
 
     ``learned_stop=False`` (``mr-learned:learned_stop=false``) keeps the learned choice of targets
     but never lets a robot stop while it has anything else to do, as the baselines do.
+    ``stop_threshold=p`` stops a robot once the policy gives stop a probability of at least ``p``
+    (its softmax over the robot's valid actions), instead of when stop is the most probable action;
+    below it the robot takes its most probable other action. Before the stop the episode is the
+    one of ``learned_stop=false``, so a higher threshold stops later on the same path.
     """
 
     checkpoint: str = str(SHIPPED / "multi_robot_team.pt")  # the best shipped team policy
     learned_stop: bool = True
+    stop_threshold: float | None = None  # None: stop when stop is the most probable action (the mode)
     team = True
     team_sizes = ANY_TEAM
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.stop_threshold is not None:
+            if isinstance(self.stop_threshold, bool) or not isinstance(self.stop_threshold, (int, float)) \
+                    or not 0.0 < self.stop_threshold <= 1.0:
+                raise ValueError(f"{self.name}: stop_threshold must be in (0, 1], got {self.stop_threshold!r}")
+            if not self.learned_stop:
+                raise ValueError(f"{self.name}: stop_threshold sets when the learned stop acts; "
+                                 f"it cannot go with learned_stop=false")
 
     @classmethod
     def from_policy(cls, policy, config: TrainConfig) -> "TeamLearned":
@@ -104,6 +118,8 @@ class TeamLearned:
             view = _as_solo_view(td) if solo else td.clone(False)
             if not self.learned_stop:
                 _forbid_stop_while_moving(view, self._config.env.max_candidates)
+            elif self.stop_threshold is not None:
+                _stop_at_threshold(self._policy, view, self._config.env.max_candidates, self.stop_threshold)
             td.set(team_key("action"), self._policy(view).get(team_key("action")))
             return td
 
@@ -159,6 +175,22 @@ def _as_solo_view(td):
     mask[..., -1] = False
     view.set(team_key("action_mask"), mask)
     return view
+
+
+def _stop_at_threshold(policy, view, stop: int, threshold: float) -> None:
+    """Leave only stop (index ``stop``, = K) valid for each robot whose stop probability under
+    ``policy`` (the softmax of its logits over its valid actions) is at least ``threshold``; mask
+    stop for the others while they have another valid action."""
+    mask = view.get(team_key("action_mask"))
+    valid = mask.bool()
+    logits = policy(view.clone(False)).get(team_key("logits"))
+    stops = torch.softmax(logits.masked_fill(~valid, -torch.inf), -1)[..., stop] >= threshold
+    others = valid.clone()
+    others[..., stop] = False
+    can_stop = stops | (valid[..., stop] & ~others.any(-1))
+    valid = valid & ~stops.unsqueeze(-1)
+    valid[..., stop] = can_stop
+    view.set(team_key("action_mask"), valid.to(mask.dtype))
 
 
 def _forbid_stop_while_moving(view, stop: int) -> None:
