@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source, without_clearance
+from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source, offer, without_clearance
 from .map_stream import MapStream
 from .maps import GridMap, MapError, load_map
 from .resources import data_path
@@ -504,9 +504,7 @@ class ExplorationTask:
                 self.team_candidates[i] = CandidateSet.empty()
                 continue
             tic = time.perf_counter()
-            candidates = self.candidate_source(world, rng, robot=i)
-            if not len(candidates) and self.fallback_source is not None:
-                candidates = self.fallback_source(world, rng, robot=i)
+            candidates = offer(self.candidate_source, self.fallback_source, world, rng, robot=i)
             self.sampling_s += time.perf_counter() - tic
             if len(candidates) > k:
                 candidates = CandidateSet(candidates.points[:k], candidates.is_local[:k], candidates.mi[:k])

@@ -403,12 +403,20 @@ def test_candidates_without_clearance_take_the_robot_through_a_narrow_corridor(s
     assert without_clearance(FrontierSource()) is None
 
 
-def test_mi_looks_next_to_obstacles_before_it_gives_up():
+@pytest.mark.parametrize("name, robots, options", [("mi", 1, {}), ("lags-fixed", 1, {"source": "lattice"}),
+                                                   ("lags-fixed", 2, {"source": "lattice"})])
+def test_rules_look_next_to_obstacles_before_they_give_up(name, robots, options):
+    """mi, lags-fixed and its team rule: ``clearance_fallback=false`` ends in the left room and the
+    corridor, the default explores the right room too."""
     from lags_rl.methods import EpisodeSettings, make_method
 
     settings = EpisodeSettings(sensor_radius=6, sensor_beams=360, max_steps=200)
-    strict = make_method("mi", clearance_fallback=False).run(narrow_corridor_rooms(), (8, 8), settings,
-                                                                np.random.default_rng(0))
-    relaxed = make_method("mi").run(narrow_corridor_rooms(), (8, 8), settings, np.random.default_rng(0))
+    starts = (8, 8) if robots == 1 else [(8, 8), (6, 6)]
+
+    def run(**extra):
+        method = make_method(name, robots, **options, **extra)
+        return method.run(narrow_corridor_rooms(), starts, settings, np.random.default_rng(0))
+
+    strict, relaxed = run(clearance_fallback=False), run()
     assert strict.explored_rate < 0.6
     assert relaxed.explored_rate > 0.95 and relaxed.path_length_to_95 is not None

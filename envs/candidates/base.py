@@ -80,3 +80,13 @@ def without_clearance(source: CandidateSource) -> CandidateSource | None:
     if "min_clearance" not in names or source.min_clearance <= 0:
         return None
     return replace(source, min_clearance=0)
+
+
+def offer(source: CandidateSource, fallback: CandidateSource | None, world: ExplorationWorld,
+          rng: np.random.Generator, robot: int = 0) -> CandidateSet:
+    """``source``'s candidates for ``robot``; if there are none, ``fallback``'s (the same source
+    :func:`without_clearance`, or None for no fallback)."""
+    candidates = source(world, rng, robot=robot)
+    if not len(candidates) and fallback is not None:
+        candidates = fallback(world, rng, robot=robot)
+    return candidates

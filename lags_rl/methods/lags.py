@@ -116,7 +116,8 @@ class FixedOmegaLags:
 
     ``late_omega`` makes it a two-phase schedule (``lags-fixed:omega=0:late_omega=0.5:switch_at=0.8``:
     omega 0 until 80 % explored, then 0.5), to probe whether a state-dependent weight could beat
-    the best constant one.
+    the best constant one. ``clearance_fallback=false`` runs the task without its narrow-corridor
+    fallback (:class:`envs.task.TaskConfig`), as the paper's rule.
     """
 
     team_sizes = ONE_ROBOT  # with more robots: team.TeamLags, with this omega
@@ -124,6 +125,7 @@ class FixedOmegaLags:
     source: str = "bo"
     late_omega: float | None = None
     switch_at: float = 0.5
+    clearance_fallback: bool = True
 
     def __post_init__(self) -> None:
         checked = ("omega", "switch_at") + (("late_omega",) if self.late_omega is not None else ())
@@ -133,7 +135,8 @@ class FixedOmegaLags:
                 raise ValueError(f"lags-fixed: {name} must be in [0, 1], got {value!r}")
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
-        config = load_config(None, [f"env.candidate_source={self.source}"])
+        config = load_config(None, [f"env.candidate_source={self.source}",
+                                    f"env.clearance_fallback={str(self.clearance_fallback).lower()}"])
         late = self.omega if self.late_omega is None else self.late_omega
         schedule = OmegaSchedule(self.omega, late, self.switch_at)
         return run_policy_episode(schedule, config, grid_map, start, settings, rng, learned_stop=False)

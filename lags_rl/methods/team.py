@@ -37,7 +37,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from envs import ExplorationWorld, GridMap
-from envs.candidates import make_candidate_source
+from envs.candidates import make_candidate_source, offer, without_clearance
 from envs.task import TaskConfig
 
 from ..agent import LagsScoring, fused_scores
@@ -277,13 +277,16 @@ class TeamLags(TeamExplorer):
     teammates; a huge penalty removes such candidates unless nothing else is left. A teammate's
     target itself is never chosen (two robots never share a target cell); a robot left without
     candidates waits. With one robot this is the rule of ``lags-fixed`` with the same omega (the
-    candidates differ only through the random draws).
+    candidates differ only through the random draws). ``clearance_fallback`` is the task's
+    (:class:`envs.task.TaskConfig`): a robot offered nothing gets the source's candidates without
+    its clearance filter.
     """
 
     omega: float = 0.0
     source: str = "bo"
     teammate_penalty: float = 2.0
     teammate_radius: float | None = None
+    clearance_fallback: bool = True
     _source: Any = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -292,6 +295,7 @@ class TeamLags(TeamExplorer):
         if self.teammate_penalty < 0:
             raise ValueError(f"lags-fixed with a team: teammate_penalty must be >= 0, got {self.teammate_penalty}")
         self._source = make_candidate_source(self.source)
+        self._fallback = without_clearance(self._source) if self.clearance_fallback else None
         self.scoring = LagsScoring()
         self.max_candidates = TaskConfig.max_candidates
 
@@ -308,7 +312,7 @@ class TeamLags(TeamExplorer):
         for i in range(len(targets)):
             if out[i] is not None:
                 continue
-            cand = self._source(world, rng, robot=i)
+            cand = offer(self._source, self._fallback, world, rng, robot=i)
             points, mi = cand.points[: self.max_candidates], cand.mi[: self.max_candidates]
             if not len(points):
                 continue
