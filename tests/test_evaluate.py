@@ -437,9 +437,10 @@ def test_an_evaluation_gives_the_episodes_and_summaries_of_the_code_before_the_l
                  "--out", str(out)]) == 0
     rows = [{k: v for k, v in r.items() if k != "decision_ms"} for r in read_rows(out)]
     assert rows == [json.loads(line) for line in (BEFORE / f"{kind}_episodes.jsonl").read_text().splitlines()]
-    added = ("ratio_to_reference_95_low", "ratio_to_reference_95_high")  # columns the summaries gained since
+    added = {"method,map,": ("ratio_to_reference_95_low", "ratio_to_reference_95_high"),  # columns gained since
+             "method,robots,": ("ratio_to_reference_95", "ratio_to_reference_95_low", "ratio_to_reference_95_high")}
     for name in files:
         text = drop_column((out / name).read_text(), "decision_ms")
-        for column in added if text.startswith("method,map,") else ():
+        for column in next((v for k, v in added.items() if text.startswith(k)), ()):
             text = drop_column(text, column)
         assert text == (BEFORE / f"{kind}_{name}").read_text(), name

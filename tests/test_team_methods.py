@@ -417,3 +417,25 @@ def test_old_names_print_one_deprecation_line_each_naming_the_new_spelling(tmp_p
         "warning: --methods mr-assign:spacing=3: mr-assign is an old name, kept so that published commands run "
         "unchanged; its new spelling is assign:spacing=3 (with --robots N for a team)",
     ]
+
+
+def test_team_summaries_give_the_ratio_to_the_reference_with_as_many_robots(tmp_path):
+    """--reference with --robots: ratio_to_reference_95 is the ratio of sums of makespans to 95 %
+    over the episodes where both reached it, against the reference with the same robot count."""
+    out = run_team_eval(tmp_path, "--reference", "mr-nf", methods="mr-nf,mr-assign", robots="1,2")
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    nf = {(r["map"], r["episode"], r["robots"]): r["makespan_to_95"] for r in rows if r["method"] == "mr-nf"}
+    for name in ("summary_team.csv", "summary_by_robots.csv"):
+        with open(out / name) as fh:
+            table = list(csv.DictReader(fh))
+        assert table and all(row["ratio_to_reference_95"] for row in table)
+        for row in table:
+            mine = [r for r in rows if r["method"] == row["method"] and r["robots"] == int(row["robots"])
+                    and (r["map"] == "rooms") == (row["size"] == "12x31")]
+            pairs = [(r["makespan_to_95"], nf[(r["map"], r["episode"], r["robots"])]) for r in mine]
+            pairs = [(a, b) for a, b in pairs if a is not None and b]
+            assert float(row["ratio_to_reference_95"]) == pytest.approx(sum(a for a, _ in pairs) / sum(b for _, b in pairs),
+                                                                    abs=1e-4)  # the csv keeps 4 decimals
+            assert row["ratio_to_reference_95_low"] == ""  # one map per size class: no interval
+    assigned = [r for r in table if r["method"] == "mr-assign" and r["robots"] == "2"]
+    assert any(abs(float(r["ratio_to_reference_95"]) - 1.0) > 1e-6 for r in assigned)  # not the reference itself

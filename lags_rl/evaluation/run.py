@@ -96,8 +96,8 @@ def run_evaluation(
     by_map = summarise(single_rows, "map", reference)
     by_size = summarise(add_sizes(single_rows, maps), "size", reference)
     pooled = summarise_pooled(single_rows, reference)
-    by_team = summarise_team(team_rows, maps)
-    by_robots = summarise_team(as_team_rows(results), maps)
+    by_team = summarise_team(team_rows, maps, reference_method=reference)
+    by_robots = summarise_team(as_team_rows(results), maps, reference_method=reference)
     if single_rows:
         write_text_atomic(out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
         write_text_atomic(out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))

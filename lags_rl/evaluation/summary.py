@@ -31,14 +31,16 @@ BOOTSTRAP_DRAWS = 2000  # resamples of the maps for the interval of ratio_to_ref
 
 TEAM_SUMMARY_FIELDS = [
     "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
-    "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_mr_nf_95", "decision_ms",
+    "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_mr_nf_95", "ratio_to_reference_95",
+    "ratio_to_reference_95_low", "ratio_to_reference_95_high", "decision_ms",
 ]
 
 
 # summary_by_robots.csv: the team table's columns with the path to 95 % and the ratio to nf beside
 BY_ROBOTS_FIELDS = [
     "method", "robots", "size", "episodes", "makespan_to_95", "makespan_to_99", "makespan", "path_length",
-    "path_length_to_95", "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_nf_95", "decision_ms",
+    "path_length_to_95", "explored_rate", "reached_95", "ratio_to_1_robot_95", "ratio_to_nf_95",
+    "ratio_to_reference_95", "ratio_to_reference_95_low", "ratio_to_reference_95_high", "decision_ms",
 ]
 
 
@@ -154,13 +156,16 @@ def as_team_rows(results: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str = "nf") -> list[dict[str, Any]]:
+def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str = "nf",
+                   reference_method: str | None = None) -> list[dict[str, Any]]:
     """One row per (method, robot count, map size) of team episodes: means over episodes (the
     makespans over those that reached the rate), the share that reached 95 %, and the ratios of
     makespan to 95 %: to the same method with one robot (``ratio_to_1_robot_95``), to ``mr-nf``
-    (``ratio_to_mr_nf_95``) and to ``nf`` (``ratio_to_nf_95``; its old name ``mr-nf`` where the
-    rows hold no ``nf``) with as many robots, each over the episodes where both reached 95 % (sum
-    of the method's / sum of the reference's).
+    (``ratio_to_mr_nf_95``), to ``nf`` (``ratio_to_nf_95``; its old name ``mr-nf`` where the
+    rows hold no ``nf``) and to ``reference_method`` (``--reference``; ``ratio_to_reference_95``
+    with its bootstrap interval over the group's maps, :func:`interval_over_maps`) with as many
+    robots, each over the episodes where both reached 95 % (sum of the method's / sum of the
+    reference's).
     """
     if not any(r["method"] == nf for r in rows):
         nf = "mr-nf"
@@ -180,6 +185,9 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str 
     out = []
     for method, robots, size in order:  # by size, then method (as listed), then robot count
         group = groups[(method, robots, size)]
+        low, high = (interval_over_maps((r["map"], r["makespan_to_95"],
+                                         reference.get((reference_method, r["robots"], r["map"], r["episode"])))
+                                        for r in group) if reference_method else (None, None))
         out.append({
             "method": method,
             "robots": robots,
@@ -195,6 +203,9 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str 
             "ratio_to_1_robot_95": ratio(group, None, 1),
             "ratio_to_mr_nf_95": ratio(group, "mr-nf", None),
             "ratio_to_nf_95": ratio(group, nf, None),
+            "ratio_to_reference_95": ratio(group, reference_method, None) if reference_method else None,
+            "ratio_to_reference_95_low": low,
+            "ratio_to_reference_95_high": high,
             "decision_ms": _mean(r["decision_ms"] for r in group),
         })
     return out
