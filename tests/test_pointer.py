@@ -343,22 +343,3 @@ def test_a_higher_stop_threshold_stops_later_on_the_same_path():
     with pytest.raises(ValueError, match="learned_stop=false"):
         make_method("pointer", checkpoint=checkpoint, stop_threshold=0.5, learned_stop=False)
 
-
-def test_the_shipped_attention_team_gives_its_published_episode(houseexpo_dir, tmp_path):
-    """checkpoints/multi_robot_team_attention.pt (exported from the run on docs/methods/multi_robot.md)
-    replays episode 0 of its published 2-robot evaluation on one HouseExpo 95x95 map exactly: the
-    same starts, decisions and makespans (runs/team_final, 3 episodes per map, CRN, seed 0)."""
-    import json
-
-    from lags_rl.evaluate import main
-
-    out = tmp_path / "replay"
-    assert main(["--robots", "2", "--maps", str(houseexpo_dir / "95x95" / "0a1b29dba355df2ab02630133187bfab.png"),
-                 "--episodes", "1", "--seed", "0", "--common-random-numbers", "--methods",
-                 "pointer:checkpoint=checkpoints/multi_robot_team_attention.pt:learned_stop=false", "--workers", "1",
-                 "--quiet", "--no-figures", "--out", str(out)]) == 0
-    row = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
-    assert row["starts"] == [[82, 8], [87, 8]] and row["steps"] == 24 and row["stop_reason"] == "no_candidates"
-    assert row["makespan_to_95"] == pytest.approx(299.24978336205567, abs=1e-9)
-    assert row["makespan"] == pytest.approx(423.1025971044414, abs=1e-9)
-    assert row["path_length"] == pytest.approx(845.193000900063, abs=1e-9)

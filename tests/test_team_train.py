@@ -453,9 +453,15 @@ def test_a_team_run_starts_from_a_single_robot_pointer(team_config, tmp_path):
         build_learner(dataclasses.replace(team, model=dataclasses.replace(team.model, init_from=str(tmp_path / "x.pt"))))
 
 
-def test_the_shipped_turn_ordered_team_gives_its_published_episode(houseexpo_dir, tmp_path):
-    """checkpoints/multi_robot_team.pt (docs/methods/multi_robot.md, "A team trained as one")
-    replays episode 0 of its published 2-robot evaluation on one HouseExpo map exactly."""
+@pytest.mark.parametrize("checkpoint, steps, to_95, makespan, path", [
+    ("multi_robot_team.pt", 22, 297.6934341759517, 488.49242404917493, 976.0386719675125),
+    ("multi_robot_team_attention.pt", 24, 299.24978336205567, 423.1025971044414, 845.193000900063),
+])
+def test_a_shipped_turn_ordered_team_gives_its_published_episode(houseexpo_dir, tmp_path, checkpoint, steps, to_95,
+                                                                 makespan, path):
+    """checkpoints/multi_robot_team.pt and multi_robot_team_attention.pt (docs/methods/multi_robot.md)
+    replay episode 0 of their published 2-robot evaluations on one HouseExpo 95x95 map exactly: the
+    same starts, decisions and makespans (3 episodes per map, CRN, seed 0)."""
     import json
 
     from lags_rl.evaluate import main
@@ -463,12 +469,13 @@ def test_the_shipped_turn_ordered_team_gives_its_published_episode(houseexpo_dir
     out = tmp_path / "replay"
     assert main(["--maps", str(houseexpo_dir / "95x95" / "0a1b29dba355df2ab02630133187bfab.png"), "--robots", "2",
                  "--episodes", "1", "--seed", "0", "--common-random-numbers", "--methods",
-                 "pointer:checkpoint=checkpoints/multi_robot_team.pt:learned_stop=false", "--workers", "1",
+                 f"pointer:checkpoint=checkpoints/{checkpoint}:learned_stop=false", "--workers", "1",
                  "--quiet", "--no-figures", "--out", str(out)]) == 0
     row = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
-    assert row["starts"] == [[82, 8], [87, 8]] and row["steps"] == 22 and row["stop_reason"] == "no_candidates"
-    assert row["makespan_to_95"] == pytest.approx(297.6934341759517, abs=1e-9)
-    assert row["path_length"] == pytest.approx(976.0386719675125, abs=1e-9)
+    assert row["starts"] == [[82, 8], [87, 8]] and row["steps"] == steps and row["stop_reason"] == "no_candidates"
+    assert row["makespan_to_95"] == pytest.approx(to_95, abs=1e-9)
+    assert row["makespan"] == pytest.approx(makespan, abs=1e-9)
+    assert row["path_length"] == pytest.approx(path, abs=1e-9)
 
 
 def test_a_team_with_candidate_attention_acts_within_its_masks_and_a_resume_keeps_the_setting(team_config, tmp_path):

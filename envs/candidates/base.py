@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, is_dataclass, replace
 from typing import Callable, Protocol
 
 import numpy as np
@@ -76,8 +76,7 @@ def sample_candidates(world: ExplorationWorld, source: str = "frontier", seed: i
 def without_clearance(source: CandidateSource) -> CandidateSource | None:
     """The same source with ``min_clearance=0`` (candidates on any known-free reachable cell), or
     None if it has no clearance filter to drop (e.g. frontier candidates)."""
-    names = {f.name for f in fields(source)} if hasattr(source, "__dataclass_fields__") else set()
-    if "min_clearance" not in names or source.min_clearance <= 0:
+    if not is_dataclass(source) or getattr(source, "min_clearance", 0) <= 0:
         return None
     return replace(source, min_clearance=0)
 

@@ -180,16 +180,14 @@ def _as_solo_view(td):
 def _stop_at_threshold(policy, view, stop: int, threshold: float) -> None:
     """Leave only stop (index ``stop``, = K) valid for each robot whose stop probability under
     ``policy`` (the softmax of its logits over its valid actions) is at least ``threshold``; mask
-    stop for the others while they have another valid action."""
+    stop for the others while they have another valid action (:func:`_forbid_stop_while_moving`)."""
     mask = view.get(team_key("action_mask"))
-    valid = mask.bool()
     logits = policy(view.clone(False)).get(team_key("logits"))
-    stops = torch.softmax(logits.masked_fill(~valid, -torch.inf), -1)[..., stop] >= threshold
-    others = valid.clone()
-    others[..., stop] = False
-    can_stop = stops | (valid[..., stop] & ~others.any(-1))
-    valid = valid & ~stops.unsqueeze(-1)
-    valid[..., stop] = can_stop
+    stops = torch.softmax(logits.masked_fill(~mask.bool(), -torch.inf), -1)[..., stop] >= threshold
+    _forbid_stop_while_moving(view, stop)
+    valid = view.get(team_key("action_mask")).bool()
+    valid[stops] = False
+    valid[..., stop] |= stops
     view.set(team_key("action_mask"), valid.to(mask.dtype))
 
 
