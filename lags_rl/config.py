@@ -107,12 +107,14 @@ class LossConfig:
     max_grad_norm: float = 40.0  # gradients are clipped to this norm
     normalize_advantage: str = "batch"  # "batch": standardise the advantages over each update's batch (one worker's T steps, or every worker's with collector.sync); "none": the raw GAE advantages
     mask_omega: bool = False  # model.kind=lags: drop omega's log-probability where omega did not matter (a stop, or no omega in [0, 1] changes the chosen candidate); unbiased, less variance
+    stop_label_coef: float = 0.0  # model.kind=candidate: weight of a binary cross-entropy teaching the stop probability whether the true explored rate is above env.rho (a privileged label: training only, the actor never reads it); 0: the stop learns from the reward alone
 
     def __post_init__(self) -> None:
         _require(0.0 < self.gamma <= 1.0, "gamma", "must be in (0, 1]", self.gamma)
         _require(0.0 <= self.lmbda <= 1.0, "lmbda", "must be in [0, 1]", self.lmbda)
         _require(self.critic_coeff >= 0.0, "critic_coeff", "must be >= 0", self.critic_coeff)
-        _require(self.entropy_coeff >= 0.0, "entropy_coeff", "must be >= 0", self.entropy_coeff)
+        for name in ("entropy_coeff", "stop_label_coef"):
+            _require(getattr(self, name) >= 0.0, name, "must be >= 0", getattr(self, name))
         _require(self.max_grad_norm > 0.0, "max_grad_norm", "must be > 0", self.max_grad_norm)
         _require(self.normalize_advantage in ADVANTAGE_NORMALISATIONS, "normalize_advantage",
                  f"must be one of {', '.join(ADVANTAGE_NORMALISATIONS)}", self.normalize_advantage)
@@ -260,9 +262,9 @@ class TrainConfig:
         if self.teacher.enabled and self.env.robots > 1 and not self.model.turn_order:
             raise ValueError(f"teacher.rule: a team's teacher ({self.env.robots} robots) chooses in turn: set "
                              f"model.turn_order=true (without it every robot would be taught the same target)")
-        if self.model.kind != "lags" and self.loss.mask_omega:
-            raise ValueError(f"loss.mask_omega: only model.kind=lags has an omega head, "
-                             f"got model.kind={self.model.kind!r}")
+        for key, kind, has in (("mask_omega", "lags", "an omega head"), ("stop_label_coef", "candidate", "a stop slot")):
+            if getattr(self.loss, key) and self.model.kind != kind:
+                raise ValueError(f"loss.{key}: only model.kind={kind} has {has}, got model.kind={self.model.kind!r}")
 
 
 def turn_radius(config: TrainConfig) -> float | None:

@@ -59,7 +59,8 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     if config.model.init_from is not None and resume is None:
         start_from(agent, config.model.init_from)
     pointer = config.model.kind == "candidate"
-    loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer)
+    loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer,
+                                    rho=config.env.rho, stop_slot=config.env.max_candidates)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
@@ -208,7 +209,7 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames
     out.update(extra)
     entropy = losses.get("entropy", torch.tensor(float("nan")))
     out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
-    out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio"))})
+    out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio", "stop_label_"))})
     out["lr"] = learner.optimizer.param_groups[0]["lr"]
     return out
 

@@ -26,7 +26,12 @@ class DiagnosedA2CLoss(A2CLoss):
     mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
     for a batch collected with the current weights, negative for an asynchronous worker's batch
     collected with older ones). It comes from the objective's own forward pass, so before the
-    optimiser step. The loss terms are torchrl's, unchanged."""
+    optimiser step. The loss terms are torchrl's, unchanged.
+
+    With a :class:`StopLabel` (``loss.stop_label_coef``, the candidate pointer) it adds
+    ``loss_stop_label``, the label's cross-entropy on the same forward pass's distribution."""
+
+    stop_label: "StopLabel | None" = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self._diagnostics: dict[str, torch.Tensor] = {}
@@ -41,7 +46,39 @@ class DiagnosedA2CLoss(A2CLoss):
         keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)  # one key, or one per head
         stored = sum(tensordict.get(key).reshape(log_prob.shape) for key in keys)
         self._diagnostics["log_ratio"] = (log_prob.detach() - stored).mean()
+        if self.stop_label is not None:
+            cross_entropy, accuracy = self.stop_label(dist, tensordict)
+            self._diagnostics["loss_stop_label"] = self.stop_label.coef * cross_entropy
+            self._diagnostics["stop_label_accuracy"] = accuracy
         return log_prob, dist
+
+
+class StopLabel:
+    """A privileged label for the candidate pointer's stop (``loss.stop_label_coef``): at every
+    decision of a batch, should the robot stop? Yes iff the true explored rate is above ``rho``
+    (the env's success test of eq. 12, read from the critic's privileged ``explored_rate``; the
+    actor never reads it). The term is the binary cross-entropy of ``p(stop)`` (slot ``stop_slot``
+    = K of the actor's masked categorical; a team's turns never mask stop) against it, over the
+    batch and the robots, so the stop learns from every decision, not only from the terminal
+    rewards of the few it took. Decisions where stop is the only valid action are left out (there
+    is no choice to teach). ``accuracy``: how often ``p(stop) > 1/2`` agrees with the label."""
+
+    def __init__(self, coef: float, rho: float, stop_slot: int, group: str) -> None:
+        self.coef, self.rho, self.stop_slot = float(coef), float(rho), int(stop_slot)
+        self.explored_key, self.mask_key = (group, "observation", "explored_rate"), (group, "action_mask")
+
+    def __call__(self, dist, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        mask = tensordict.get(self.mask_key).bool()
+        logits = dist.logits.masked_fill(~mask, torch.finfo(dist.logits.dtype).min)
+        log_p = torch.log_softmax(logits, -1)
+        log_stop = log_p[..., self.stop_slot]
+        log_go = torch.logsumexp(torch.cat([log_p[..., :self.stop_slot], log_p[..., self.stop_slot + 1:]], -1), -1)
+        label = tensordict.get(self.explored_key)[..., 0] > self.rho
+        choice = torch.cat([mask[..., :self.stop_slot], mask[..., self.stop_slot + 1:]], -1).any(-1)
+        n = choice.sum().clamp(min=1)
+        cross_entropy = -torch.where(label, log_stop, log_go).masked_fill(~choice, 0.0).sum() / n
+        accuracy = (((log_stop > log_go) == label) & choice).sum() / n
+        return cross_entropy, accuracy.detach()
 
 
 class CompositeA2CLoss(DiagnosedA2CLoss):
@@ -99,8 +136,8 @@ def group_keys(group: str) -> dict[str, tuple[str, ...]]:
     return keys
 
 
-def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
-                  omega_head: bool = False) -> tuple[DiagnosedA2CLoss, GAE]:
+def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omega_head: bool = False,
+                  rho: float = 0.95, stop_slot: int | None = None) -> tuple[DiagnosedA2CLoss, GAE]:
     """The A2C loss (policy gradient + ``critic_coeff`` x l2 value loss - ``entropy_coeff`` x
     entropy, eq. 16-19) and the advantage estimator of ``agent`` (an ``ActorValueOperator``).
 
@@ -111,6 +148,8 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
     ``group``: the action, its log-probability and the value keys are the group's
     (:func:`group_keys`), GAE runs per robot. The advantages are standardised over each update's
     batch with ``loss.normalize_advantage=batch`` (torchrl's ``average_gae``), raw with ``none``.
+    ``settings.stop_label_coef`` > 0 (the pointer: ``group`` and ``stop_slot``, K) adds the
+    :class:`StopLabel` term at the explored rate ``rho``.
     """
     common = dict(entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff, loss_critic_type="l2")
     average = settings.normalize_advantage == "batch"
@@ -126,6 +165,8 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None,
     loss = DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common)
     if group:
         loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
+    if settings.stop_label_coef > 0:
+        loss.stop_label = StopLabel(settings.stop_label_coef, rho, stop_slot, group)
     advantage = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=agent.get_value_operator(),
                     average_gae=average)
     advantage.set_keys(**keys)

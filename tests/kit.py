@@ -108,3 +108,16 @@ def random_walls(rng: np.random.Generator, shape: tuple[int, int], density: floa
     walls = rng.random(shape) < density
     walls[shape[0] // 2, shape[1] // 2] = False
     return walls
+
+
+def first_batch(config):
+    """The first batch a collector of ``config`` delivers, with a fresh learner's policy (the
+    config's seed: the same weights and batch every call)."""
+    from lags_rl.collect import make_collector
+    from lags_rl.learner import acting_policy, build_learner
+
+    learner = build_learner(config)
+    collector = make_collector(config, acting_policy(learner.agent, config), 0, None, 0, on_loss=lambda: None)
+    batch = next(iter(collector))
+    collector.shutdown()
+    return batch

@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from envs import BeamSensor
+from kit import first_batch
 from lags_rl.agent import select_action
 from lags_rl.config import LagsScoring, load_config
 from lags_rl.models import candidate_features
@@ -118,21 +119,10 @@ def test_the_cloning_weight_is_1_while_imitating_then_decays_linearly_to_0(teach
     assert teacher.imitating(63) and not teacher.imitating(64)
 
 
-def _batch(config, seed):
-    from lags_rl.collect import make_collector
-    from lags_rl.learner import acting_policy
-
-    learner = build_learner(config)
-    collector = make_collector(config, acting_policy(learner.agent, config), 0, None, 0, on_loss=lambda: None)
-    batch = next(iter(collector))
-    collector.shutdown()
-    return batch
-
-
 def test_while_imitating_the_actor_learns_the_teachers_labels_only(teacher_config):
     """In the DAgger phase the policy gradient is not applied: the pointer head's step is the
     same whatever the rewards were; after it, the rewards change it (the A2C term is back)."""
-    batch = _batch(teacher_config, 0)
+    batch = first_batch(teacher_config)
     scrambled = batch.clone()
     reward = scrambled.get(("next", GROUP, "reward"))
     scrambled.set(("next", GROUP, "reward"), -3.0 * reward + torch.randn_like(reward))
@@ -152,7 +142,7 @@ def test_while_imitating_the_actor_learns_the_teachers_labels_only(teacher_confi
 def dagger_on_one_batch(config, steps: int):
     """Label one collected batch, aggregate it, take ``steps`` cross-entropy steps on replayed
     minibatches; (labelled batch, agreement before, agreement after)."""
-    batch = _batch(config, 0)
+    batch = first_batch(config)
     learner = build_learner(config)
     teacher = learner.teacher
     labelled = teacher.label(batch)
