@@ -22,7 +22,7 @@ from .checkpoint import CheckpointError, config_of, is_resumable, load_checkpoin
 from .collect import frames_per_update
 from .config import ConfigError, OptimConfig, TrainConfig
 from .lags_head import decision_head
-from .loss import DiagnosedA2CLoss, a2c_objective
+from .loss import DiagnosedA2CLoss, StopLabel, a2c_objective
 from .models import make_agent
 from .teacher import Teacher
 from .team_env import GROUP, make_team_agent
@@ -59,8 +59,10 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     if config.model.init_from is not None and resume is None:
         start_from(agent, config.model.init_from)
     pointer = config.model.kind == "candidate"
+    stop_label = (StopLabel(config.loss.stop_label_coef, config.env.rho, config.env.max_candidates, GROUP)
+                  if config.loss.stop_label_coef > 0 else None)
     loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer,
-                                    rho=config.env.rho, stop_slot=config.env.max_candidates)
+                                    stop_label=stop_label)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None

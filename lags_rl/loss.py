@@ -69,12 +69,11 @@ class StopLabel:
 
     def __call__(self, dist, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         mask = tensordict.get(self.mask_key).bool()
-        logits = dist.logits.masked_fill(~mask, torch.finfo(dist.logits.dtype).min)
-        log_p = torch.log_softmax(logits, -1)
-        log_stop = log_p[..., self.stop_slot]
-        log_go = torch.logsumexp(torch.cat([log_p[..., :self.stop_slot], log_p[..., self.stop_slot + 1:]], -1), -1)
+        others = torch.arange(mask.shape[-1], device=mask.device) != self.stop_slot  # every action but stop
+        log_p = torch.log_softmax(dist.logits.masked_fill(~mask, torch.finfo(dist.logits.dtype).min), -1)
+        log_stop, log_go = log_p[..., self.stop_slot], torch.logsumexp(log_p[..., others], -1)
         label = tensordict.get(self.explored_key)[..., 0] > self.rho
-        choice = torch.cat([mask[..., :self.stop_slot], mask[..., self.stop_slot + 1:]], -1).any(-1)
+        choice = mask[..., others].any(-1)
         n = choice.sum().clamp(min=1)
         cross_entropy = -torch.where(label, log_stop, log_go).masked_fill(~choice, 0.0).sum() / n
         accuracy = (((log_stop > log_go) == label) & choice).sum() / n
@@ -137,7 +136,7 @@ def group_keys(group: str) -> dict[str, tuple[str, ...]]:
 
 
 def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omega_head: bool = False,
-                  rho: float = 0.95, stop_slot: int | None = None) -> tuple[DiagnosedA2CLoss, GAE]:
+                  stop_label: StopLabel | None = None) -> tuple[DiagnosedA2CLoss, GAE]:
     """The A2C loss (policy gradient + ``critic_coeff`` x l2 value loss - ``entropy_coeff`` x
     entropy, eq. 16-19) and the advantage estimator of ``agent`` (an ``ActorValueOperator``).
 
@@ -148,8 +147,7 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omeg
     ``group``: the action, its log-probability and the value keys are the group's
     (:func:`group_keys`), GAE runs per robot. The advantages are standardised over each update's
     batch with ``loss.normalize_advantage=batch`` (torchrl's ``average_gae``), raw with ``none``.
-    ``settings.stop_label_coef`` > 0 (the pointer: ``group`` and ``stop_slot``, K) adds the
-    :class:`StopLabel` term at the explored rate ``rho``.
+    ``stop_label`` (the pointer, ``loss.stop_label_coef`` > 0) adds its :class:`StopLabel` term.
     """
     common = dict(entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff, loss_critic_type="l2")
     average = settings.normalize_advantage == "batch"
@@ -165,8 +163,7 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omeg
     loss = DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common)
     if group:
         loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
-    if settings.stop_label_coef > 0:
-        loss.stop_label = StopLabel(settings.stop_label_coef, rho, stop_slot, group)
+    loss.stop_label = stop_label
     advantage = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=agent.get_value_operator(),
                     average_gae=average)
     advantage.set_keys(**keys)

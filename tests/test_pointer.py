@@ -342,4 +342,3 @@ def test_a_higher_stop_threshold_stops_later_on_the_same_path():
         make_method("pointer", checkpoint=checkpoint, stop_threshold=1.5)
     with pytest.raises(ValueError, match="learned_stop=false"):
         make_method("pointer", checkpoint=checkpoint, stop_threshold=0.5, learned_stop=False)
-
