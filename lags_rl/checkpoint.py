@@ -26,7 +26,8 @@ import torch
 
 from envs.atomic import atomic_path
 
-from .config import CONFIG_VERSION, TrainConfig, config_from_dict, to_dict
+from .config import CONFIG_VERSION, TrainConfig, config_from_dict
+from .dataclass_tree import to_dict
 from .models import CANDIDATE_FEATURES
 
 REQUIRED_KEYS = ("model", "optimizer", "scheduler", "counters", "config")

@@ -35,7 +35,8 @@ from tensordict import TensorDictBase
 from envs import find_maps, load_map
 from envs.multi_robot import ROBOT_COLOURS
 
-from .config import TrainConfig, dump_config, to_dict
+from .config import TrainConfig
+from .dataclass_tree import dump_config, to_dict
 from .evaluation import add_sizes, make_jobs, run_episode, summarise, summarise_pooled, summarise_team
 from .methods import EpisodeSettings, LagsMethod, make_method
 from .methods.team_learned import TeamPointer

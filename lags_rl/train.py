@@ -39,7 +39,8 @@ from envs.resources import data_path
 
 from .checkpoint import CheckpointError, export_checkpoint, load_checkpoint
 from .collect import dead_workers, make_collector, worker_failure
-from .config import ConfigError, TrainConfig, describe_config, dump_config, load_train_config
+from .config import ConfigError, TrainConfig, load_train_config
+from .dataclass_tree import describe_config, dump_config
 from .distributed import RayUnavailable, RestartingRayCollector
 from .learner import TrainingError, build_learner, resume_state, save, update
 from .monitor import RunLogger, episode_stats

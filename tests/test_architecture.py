@@ -16,7 +16,7 @@ from kit import REPO
 # lowest first; a module may import from its own layer and the layers before it, never after
 LAYERS = [
     ["envs"],
-    ["lags_rl", "lags_rl.threads", "lags_rl.config", "lags_rl.distributed", "lags_rl.progress", "lags_rl.stopping"],
+    ["lags_rl", "lags_rl.threads", "lags_rl.dataclass_tree", "lags_rl.config", "lags_rl.distributed", "lags_rl.progress", "lags_rl.stopping"],
     ["lags_rl.models", "lags_rl.agent", "lags_rl.lags_head", "lags_rl.episode", "lags_rl.loss", "lags_rl.teacher",
      "lags_rl.turns"],
     ["lags_rl.team_env"],

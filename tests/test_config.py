@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from lags_rl.config import ConfigError, TrainConfig, dump_config, load_config, load_train_config
+from lags_rl.config import ConfigError, TrainConfig, load_config, load_train_config
+from lags_rl.dataclass_tree import dump_config
 
 
 def test_defaults_and_overrides():
@@ -107,7 +108,7 @@ def _leaves(data, prefix=""):
 def test_repo_configs_list_only_what_differs_from_the_defaults(path):
     import yaml
 
-    from lags_rl.config import to_dict
+    from lags_rl.dataclass_tree import to_dict
 
     defaults = dict(_leaves(to_dict(TrainConfig())))
     listed = dict(_leaves(yaml.safe_load(path.read_text())))
@@ -129,7 +130,7 @@ def test_every_config_field_is_documented():
     import dataclasses
     import typing
 
-    from lags_rl.config import field_docs
+    from lags_rl.dataclass_tree import field_docs
 
     missing, stack, seen = [], [TrainConfig], set()
     while stack:

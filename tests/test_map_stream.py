@@ -205,7 +205,7 @@ def test_the_stream_sets_the_default_image_size_and_round_trips(tmp_path):
     assert config.env.image_size == (120, 120)
     mixed = load_train_config(None, ["map_stream.share=0.3", "map_stream.size_range=[30, 50]", "logger.eval_every=0"])
     assert mixed.env.image_size == (60, 80)  # the training maps are larger
-    from lags_rl.config import dump_config
+    from lags_rl.dataclass_tree import dump_config
 
     path = tmp_path / "run.yaml"
     path.write_text(dump_config(config))

@@ -207,7 +207,7 @@ def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_
 
     from envs import BeamSensor
     from lags_rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, load_weights, save_atomic
-    from lags_rl.config import to_dict
+    from lags_rl.dataclass_tree import to_dict
     from lags_rl.models import make_candidate_agent
     from lags_rl.team_env import GROUP, make_team_agent, make_team_env, team_key
 

@@ -26,7 +26,8 @@ from kit import write_training_maps  # noqa: E402
 from lags_rl import evaluate as evaluate_module  # noqa: E402
 from lags_rl import train as train_module  # noqa: E402
 from lags_rl.checkpoint import load_checkpoint  # noqa: E402
-from lags_rl.config import load_config, to_dict  # noqa: E402
+from lags_rl.config import load_config  # noqa: E402
+from lags_rl.dataclass_tree import to_dict  # noqa: E402
 
 TIMING_FIELDS = ("decision_ms",)
 pytestmark = pytest.mark.slow  # about 2-3 minutes on two shared cores

@@ -20,7 +20,8 @@ import yaml
 
 from kit import run_together, write_training_maps
 from lags_rl.checkpoint import load_checkpoint
-from lags_rl.config import load_config, to_dict
+from lags_rl.config import load_config
+from lags_rl.dataclass_tree import to_dict
 from lags_rl.stopping import RunInterrupted, StopRequested, StopSignals
 
 

@@ -270,7 +270,7 @@ def test_a_signal_saves_the_run_and_exits_non_zero(tiny_config, tmp_path, signam
 
     import yaml
 
-    from lags_rl.config import to_dict
+    from lags_rl.dataclass_tree import to_dict
 
     tiny_config.optim.total_frames = 100_000
     tiny_config.logger.checkpoint_every = 0  # only the final save writes a checkpoint

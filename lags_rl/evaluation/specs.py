@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from envs.resources import resolve_path
 from lags_rl.checkpoint import CheckpointError
-from lags_rl.config import ConfigError, check_type, parse_override
+from lags_rl.dataclass_tree import ConfigError, check_type, parse_override
 from lags_rl.methods import DEPRECATED, METHODS, TEAM_VARIANTS, make_method
 
 from .jobs import EvaluationError
