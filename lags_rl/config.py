@@ -33,6 +33,7 @@ CONFIG_VERSION = 2  # 1: the layout before env = TaskConfig and scoring = LagsSc
 MIN_IMAGE_SIZE = 20  # the smallest image the convolutions of Table 3 take (8/4, then 4/2)
 MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_agent, make_candidate_agent
 ADVANTAGE_NORMALISATIONS = ("batch", "none")  # LossConfig.normalize_advantage
+LOSS_ALGORITHMS = ("a2c", "ppo")  # LossConfig.algorithm: lags_rl.loss.a2c_objective, ppo_objective
 COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.collect.make_collector
 TEACHER_RULES = ("none", "lags-fixed")  # TeacherConfig.rule: lags_rl.teacher
 
@@ -88,8 +89,12 @@ class ModelConfig:
 
 @dataclass
 class LossConfig:
-    """The A2C loss and its advantages (eq. 16-19)."""
+    """The loss and its advantages: A2C with entropy (eq. 16-19), or PPO's clipped surrogate."""
 
+    algorithm: str = "a2c"  # "a2c": one step on each batch (eq. 16-19); "ppo": torchrl's ClipPPOLoss, ppo_epochs passes over ppo_minibatches shuffled minibatches of each batch (model.kind=candidate)
+    clip_epsilon: float = 0.2  # algorithm=ppo: the clipped surrogate's epsilon
+    ppo_epochs: int = 4  # algorithm=ppo: passes over each batch
+    ppo_minibatches: int = 4  # algorithm=ppo: minibatches per pass (each batch's decisions shuffled, then split)
     gamma: float = 0.99  # discount per decision (Table 2)
     lmbda: float = 0.95  # GAE lambda (1.0 = n-step returns)
     critic_coeff: float = 0.5  # alpha, weight of the value loss (Table 2)
@@ -106,6 +111,11 @@ class LossConfig:
         for name in ("entropy_coeff", "stop_label_coef"):
             _require(getattr(self, name) >= 0.0, name, "must be >= 0", getattr(self, name))
         _require(self.max_grad_norm > 0.0, "max_grad_norm", "must be > 0", self.max_grad_norm)
+        _require(self.algorithm in LOSS_ALGORITHMS, "algorithm", f"must be one of {', '.join(LOSS_ALGORITHMS)}",
+                 self.algorithm)
+        _require(0.0 < self.clip_epsilon < 1.0, "clip_epsilon", "must be in (0, 1)", self.clip_epsilon)
+        for name in ("ppo_epochs", "ppo_minibatches"):
+            _require(getattr(self, name) >= 1, name, "must be >= 1", getattr(self, name))
         _require(self.normalize_advantage in ADVANTAGE_NORMALISATIONS, "normalize_advantage",
                  f"must be one of {', '.join(ADVANTAGE_NORMALISATIONS)}", self.normalize_advantage)
 
@@ -255,6 +265,12 @@ class TrainConfig:
         for key, kind, has in (("mask_omega", "lags", "an omega head"), ("stop_label_coef", "candidate", "a stop slot")):
             if getattr(self.loss, key) and self.model.kind != kind:
                 raise ValueError(f"loss.{key}: only model.kind={kind} has {has}, got model.kind={self.model.kind!r}")
+        if self.loss.algorithm == "ppo" and self.model.kind != "candidate":
+            raise ValueError(f"loss.algorithm: ppo trains the candidate pointer (model.kind=candidate; its minibatches "
+                             f"would cut the LSTM's sequences), got model.kind={self.model.kind!r}")
+        if self.loss.algorithm == "ppo" and self.loss.ppo_minibatches > self.collector.frames_per_batch:
+            raise ValueError(f"loss.ppo_minibatches: {self.loss.ppo_minibatches} minibatches of a batch of "
+                             f"collector.frames_per_batch={self.collector.frames_per_batch} decisions leave some empty")
 
 
 def turn_radius(config: TrainConfig) -> float | None:

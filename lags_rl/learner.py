@@ -1,6 +1,6 @@
 """The one learner of every run: the actor-critic of the run's model kind and team size
 (:func:`make_network`), its A2C loss with entropy and GAE advantages (:mod:`lags_rl.loss`, eq.
-16-19), Adam with a polynomially decaying learning rate, the teacher when there is one
+16-19; or PPO's clipped surrogate, ``loss.algorithm=ppo``), Adam with a polynomially decaying learning rate, the teacher when there is one
 (:mod:`lags_rl.teacher`), one update step on a batch (:func:`update`), and the checkpoint of it
 all (:func:`save`, :func:`resume_state`). :mod:`lags_rl.train` runs the loop around it.
 """
@@ -22,7 +22,7 @@ from .checkpoint import CheckpointError, config_of, is_resumable, load_checkpoin
 from .collect import frames_per_update
 from .config import ConfigError, OptimConfig, TrainConfig
 from .lags_head import decision_head
-from .loss import DiagnosedA2CLoss, StopLabel, a2c_objective
+from .loss import DiagnosedA2CLoss, DiagnosedClipPPOLoss, StopLabel, a2c_objective, ppo_objective
 from .models import make_agent
 from .teacher import Teacher
 from .team_env import GROUP, make_team_agent
@@ -38,13 +38,14 @@ class Learner:
     how far it has come (``counters``: updates, frames, episodes; a resumed run's to go on from)."""
 
     agent: Any
-    loss: DiagnosedA2CLoss
+    loss: DiagnosedA2CLoss | DiagnosedClipPPOLoss
     advantage: GAE
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     total_updates: int
     teacher: Teacher | None = None  # config.teacher: DAgger, then a decaying cloning term (lags_rl.teacher)
     policy: Any = None  # acting_policy(agent, config)
+    passes: tuple[int, int] = (1, 1)  # (epochs, minibatches) of each batch: A2C one step on it, PPO loss.ppo_*
     counters: dict[str, int] = field(default_factory=lambda: {"updates": 0, "frames": 0, "episodes": 0})
 
 
@@ -61,12 +62,18 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     pointer = config.model.kind == "candidate"
     stop_label = (StopLabel(config.loss.stop_label_coef, config.env.rho, config.env.max_candidates, GROUP)
                   if config.loss.stop_label_coef > 0 else None)
-    loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer,
-                                    stop_label=stop_label)
+    if config.loss.algorithm == "ppo":
+        loss, advantage = ppo_objective(agent, config.loss, group=GROUP, stop_label=stop_label)
+        passes = (config.loss.ppo_epochs, config.loss.ppo_minibatches)
+    else:
+        loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer,
+                                        stop_label=stop_label)
+        passes = (1, 1)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
-    learner = Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher, acting_policy(agent, config))
+    learner = Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher, acting_policy(agent, config),
+                      passes)
     if resume is not None:
         state = resume_state(resume, config, agent)
         optimizer.load_state_dict(state["optimizer"])
@@ -174,10 +181,14 @@ def save(path: Path, learner: Learner, config: TrainConfig, counters: dict[str, 
 
 
 def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames: int = 0) -> dict[str, float]:
-    """One A2C step on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``);
-    raises TrainingError on a non-finite loss. Returns every loss term, the total, the entropy
-    (with a composite action also per head: ``entropy_omega``, ``entropy_stop``), ``log_ratio``
-    (the policy lag, :class:`DiagnosedA2CLoss`, before the step), the gradient norm and the rate.
+    """One update on a batch (one worker's ``[T]``, or ``[workers, T]`` with ``collector.sync``):
+    the advantages once, then one step on the whole batch (A2C), or with ``loss.algorithm=ppo``
+    ``ppo_epochs`` passes over ``ppo_minibatches`` shuffled minibatches of its decisions, a step
+    on each (:func:`minibatches`); raises TrainingError on a non-finite loss. Returns every loss
+    term, the total, the entropy (with a composite action also per head: ``entropy_omega``,
+    ``entropy_stop``), the loss's diagnostics (A2C ``log_ratio``, the policy lag,
+    :class:`DiagnosedA2CLoss`, before the step; PPO ``clip_fraction``, ``kl_approx``, ``ESS``),
+    the gradient norm and the rate; with several steps, each the mean over the steps.
 
     With a teacher (``frames``: collected before this batch) the batch is labelled and
     ``loss_clone`` (its weight times the cross-entropy to the teacher's actions) joins the sum;
@@ -185,34 +196,59 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames
     ``teacher.replay_batches`` more steps are taken on minibatches of the aggregate (DAgger)."""
     with torch.no_grad(), set_recurrent_mode(True):
         learner.advantage(batch)
+    teacher = learner.teacher
+    imitating = teacher is not None and teacher.imitating(frames)
+    labelled = teacher.label(batch) if teacher is not None else None  # flat, as the minibatches
+    if imitating:
+        teacher.add(labelled)
+    steps = [_objective_step(learner, part, labels, frames, imitating, max_grad_norm)
+             for part, labels in minibatches(batch, labelled, *learner.passes)]
+    learner.scheduler.step()
+    for _ in range(teacher.settings.replay_batches if imitating else 0):  # DAgger: retrain on the aggregate
+        replayed, _ = teacher.cross_entropy(teacher.replay())
+        _step(learner, replayed, max_grad_norm)
+    out = {name: sum(step[name] for step in steps) / len(steps) for name in steps[0]}
+    out["lr"] = learner.optimizer.param_groups[0]["lr"]
+    return out
+
+
+def minibatches(batch: TensorDictBase, labelled: TensorDictBase | None, epochs: int, count: int):
+    """``(part, its teacher labels)`` for each step of an update: the whole batch once (A2C,
+    ``epochs = count = 1``), else ``epochs`` passes, each over the batch's decisions shuffled
+    (the torch generator) and split into ``count`` minibatches of near-equal size (PPO)."""
+    if (epochs, count) == (1, 1):
+        yield batch, labelled
+        return
+    flat = batch.reshape(-1)
+    for _ in range(epochs):
+        for rows in torch.randperm(flat.shape[0]).tensor_split(count):
+            yield flat[rows], (labelled[rows] if labelled is not None else None)
+
+
+def _objective_step(learner: Learner, batch: TensorDictBase, labelled: TensorDictBase | None, frames: int,
+                    imitating: bool, max_grad_norm: float) -> dict[str, float]:
+    """The loss on ``batch`` (with the teacher's cloning term on ``labelled``), one step on it,
+    and what :func:`update` reports of it."""
     losses = learner.loss(batch)
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     teacher, extra = learner.teacher, {}
-    imitating = teacher is not None and teacher.imitating(frames)
     if teacher is not None:
-        labelled = teacher.label(batch)
         cross_entropy, agreement = teacher.cross_entropy(labelled)
         extra = {"clone_weight": teacher.clone_weight(frames), "teacher_agreement": float(agreement),
                  "clone_cross_entropy": float(cross_entropy.detach())}
         terms["loss_clone"] = extra["clone_weight"] * cross_entropy
-        if imitating:
-            teacher.add(labelled)
     for name, value in terms.items():
         if not torch.isfinite(value):
             raise TrainingError(f"{name} is {value.item()} (non-finite)")
     applied = {k: v for k, v in terms.items() if not (imitating and k in ("loss_objective", "loss_entropy"))}
     total = sum(applied.values())
     grad_norm = _step(learner, total, max_grad_norm)
-    learner.scheduler.step()
-    for _ in range(teacher.settings.replay_batches if imitating else 0):  # DAgger: retrain on the aggregate
-        replayed, _ = teacher.cross_entropy(teacher.replay())
-        _step(learner, replayed, max_grad_norm)
     out = {k: float(v.detach()) for k, v in terms.items()}
     out.update(extra)
     entropy = losses.get("entropy", torch.tensor(float("nan")))
     out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
-    out.update({k: float(v) for k, v in losses.items() if k.startswith(("entropy_", "log_ratio", "stop_label_"))})
-    out["lr"] = learner.optimizer.param_groups[0]["lr"]
+    out.update({k: float(v) for k, v in losses.items()
+                if k.startswith(("entropy_", "log_ratio", "stop_label_", "clip_fraction", "kl_approx", "ESS"))})
     return out
 
 

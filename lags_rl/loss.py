@@ -1,4 +1,5 @@
-"""The A2C objective of every model kind: torchrl's ``A2CLoss`` with entropy (eq. 16-19) and GAE.
+"""The objective of every model kind: torchrl's ``A2CLoss`` with entropy (eq. 16-19) and GAE, or
+for the candidate pointer torchrl's ``ClipPPOLoss`` (``loss.algorithm=ppo``, :func:`ppo_objective`).
 
 :func:`a2c_objective` builds the loss and the advantage estimator for an actor-critic, reading
 the keys of its action head: the paper's composite ``(omega, stop)`` action at the root with a
@@ -15,21 +16,16 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import CompositeDistribution
 from torchrl.modules.distributions.utils import composite_entropy
-from torchrl.objectives import A2CLoss
+from torchrl.objectives import A2CLoss, ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from .config import LossConfig
 
 
-class DiagnosedA2CLoss(A2CLoss):
-    """torchrl's A2CLoss that also returns, detached and for logging only, ``log_ratio``: the
-    mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
-    for a batch collected with the current weights, negative for an asynchronous worker's batch
-    collected with older ones). It comes from the objective's own forward pass, so before the
-    optimiser step. The loss terms are torchrl's, unchanged.
-
-    With a :class:`StopLabel` (``loss.stop_label_coef``, the candidate pointer) it adds
-    ``loss_stop_label``, the label's cross-entropy on the same forward pass's distribution."""
+class _Diagnostics:
+    """What a loss of this stack adds to torchrl's outputs, detached where it is for logging: the
+    entries its forward pass records in ``self._diagnostics`` (the :class:`StopLabel` term among
+    them, computed on the objective's own distribution by :meth:`_record_stop_label`)."""
 
     stop_label: "StopLabel | None" = None
 
@@ -40,17 +36,43 @@ class DiagnosedA2CLoss(A2CLoss):
             out.set(name, value)
         return out
 
+    def _record_stop_label(self, dist, tensordict: TensorDictBase) -> None:
+        if self.stop_label is not None:
+            cross_entropy, accuracy = self.stop_label(dist, tensordict)
+            self._diagnostics["loss_stop_label"] = self.stop_label.coef * cross_entropy
+            self._diagnostics["stop_label_accuracy"] = accuracy
+
+
+class DiagnosedA2CLoss(_Diagnostics, A2CLoss):
+    """torchrl's A2CLoss that also returns, detached and for logging only, ``log_ratio``: the
+    mean over the batch of log pi_current(a) - the stored ``sample_log_prob`` (the policy lag: 0
+    for a batch collected with the current weights, negative for an asynchronous worker's batch
+    collected with older ones). It comes from the objective's own forward pass, so before the
+    optimiser step. The loss terms are torchrl's, unchanged.
+
+    With a :class:`StopLabel` (``loss.stop_label_coef``, the candidate pointer) it adds
+    ``loss_stop_label``, the label's cross-entropy on the same forward pass's distribution."""
+
     def _log_probs(self, tensordict: TensorDictBase):
         log_prob, dist = super()._log_probs(tensordict)  # the joint log-prob of the stored action, [*batch, 1]
         keys = self.tensor_keys.sample_log_prob
         keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)  # one key, or one per head
         stored = sum(tensordict.get(key).reshape(log_prob.shape) for key in keys)
         self._diagnostics["log_ratio"] = (log_prob.detach() - stored).mean()
-        if self.stop_label is not None:
-            cross_entropy, accuracy = self.stop_label(dist, tensordict)
-            self._diagnostics["loss_stop_label"] = self.stop_label.coef * cross_entropy
-            self._diagnostics["stop_label_accuracy"] = accuracy
+        self._record_stop_label(dist, tensordict)
         return log_prob, dist
+
+
+class DiagnosedClipPPOLoss(_Diagnostics, ClipPPOLoss):
+    """torchrl's ClipPPOLoss (``loss.algorithm=ppo``), unchanged, with the :class:`StopLabel` term
+    on the distribution of its current policy. torchrl's own diagnostics come with it
+    (``clip_fraction``, ``kl_approx``, ``ESS``: the ratio to the collecting policy)."""
+
+    def _get_cur_log_prob(self, tensordict: TensorDictBase, params=None):
+        log_prob, dist, is_composite = super()._get_cur_log_prob(tensordict, params)
+        if params is None:  # the current policy (not a proximal copy)
+            self._record_stop_label(dist, tensordict)
+        return log_prob, dist, is_composite
 
 
 class StopLabel:
@@ -159,12 +181,30 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omeg
         advantage = GAE.for_recurrent(gamma=settings.gamma, lmbda=settings.lmbda,
                                       value_network=agent.get_value_operator(), average_gae=average)
         return loss, advantage
+    return _group_objective(DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common),
+                            agent, settings, group, stop_label)
+
+
+def ppo_objective(agent, settings: LossConfig, *, group: str, stop_label: StopLabel | None = None
+                  ) -> tuple[DiagnosedClipPPOLoss, GAE]:
+    """``loss.algorithm=ppo`` for the candidate pointer: torchrl's clipped surrogate
+    ``-min(r A, clip(r, 1 - eps, 1 + eps) A)`` with ``r = pi(a) / pi_old(a)`` (eps
+    ``settings.clip_epsilon``), the same value loss, entropy bonus, group keys, GAE and
+    advantage standardisation as :func:`a2c_objective`. The advantages are estimated once per
+    batch; :func:`lags_rl.learner.update` then takes ``ppo_epochs`` passes over its minibatches."""
+    loss = DiagnosedClipPPOLoss(agent.get_policy_operator(), agent.get_value_operator(),
+                                clip_epsilon=settings.clip_epsilon, entropy_coeff=settings.entropy_coeff,
+                                critic_coeff=settings.critic_coeff, loss_critic_type="l2", normalize_advantage=False)
+    return _group_objective(loss, agent, settings, group, stop_label)
+
+
+def _group_objective(loss, agent, settings: LossConfig, group: str | None, stop_label: StopLabel | None):
+    """``loss`` on the keys of the robot group (:func:`group_keys`), with its stop label and GAE."""
     keys = group_keys(group) if group else {}
-    loss = DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common)
     if group:
         loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
     loss.stop_label = stop_label
     advantage = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=agent.get_value_operator(),
-                    average_gae=average)
+                    average_gae=settings.normalize_advantage == "batch")
     advantage.set_keys(**keys)
     return loss, advantage
