@@ -247,7 +247,7 @@ def _objective_step(learner: Learner, batch: TensorDictBase, labelled: TensorDic
     out.update(extra)
     entropy = losses.get("entropy", torch.tensor(float("nan")))
     out.update(loss_total=float(total.detach()), entropy=float(entropy.detach()), grad_norm=float(grad_norm))
-    out.update({k: float(v) for k, v in losses.items()
+    out.update({k: float(v.float().mean()) for k, v in losses.items()  # a team's PPO ESS: one per robot
                 if k.startswith(("entropy_", "log_ratio", "stop_label_", "clip_fraction", "kl_approx", "ESS"))})
     return out
 

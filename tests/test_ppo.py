@@ -66,7 +66,12 @@ def test_each_pass_visits_every_decision_once_with_its_own_teacher_label():
     assert whole is batch and same is labelled
 
 
-def test_an_update_takes_a_step_per_minibatch_and_reports_torchrl_s_diagnostics(ppo_config):
+TEAM = ["env.robots=2", "model.turn_order=true", "model.centralised_critic=true", "env.reward=team"]
+
+
+@pytest.mark.parametrize("team", [[], TEAM], ids=["one robot", "a team of two"])
+def test_an_update_takes_a_step_per_minibatch_and_reports_torchrl_s_diagnostics(tmp_path, test_maps_dir, team):
+    ppo_config = load_config(None, ppo_overrides(tmp_path, test_maps_dir) + team)
     batch = first_batch(ppo_config)
     learner = build_learner(ppo_config)
     stats = update(learner, batch, ppo_config.loss.max_grad_norm)
