@@ -23,7 +23,6 @@ loss:
   gamma: 1.0
   algorithm: ppo  # the clipped surrogate, 4 epochs x 4 minibatches per batch (docs/training.md#the-loss)
 optim:
-  lr: 1.0e-4
   lr_end: 1.0e-5
   decay_power: 0.25
   total_frames: 40000

@@ -344,7 +344,8 @@ def config_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Tra
 
 def resolve_paths(config: TrainConfig) -> TrainConfig:
     """The config with every map path made absolute (a relative one may name a bundled
-    folder, see :func:`envs.resources.resolve_path`), ConfigError naming a missing one; and
+    folder, see :func:`envs.resources.resolve_path`), ConfigError naming a missing one, and
+    ``model.init_from`` too where it names an existing (or bundled) checkpoint; and
     ``env.image_size`` fixed (None: the largest training map, or the largest map the map stream
     draws if that is larger), as the network needs it."""
     def resolved(key: str, items: list[str]) -> list[str]:
@@ -357,6 +358,8 @@ def resolve_paths(config: TrainConfig) -> TrainConfig:
         return out
 
     config.maps = resolved("maps", config.maps)
+    if config.model.init_from is not None:  # a bundled checkpoint from any directory; a missing one is reported where it is read
+        config.model.init_from = str(resolve_path(config.model.init_from))
     if config.env.image_size is None:
         try:
             shapes = [load_map(p).shape for p in find_maps(config.maps)] if config.maps else []

@@ -198,3 +198,12 @@ def test_a_version_1_checkpoint_config_upgrades_to_the_same_config():
     assert config.collector.backend == "process" and config.collector.ray.address is None  # stored before the Ray backend existed
     assert config.env.image_size == (96, 96) and config.env.candidate_plane == "gain"
     assert config.scoring.use_local is False and config.model.hidden == 256
+
+
+def test_a_bundled_checkpoint_to_start_from_resolves_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # configs/lags_pointer_ppo.yaml starts from checkpoints/lags_pointer_attention.pt
+    config = load_train_config(REPO_CONFIGS[0].parent / "lags_pointer_ppo.yaml")
+    assert Path(config.model.init_from).is_absolute() and Path(config.model.init_from).is_file()
+    assert Path(config.model.init_from).name == "lags_pointer_attention.pt"
+    missing = load_train_config(None, ["model.init_from=nowhere.pt", "env.image_size=[40, 40]"])
+    assert missing.model.init_from == "nowhere.pt"  # left for the run to report, where it is read

@@ -246,10 +246,11 @@ def test_a_pointer_checkpoint_of_the_one_robot_layout_is_upgraded_with_the_same_
 @pytest.mark.parametrize("checkpoint, steps, to_95, path", [
     ("lags_pointer_teacher.pt", 14, 257.9238815542511, 419.350288425444),
     ("lags_pointer_attention.pt", 15, 255.4386001800126, 522.3624817342638),
+    ("lags_pointer_ppo.pt", 14, 257.33809511662423, 420.492424049175),
 ])
 def test_a_shipped_teacher_pointer_gives_its_published_episode(houseexpo_dir, tmp_path, checkpoint, steps, to_95, path):
-    """checkpoints/lags_pointer_teacher.pt and lags_pointer_attention.pt (exported from the runs on
-    docs/methods/lags_pointer_teacher.md) replay episode 0 of their published evaluations on one
+    """checkpoints/lags_pointer_teacher.pt, lags_pointer_attention.pt and lags_pointer_ppo.pt (exported
+    from the runs on docs/methods/lags_pointer_teacher.md) replay episode 0 of their published evaluations on one
     HouseExpo map exactly: the same start, decisions and path (the runs' episodes.jsonl, 5 episodes
     per map, common random numbers, seed 0)."""
     import json
