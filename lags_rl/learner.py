@@ -1,8 +1,9 @@
 """The one learner of every run: the actor-critic of the run's model kind and team size
 (:func:`make_network`), its A2C loss with entropy and GAE advantages (:mod:`lags_rl.loss`, eq.
-16-19; or PPO's clipped surrogate, ``loss.algorithm=ppo``), Adam with a polynomially decaying learning rate, the teacher when there is one
-(:mod:`lags_rl.teacher`), one update step on a batch (:func:`update`), and the checkpoint of it
-all (:func:`save`, :func:`resume_state`). :mod:`lags_rl.train` runs the loop around it.
+16-19; or PPO's clipped surrogate, ``loss.algorithm=ppo``), Adam with a polynomially decaying
+learning rate, the teacher when there is one (:mod:`lags_rl.teacher`), one update on a batch
+(:func:`update`), and the checkpoint of it all (:func:`save`, :func:`resume_state`).
+:mod:`lags_rl.train` runs the loop around it.
 """
 
 from __future__ import annotations
@@ -62,13 +63,13 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     pointer = config.model.kind == "candidate"
     stop_label = (StopLabel(config.loss.stop_label_coef, config.env.rho, config.env.max_candidates, GROUP)
                   if config.loss.stop_label_coef > 0 else None)
-    if config.loss.algorithm == "ppo":
+    ppo = config.loss.algorithm == "ppo"
+    if ppo:
         loss, advantage = ppo_objective(agent, config.loss, group=GROUP, stop_label=stop_label)
-        passes = (config.loss.ppo_epochs, config.loss.ppo_minibatches)
     else:
         loss, advantage = a2c_objective(agent, config.loss, group=GROUP if pointer else None, omega_head=not pointer,
                                         stop_label=stop_label)
-        passes = (1, 1)
+    passes = (config.loss.ppo_epochs, config.loss.ppo_minibatches) if ppo else (1, 1)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
