@@ -159,6 +159,7 @@ class WorkerSpec(NamedTuple):
 
 
 START_MIN_S = 120.0  # the least time workers get to start (a process, torch's imports: slow on a loaded machine)
+SILENT_MIN_S = 120.0  # the least time without a batch from any worker before they count as hung
 RECHECK_S = 5.0  # how long a reservation of CPUs may wait before the cluster's nodes are counted again
 REGROW_EVERY_S = 10.0  # how often a run with fewer workers than configured looks for CPUs that joined
 REPORT_EVERY_S = 30.0  # how often a wait for CPUs says so
@@ -198,7 +199,8 @@ class RestartingRayCollector:
     No wait on Ray here blocks: each is cut in :data:`POLL_S` steps that call ``stops.check()``
     (:class:`lags_rl.stopping.StopSignals`), and each ends after ``settings.timeout_s`` (starting
     workers, and the wait for a batch from any worker: 4 x ``timeout_s``, at least
-    :data:`START_MIN_S`, as a loaded machine needs it to start a process and import torch).
+    :data:`START_MIN_S` and :data:`SILENT_MIN_S`, as a loaded machine needs them to start a process
+    and import torch, and to collect a batch).
 
     Why not torchrl's ``RayCollector`` (0.15): its constructor and iterator wait in ``ray.get`` /
     ``ray.wait`` without a timeout (a restart waited for ever for the CPU of a lost node, and Ray
@@ -365,7 +367,7 @@ class RestartingRayCollector:
         from tensordict import TensorDict
 
         pending = {actor.next.remote(): i for i, actor in enumerate(self.actors)}
-        silent_s = max(4 * self.settings.timeout_s, START_MIN_S)
+        silent_s = max(4 * self.settings.timeout_s, SILENT_MIN_S)
         last = time.monotonic()
         while True:
             done, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
@@ -374,7 +376,7 @@ class RestartingRayCollector:
                 if time.monotonic() - last > silent_s:  # alive to Ray, yet silent: hung, not lost
                     raise RayUnavailable(f"collector.backend=ray: none of the {len(self.actors)} workers delivered a "
                                          f"batch for {silent_s:g} s (4 x collector.ray.timeout_s, at least "
-                                         f"{START_MIN_S:g} s): they hang; the Ray dashboard's Actors and Logs show where")
+                                         f"{SILENT_MIN_S:g} s): they hang; the Ray dashboard's Actors and Logs show where")
                 continue
             last = time.monotonic()
             index = pending.pop(done[0])

@@ -114,12 +114,12 @@ def test_past_max_restarts_the_resumed_run_stops_naming_the_worker_and_saves(loc
 
 def test_workers_that_hang_stop_the_run_in_one_line_with_a_checkpoint(local_ray, folder, monkeypatch, capsys):
     """SIGSTOP both worker processes: Ray still counts them alive, no batch comes; after 4 x
-    collector.ray.timeout_s (the floor of 120 s lowered here) the run stops and saves."""
+    collector.ray.timeout_s (the floor of 120 s for silence lowered here) the run stops and saves."""
     from ray._private import state
 
     from lags_rl import distributed
 
-    monkeypatch.setattr(distributed, "START_MIN_S", 0.0)
+    monkeypatch.setattr(distributed, "SILENT_MIN_S", 0.0)  # starting keeps its floor: CI may be loaded
     made, real_make, real_update, stopped = [], train_module.make_collector, train_module.update, []
 
     def capture(*args, **kwargs):
