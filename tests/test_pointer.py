@@ -133,13 +133,14 @@ def test_the_shipped_pointer_checkpoint_loads_and_explores_maps_of_any_size(tmp_
 
     from envs.mapgen import generate_floor_plan
 
-    method = make_method("lags-pointer")  # checkpoints/lags_pointer.pt
+    method = make_method("lags-pointer")  # the best shipped one, checkpoints/lags_pointer_ppo.pt
     large = GridMap.from_array(generate_floor_plan(120, 160, np.random.default_rng([99, 0])), name="large")
     for grid_map in (load_map(TEST_MAPS_DIR / "gen_60x80_s1_0.png"), large):
         start = grid_map.random_start(np.random.default_rng(0))
         result = method.run(grid_map, start, EpisodeSettings(max_steps=8), np.random.default_rng(0))
         assert result.steps >= 1 and result.explored_rate > 0.1
     assert method._config.env.reward == "path" and method._config.env.robots == 1
+    assert method._config.loss.algorithm == "ppo" and method._config.model.candidate_attention == 1
 
 
 def test_the_privileged_critic_reads_the_true_explored_rate_and_the_actor_never_does(pointer_config, tmp_path):

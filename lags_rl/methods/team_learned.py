@@ -35,6 +35,7 @@ from ..team_env import make_team_agent, make_team_env, team_key
 from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
 SHIPPED = data_path("checkpoints")
+BEST_POINTER = "lags_pointer_ppo.pt"  # the best shipped single-robot policy: what `pointer` runs by default
 
 
 def load_team_agent(config: TrainConfig):
@@ -138,20 +139,22 @@ class TeamPointer(TeamLearned):
     """The single-robot candidate-pointer policy (``lags-pointer``) driving every robot of a team
     with shared parameters (``--methods mr-pointer``): each robot sees its own single-robot
     observation of the shared belief, and candidates within ``teammate_radius`` of a teammate's
-    current target are masked (``mask_teammate_targets``), its only coordination."""
+    current target are masked (``mask_teammate_targets``), its only coordination. By default the
+    best shipped single-robot policy, ``checkpoints/lags_pointer_ppo.pt``
+    (``configs/lags_pointer_ppo.yaml``); the first one runs as ``pointer:checkpoint=checkpoints/lags_pointer.pt``."""
 
-    checkpoint: str = str(SHIPPED / "lags_pointer.pt")
+    checkpoint: str = str(SHIPPED / BEST_POINTER)
 
 
 @register_method("lags-pointer", deprecated="pointer")
 @dataclass
 class PointerMethod(TeamLearned):
     """The single-robot candidate-pointer policy: the network scores every candidate
-    and stop itself (``--methods lags-pointer[:checkpoint=PATH]``, default the shipped
-    ``checkpoints/lags_pointer.pt``, trained by ``configs/lags_pointer.yaml``). A team checkpoint
-    (``model.kind=candidate``, ``env.robots > 1``) also runs, on one robot."""
+    and stop itself (``--methods lags-pointer[:checkpoint=PATH]``, default the best shipped one,
+    ``checkpoints/lags_pointer_ppo.pt``, trained by ``configs/lags_pointer_ppo.yaml``). A team
+    checkpoint (``model.kind=candidate``, ``env.robots > 1``) also runs, on one robot."""
 
-    checkpoint: str = str(SHIPPED / "lags_pointer.pt")
+    checkpoint: str = str(SHIPPED / BEST_POINTER)
     team = False
     team_sizes = ONE_ROBOT
 
