@@ -141,7 +141,8 @@ class TeamPointer(TeamLearned):
     observation of the shared belief, and candidates within ``teammate_radius`` of a teammate's
     current target are masked (``mask_teammate_targets``), its only coordination. By default the
     best shipped single-robot policy, ``checkpoints/lags_pointer_ppo.pt``
-    (``configs/lags_pointer_ppo.yaml``); the first one runs as ``pointer:checkpoint=checkpoints/lags_pointer.pt``."""
+    (``configs/lags_pointer_ppo.yaml``); the first one, ``checkpoints/lags_pointer.pt``, runs as
+    ``pointer:checkpoint=checkpoints/lags_pointer.pt``."""
 
     checkpoint: str = str(SHIPPED / BEST_POINTER)
 
