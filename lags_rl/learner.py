@@ -51,9 +51,11 @@ class Learner:
 
 
 def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Learner:
-    """The run's actor-critic (:func:`make_network`), its A2C loss and advantage estimator
-    (:func:`lags_rl.loss.a2c_objective`, the heads and keys of its model kind), Adam with
-    polynomially decaying learning rate, the teacher, and the policy the collectors run. With
+    """The run's actor-critic (:func:`make_network`), its loss and advantage estimator
+    (:func:`lags_rl.loss.a2c_objective`, the heads and keys of its model kind; with
+    ``loss.algorithm=ppo`` :func:`lags_rl.loss.ppo_objective`, ``loss.ppo_epochs`` x
+    ``loss.ppo_minibatches`` steps per batch), Adam with polynomially decaying learning rate,
+    the teacher, and the policy the collectors run. With
     ``resume`` (a checkpoint, checked first by :func:`resume_state`) the weights, optimiser,
     schedule, counters and torch generator go on from it."""
     torch.manual_seed(config.seed)
