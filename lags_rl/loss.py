@@ -204,7 +204,43 @@ def _group_objective(loss, agent, settings: LossConfig, group: str | None, stop_
     if group:
         loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
     loss.stop_label = stop_label
-    advantage = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=agent.get_value_operator(),
-                    average_gae=settings.normalize_advantage == "batch")
+    advantage = OneCallGAE(agent.get_value_operator(), gamma=settings.gamma, lmbda=settings.lmbda,
+                           average_gae=settings.normalize_advantage == "batch")
     advantage.set_keys(**keys)
     return loss, advantage
+
+
+class OneCallGAE(GAE):
+    """torchrl's GAE (eq. 17-18) with the values of a batch from one call of ``critic``: over
+    the batch's observations and, from ``next``, only those of a truncated step and of each row's
+    last step. Elsewhere the next observation of step t is step t + 1's, whose value that call
+    already holds; a terminated step's next value is never read. So the critic reads T + a few
+    observations instead of 2T (torchrl stacks both halves, 2 x 128 images a batch) and the
+    advantages are those of two calls (``tests/test_train.py``). The time is the batch's last
+    dimension (``[T]``, or ``[workers, T]`` with ``collector.sync``).
+
+    torchrl's own ``GAE(shifted=True)`` reads as few observations, but places them with an
+    elementwise ``scatter`` of every image that cost more than the second call saves here."""
+
+    def __init__(self, critic, **kwargs) -> None:
+        super().__init__(value_network=None, **kwargs)
+        self.critic = critic
+
+    def forward(self, tensordict: TensorDictBase, **kwargs) -> TensorDictBase:
+        self.write_values(tensordict)
+        return super().forward(tensordict, **kwargs)
+
+    def write_values(self, batch: TensorDictBase) -> None:
+        """``state_value`` and ``("next", state_value)`` (the value keys) of every step of ``batch``."""
+        keys = self.tensor_keys
+        done, terminated = batch.get(("next", keys.done)), batch.get(("next", keys.terminated))
+        ends = (done & ~terminated).reshape(*batch.batch_size, -1).any(-1)  # truncated: a robot's or the team's
+        ends[..., -1] = True  # the row's last step: its next observation is in no later step
+        inputs = self.critic.in_keys
+        root = batch.select(*inputs).reshape(-1)
+        values = self.critic(torch.cat([root, batch.get("next").select(*inputs)[ends]], 0)).get(keys.value)
+        value = values[: root.numel()].reshape(*batch.batch_size, *values.shape[1:])
+        following = torch.roll(value, -1, dims=batch.batch_dims - 1)  # step t + 1's value (the last: replaced)
+        following[ends] = values[root.numel():]
+        batch.set(keys.value, value)
+        batch.set(("next", keys.value), following)

@@ -40,14 +40,22 @@ RECURRENT_KEYS = ("recurrent_state_h", "recurrent_state_c")
 
 
 class ImageEncoder(nn.Module):
-    """``conv`` then ``fc`` over the last three dimensions (C, H, W), any leading batch shape."""
+    """``conv`` then ``fc`` over the last three dimensions (C, H, W), any leading batch shape.
+
+    Where a gradient is taken (the loss's batch) the convolutions run on a channels-last copy of
+    the images: on the CPU that halves the backward pass (95 -> 50 ms for 128 images of
+    5 x 95 x 95, docs/benchmarks.md), while without a gradient (acting, the advantages' values)
+    the copy would cost more than it saves."""
 
     conv: nn.Module
     fc: nn.Module
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         batch = image.shape[:-3]
-        out = self.fc(self.conv(image.reshape(-1, *image.shape[-3:])))
+        images = image.reshape(-1, *image.shape[-3:])
+        if torch.is_grad_enabled():
+            images = images.contiguous(memory_format=torch.channels_last)
+        out = self.fc(self.conv(images))
         return out.reshape(*batch, -1)
 
 

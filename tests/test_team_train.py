@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import InteractionType, set_interaction_type as set_exploration_type
 
 from envs import find_maps, load_map
 from kit import write_training_maps
@@ -499,3 +500,40 @@ def test_a_team_with_candidate_attention_acts_within_its_masks_and_a_resume_keep
     plain = dataclasses.replace(config, model=dataclasses.replace(config.model, candidate_attention=0))
     with pytest.raises(CheckpointError, match="model.candidate_attention=0 .the checkpoint has 1."):
         resume_state(path, plain)
+
+
+@pytest.mark.parametrize("robots", [1, 2])
+def test_the_advantages_from_one_critic_call_are_those_of_torchrls_two_calls(team_config, robots):
+    """OneCallGAE reads the critic once, on the batch and on the next observations of truncated
+    steps and of each row's last step: the values and advantages must be those of torchrl's GAE,
+    which reads every step's observation and every next one, across truncations and stops, for
+    a [T] batch and a [rows, T] one."""
+    from torchrl.objectives.value import GAE
+
+    from lags_rl.loss import OneCallGAE, group_keys
+
+    team_config.env.robots, team_config.loss.normalize_advantage = robots, "none"
+    team_config.model.stop_bias = -2.0  # sampled stops end some episodes, env.max_steps=12 truncates others
+    learner = build_learner(team_config)
+    assert isinstance(learner.advantage, OneCallGAE)
+    reference = GAE(gamma=0.9, lmbda=0.8, value_network=learner.agent.get_value_operator())
+    one_call = OneCallGAE(learner.agent.get_value_operator(), gamma=0.9, lmbda=0.8)
+    for estimator in (reference, one_call):
+        estimator.set_keys(**group_keys(GROUP))
+    rows = []
+    for seed in (0, 1):
+        env = make_team_env(team_config.maps[0], team_config, seed=seed)
+        with torch.no_grad(), set_exploration_type(InteractionType.RANDOM):
+            rows.append(env.rollout(40, learner.agent.get_policy_operator(), break_when_any_done=False))
+    for batch in (*rows, torch.stack(rows, 0)):
+        done, terminated = batch.get(("next", "done")), batch.get(("next", "terminated"))
+        assert (done & ~terminated).any() and terminated.any()  # both kinds of episode end inside the batch
+        expected, got = batch.clone(), batch.clone()
+        with torch.no_grad():
+            reference(expected)
+            one_call(got)
+        for key in ("state_value", "advantage", "value_target"):
+            torch.testing.assert_close(got.get((GROUP, key)), expected.get((GROUP, key)), rtol=1e-5, atol=1e-6)
+        read = ~terminated.reshape(*batch.shape, -1).any(-1)  # a stop's next value is never read
+        torch.testing.assert_close(got.get(("next", GROUP, "state_value"))[read],
+                                   expected.get(("next", GROUP, "state_value"))[read], rtol=1e-5, atol=1e-6)
