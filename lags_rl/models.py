@@ -43,9 +43,9 @@ class ImageEncoder(nn.Module):
     """``conv`` then ``fc`` over the last three dimensions (C, H, W), any leading batch shape.
 
     Where a gradient is taken (the loss's batch) the convolutions run on a channels-last copy of
-    the images: on the CPU that halves the backward pass (95 -> 50 ms for 128 images of
-    5 x 95 x 95, docs/benchmarks.md), while without a gradient (acting, the advantages' values)
-    the copy would cost more than it saves."""
+    the images: on the CPU the pointer's loss, forward and backward over 128 decisions, takes
+    111 ms instead of 180 (docs/benchmarks.md). Without a gradient (acting, the advantages'
+    values) the copy costs more than it saves, so the images stay as they are."""
 
     conv: nn.Module
     fc: nn.Module

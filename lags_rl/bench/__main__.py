@@ -44,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
             extra = f"  ({r['points_per_s']} points/s)" if "points_per_s" in r else ""
             if "frames_per_s" in r:
                 extra = f"  {r['frames_per_s']} frames/s, learner busy {r['learner_busy']:.0%}"
+            if "advantage_ms" in r:
+                extra = f"  per update of {r['frames']} decisions, its advantages {r['advantage_ms']} ms"
+            if "speedup" in r:
+                extra = f"  alone; two at once {r['pair_ms']} ms each: speedup {r['speedup']} of 2"
             if "overhead_per_batch_ms" in r:
                 extra += f", overhead {r['overhead_per_batch_ms']} ms per batch"
             if "learner_update_share" in r:

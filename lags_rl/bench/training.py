@@ -9,7 +9,7 @@ import time
 
 from envs import GridMap
 
-from .registry import Record, benchmark
+from .registry import Record, benchmark, time_ms
 
 
 def throughput_record(config, name: str, maps: str) -> Record:
@@ -81,7 +81,9 @@ def bench_train_pointer(maps: list[GridMap], quick: bool) -> list[Record]:
     (frames) per second with 1 worker (in-process) and 2 asynchronous workers, on frontier and on
     lattice candidates, after the workers are up; then one profiled in-process run per source,
     splitting its wall time into candidates, the env step (candidates included), the policy's
-    forward passes while collecting and the learner's updates."""
+    forward passes while collecting and the learner's updates; one update on a fixed batch
+    (:func:`update_record`); and how much two busy processes get done at once against one
+    (:func:`two_processes_record`), which bounds what the second worker can add."""
     import cProfile
     import pstats
 
@@ -112,7 +114,82 @@ def bench_train_pointer(maps: list[GridMap], quick: bool) -> list[Record]:
                 "median_ms": 1e3 * wall / max(result["frames"], 1), "wall_s": round(wall, 1),
                 "frames": result["frames"], **{f"{k}_share": round(v / wall, 3) for k, v in shares.items()},
             })
+        config = load_train_config(config_path, pointer_overrides(folder, "update", frames, 1, "frontier"))
+        out.append(update_record(config, 3 if quick else 10))
+    out.append(two_processes_record(1 if quick else 3))
     return out
+
+
+def update_record(config, runs: int) -> Record:
+    """One learner update of ``config`` on one collected batch (a fresh policy's first
+    ``collector.frames_per_batch`` decisions): the median ms of the whole update and of its
+    advantage estimate, over ``runs`` updates of the same batch."""
+    import torch
+
+    from envs import find_maps
+    from lags_rl.collect import env_factory
+    from lags_rl.learner import build_learner, update
+
+    learner = build_learner(config)
+    env = env_factory(config)([str(p) for p in find_maps(config.maps)], config, seed=0)
+    with torch.no_grad():
+        batch = env.rollout(config.collector.frames_per_batch, learner.policy, break_when_any_done=False)
+    env.close()
+
+    def advantage():
+        with torch.no_grad():
+            learner.advantage(batch.clone())
+
+    return {"name": "pointer_update", "map": "maps/train+train_sizes", "runs": runs,
+            "median_ms": round(time_ms(lambda: update(learner, batch.clone(), 1.0), runs), 1),
+            "advantage_ms": round(time_ms(advantage, runs), 1), "frames": int(batch.numel())}
+
+
+def _busy_work(barrier, results) -> None:
+    """A fixed single-threaded load (matrix products and a Python loop) started at ``barrier``;
+    puts its wall seconds on ``results``."""
+    import numpy as np
+
+    barrier.wait()
+    start = time.perf_counter()
+    a = np.random.default_rng(0).random((300, 300))
+    for _ in range(300):
+        a @ a
+    total = 0
+    for i in range(3_000_000):
+        total += i
+    results.put(time.perf_counter() - start)
+
+
+def _busy_processes(count: int) -> float:
+    """The slowest of ``count`` processes running :func:`_busy_work` at the same time (seconds)."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    barrier, results = context.Barrier(count), context.Queue()
+    processes = [context.Process(target=_busy_work, args=(barrier, results)) for _ in range(count)]
+    for process in processes:
+        process.start()
+    seconds = [results.get() for _ in processes]
+    for process in processes:
+        process.join()
+    return max(seconds)
+
+
+def two_processes_record(runs: int) -> Record:
+    """How much two busy processes get done side by side against one alone (``speedup``: 2 on
+    two full cores, less where they share a physical core or a CPU quota): the same fixed load
+    (:func:`_busy_work`, one BLAS thread) in one process, then in two started together; medians
+    of ``runs``. It bounds what a second collector worker can add."""
+    import statistics
+
+    from lags_rl.threads import single_threaded
+
+    single_threaded()  # the children inherit one BLAS thread
+    alone = statistics.median(_busy_processes(1) for _ in range(runs))
+    pair = statistics.median(_busy_processes(2) for _ in range(runs))
+    return {"name": "two_processes", "map": "-", "runs": runs, "median_ms": round(1e3 * alone, 1),
+            "pair_ms": round(1e3 * pair, 1), "speedup": round(2 * alone / pair, 2)}
 
 
 def policy_and_batch_bytes(config) -> dict[str, int]:
