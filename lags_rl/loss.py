@@ -211,12 +211,13 @@ def _group_objective(loss, agent, settings: LossConfig, group: str | None, stop_
 
 
 class OneCallGAE(GAE):
-    """torchrl's GAE (eq. 17-18) with the values of a batch from one call of ``critic``: over
+    """torchrl's GAE (for the paper's k-step advantage ``R_t - V(s_t)`` of section 5.3, as in
+    every model kind here) with the values of a batch from one call of ``critic``: over
     the batch's observations and, from ``next``, only those of a truncated step and of each row's
     last step. Elsewhere the next observation of step t is step t + 1's, whose value that call
     already holds; a terminated step's next value is never read. So the critic reads T + a few
     observations instead of 2T (torchrl stacks both halves, 2 x 128 images a batch) and the
-    advantages are those of two calls (``tests/test_train.py``). The time is the batch's last
+    advantages are those of two calls (``tests/test_team_train.py``). The time is the batch's last
     dimension (``[T]``, or ``[workers, T]`` with ``collector.sync``).
 
     torchrl's own ``GAE(shifted=True)`` reads as few observations, but places them with an
