@@ -67,6 +67,19 @@ def prepare_run_dir(run_dir: Path, resume: str | None, overwrite: bool) -> None:
         path.unlink()
 
 
+def throughput(now: float, frames: int, learner_s: float, window: tuple[float, int, float],
+               started: float, frames_at_start: int) -> dict[str, float]:
+    """``train/frames_per_s`` and ``train/learner_busy`` (the learner's share of the wall time;
+    << 1: the workers set the pace) over the run after its first batch (``window``: the time,
+    the frames counted with that batch and the learner's seconds then), so starting the workers
+    and their first batch are left out; for the first update, since the run started."""
+    since, counted, learned = window
+    if frames <= counted:  # the first batch only
+        since, counted, learned = started, frames_at_start, 0.0
+    elapsed = max(now - since, 1e-9)
+    return {"frames_per_s": (frames - counted) / elapsed, "learner_busy": (learner_s - learned) / elapsed}
+
+
 def train(config: TrainConfig, resume: str | None = None, progress: bool = True, overwrite: bool = False,
           stops: StopSignals | None = None) -> dict[str, Any]:
     """Run (or continue) a training run; returns the final counters and the checkpoint path.
@@ -91,6 +104,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
     bar = Progress(config.optim.total_frames, counters["frames"], desc=config.logger.run_name, enabled=progress,
                    every_s=config.logger.progress_every_s)  # a bar on a terminal, else a line every N s
     started, frames_at_start = time.perf_counter(), counters["frames"]
+    window = None  # (time, frames, learner seconds) as the first batch arrived: the rates' start
     status, learner_s, stats, failure, collector = "finished", 0.0, {}, None, None
     try:
         if stops.received is None:
@@ -114,6 +128,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
                 failure = worker_failure(config, dead_workers(collector), str(exc).splitlines()[0])
                 break
             tic = time.perf_counter()
+            if window is None:  # from here on the workers are up and collecting
+                window = (tic, counters["frames"] + batch.numel(), learner_s)
             try:
                 stats = update(learner, batch, config.loss.max_grad_norm, counters["frames"])
             except TrainingError as exc:
@@ -134,9 +150,7 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             counters["frames"] += frames
             episodes = episode_stats(batch)
             counters["episodes"] += len(episodes.get("team_return", ()))
-            elapsed = time.perf_counter() - started
-            stats["frames_per_s"] = (counters["frames"] - frames_at_start) / max(elapsed, 1e-9)
-            stats["learner_busy"] = learner_s / max(elapsed, 1e-9)  # << 1: the workers set the pace
+            stats.update(throughput(time.perf_counter(), counters["frames"], learner_s, window, started, frames_at_start))
             logger.log_update(counters, stats, batch, episodes)
             if failure is not None:
                 break

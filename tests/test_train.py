@@ -379,6 +379,39 @@ def test_single_worker_training_is_reproducible_bit_for_bit(tiny_config, tmp_pat
     assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
 
 
+def test_the_throughput_counts_from_the_first_batch():
+    """frames/s and the learner's share cover the run after its first batch arrived (window: 10 s
+    in, 100 frames counted, 1 s of learning then); the first update, the run so far."""
+    from lags_rl.train import throughput
+
+    later = throughput(now=20.0, frames=300, learner_s=3.0, window=(10.0, 100, 1.0), started=0.0, frames_at_start=0)
+    assert later == pytest.approx({"frames_per_s": 20.0, "learner_busy": 0.2})
+    first = throughput(now=20.0, frames=100, learner_s=3.0, window=(10.0, 100, 1.0), started=0.0, frames_at_start=0)
+    assert first == pytest.approx({"frames_per_s": 5.0, "learner_busy": 0.15})
+
+
+def test_starting_the_workers_does_not_lower_the_reported_throughput(tiny_config, monkeypatch):
+    """A collector that takes 3 s to start: the run's frames/s leaves that out (counted over the
+    whole run it would be below frames / wall time)."""
+    import time
+
+    import lags_rl.train as train_module
+
+    real = train_module.make_collector
+
+    def slow_to_start(*args, **kwargs):
+        time.sleep(3.0)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "make_collector", slow_to_start)
+    tiny_config.collector.workers = 1
+    start = time.perf_counter()
+    result = train(tiny_config, progress=False)
+    wall = time.perf_counter() - start
+    assert result["updates"] == 4
+    assert result["frames_per_s"] > 1.5 * result["frames"] / wall
+
+
 # ------------------------------------------------------------------------ synchronous workers, masked omega
 def _advantages(learner, batch):
     with torch.no_grad(), set_recurrent_mode(True):
