@@ -391,8 +391,9 @@ def test_the_throughput_counts_from_the_first_batch():
 
 
 def test_starting_the_workers_does_not_lower_the_reported_throughput(tiny_config, monkeypatch):
-    """A collector that takes 3 s to start: the run's frames/s leaves that out (counted over the
-    whole run it would be below frames / wall time)."""
+    """A collector that takes 3 s to start: the run's frames/s leaves that out. The frames after the
+    first batch, at that rate, take no longer than the run's wall time without the 3 s (counted
+    from the start, the rate would put about 3/4 of the 3 s back in)."""
     import time
 
     import lags_rl.train as train_module
@@ -409,7 +410,8 @@ def test_starting_the_workers_does_not_lower_the_reported_throughput(tiny_config
     result = train(tiny_config, progress=False)
     wall = time.perf_counter() - start
     assert result["updates"] == 4
-    assert result["frames_per_s"] > 1.5 * result["frames"] / wall
+    after_first = result["frames"] - tiny_config.collector.frames_per_batch
+    assert after_first / result["frames_per_s"] <= wall - 3.0
 
 
 # ------------------------------------------------------------------------ synchronous workers, masked omega
