@@ -126,12 +126,11 @@ def update_record(config, runs: int) -> Record:
     advantage estimate, over ``runs`` updates of the same batch."""
     import torch
 
-    from envs import find_maps
-    from lags_rl.collect import env_factory
+    from lags_rl.collect import env_factory, training_maps
     from lags_rl.learner import build_learner, update
 
     learner = build_learner(config)
-    env = env_factory(config)([str(p) for p in find_maps(config.maps)], config, seed=0)
+    env = env_factory(config)(training_maps(config), config, seed=0)
     with torch.no_grad():
         batch = env.rollout(config.collector.frames_per_batch, learner.policy, break_when_any_done=False)
     env.close()
