@@ -203,6 +203,8 @@ class ExplorationWorld:
         self._counted_flat = pad_grid(component & grid_map.free, self.sensor.pad, 0).reshape(-1)
         self.initial_entropy = float(grid_map.height * grid_map.width)  # H0: all cells unknown
         self._cache: dict[str, tuple[object, object]] = {}
+        # cells a scan was taken from: the truth never changes, so a second scan there reveals nothing
+        self._scanned = np.zeros(self._counted_flat.shape, dtype=bool)
         self.sense(np.array(cells))
         self.elapsed = 0.0  # team time: robots move at one cell per unit of time (see advance)
         self.trace: list[tuple[float, float]] = [(0.0, self.explored_rate)]  # (total path, explored rate)
@@ -249,10 +251,19 @@ class ExplorationWorld:
     def sense(self, cells: np.ndarray) -> int:
         """Scan from every given (N, 2) cell; returns the number of cells that became known."""
         before = self.belief.n_unknown
-        flat = self.belief.flat_index(cells)
-        revealed = self._visibility.revealed(flat)
-        self.belief.reveal(revealed, self._visibility.truth_flat)
+        flat = self._first_scans(self.belief.flat_index(cells))
+        if len(flat):
+            self.belief.reveal(self._visibility.revealed(flat[1]), self._visibility.truth_flat)
         return before - self.belief.n_unknown
+
+    def _first_scans(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray] | tuple[()]:
+        """The positions in ``flat`` (padded flat cells) that no scan was taken from before, and
+        those cells; marks them scanned. Empty when every cell was scanned before."""
+        new = np.flatnonzero(~self._scanned[flat])
+        if not len(new):
+            return ()
+        self._scanned[flat[new]] = True
+        return new, flat[new]
 
     def mi_gain(self, points: np.ndarray) -> np.ndarray:
         """MI gain (eq. 5) of a scan from each (N, 2) cell over the current belief -> (N,) counts."""
@@ -406,7 +417,12 @@ class ExplorationWorld:
     def _sense_traced(self, cells: np.ndarray, lengths: np.ndarray, times: np.ndarray) -> None:
         """Scan from the (N, 2) cells in turn, with a trace point after each scan but the last
         (the caller adds that one): total path ``lengths[i]`` and elapsed time ``times[i]``."""
-        revealed, by = self._visibility.revealed_by(self.belief.flat_index(cells))
+        first = self._first_scans(self.belief.flat_index(cells))
+        if first:
+            revealed, by = self._visibility.revealed_by(first[1])
+            by = first[0][by]
+        else:
+            revealed, by = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
         new = (self.belief.padded.reshape(-1)[revealed] == UNKNOWN) & self._counted_flat[revealed]
         flat, by = revealed[new], by[new]
         order = np.lexsort((by, flat))  # each newly seen free cell counts at its first scan

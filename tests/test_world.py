@@ -208,3 +208,34 @@ def test_driven_cells_go_round_the_wall_through_every_target():
     assert cells[ends].tolist() == [list(t) for t in targets]
     assert [3, 9] in cells[ends[1] : ends[2]].tolist()  # the last move goes back through the door
     assert path_length(cells) == pytest.approx(world.path_length)
+
+
+@pytest.mark.parametrize("trace_cells", [False, True])
+def test_driving_back_over_scanned_cells_reveals_what_fresh_scans_do(test_maps_dir, trace_cells):
+    """A scan is skipped where one was taken before (the truth never changes): driving there and
+    back again must leave the belief and the trace as scanning every cell would."""
+    m = GridMap.from_png(test_maps_dir / "gen_60x80_s1_0.png")
+    sensor = BeamSensor(8, 360)  # a short range, so the way back still sees new cells
+    world = ExplorationWorld(m, seed=3, sensor=sensor, trace_cells=trace_cells)
+    start = world.position
+    far = np.argwhere(np.isfinite(world.distances()))
+    far = tuple(far[int(np.argmax(world.distances()[far[:, 0], far[:, 1]]))])
+    cells = [start]
+    for target in (far, start, far):
+        path = world.path_to(target)
+        before = len(world.trace)
+        world.move_to(target)
+        cells += [tuple(c) for c in path[1:]]
+        probe = ExplorationWorld(m, start=start, sensor=sensor)
+        for cell in cells[1:]:  # one scan per path cell, every time, the slow way
+            probe.belief.reveal(probe._visibility.revealed(probe.belief.flat_index(np.array([cell]))),
+                                probe._visibility.truth_flat)
+            probe.belief.version += 1
+        assert np.array_equal(world.belief.array, probe.belief.array)
+        assert world.trace[-1][1] == pytest.approx(probe.explored_rate)
+        if trace_cells:
+            assert len(world.trace) - before == len(path) - 1
+    expected = set()
+    for cell in set(cells):
+        expected |= brute_force_scan(m.occupied, cell, 8, 360)
+    assert {tuple(x) for x in np.argwhere(world.belief.array != UNKNOWN)} == expected
