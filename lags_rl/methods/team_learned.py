@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -31,6 +31,7 @@ from envs.resources import data_path
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import MIN_IMAGE_SIZE, TrainConfig, episode_on_map
 from ..rollout import drive_episode
+from ..stop_classifier import BeliefStats, StopClassifier, load_stop_classifier
 from ..team_env import make_team_agent, make_team_env, team_key
 from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, register_method
 
@@ -57,15 +58,26 @@ class TeamLearned:
     (its softmax over the robot's valid actions), instead of when stop is the most probable action;
     below it the robot takes its most probable other action. Before the stop the episode is the
     one of ``learned_stop=false``, so a higher threshold stops later on the same path.
+    ``stop_classifier=PATH`` stops instead when a classifier of belief statistics
+    (:mod:`lags_rl.stop_classifier`, fitted by ``python -m lags_rl.fit_stop``) gives the map a
+    probability of being explored past rho of at least its threshold (or ``stop_threshold``); the
+    policy's own stop is then ignored, as with ``learned_stop=false``; with a team, it stops the
+    whole team (its statistics are those of the shared belief and the team's path).
+
+    ``stop_rule``, when set, is called at the start of every episode and returns that episode's
+    stop test: called with the world before every decision, it stops the episode by returning
+    True (``stop_classifier`` sets it; ``lags_rl.fit_stop`` collects its data through it).
     """
 
     checkpoint: str = str(SHIPPED / "multi_robot_team.pt")  # the best shipped team policy
     learned_stop: bool = True
     stop_threshold: float | None = None  # None: stop when stop is the most probable action (the mode)
+    stop_classifier: str = ""  # a stop classifier file: it decides the stop (lags_rl.fit_stop)
     team = True
     team_sizes = ANY_TEAM
     _policy: Any = field(default=None, init=False, repr=False)
     _config: TrainConfig | None = field(default=None, init=False, repr=False)
+    stop_rule: Callable[[], Callable[[Any], bool]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.stop_threshold is not None:
@@ -75,6 +87,11 @@ class TeamLearned:
             if not self.learned_stop:
                 raise ValueError(f"{self.name}: stop_threshold sets when the learned stop acts; "
                                  f"it cannot go with learned_stop=false")
+        if self.stop_classifier:
+            if not self.learned_stop:
+                raise ValueError(f"{self.name}: stop_classifier is a learned stop; it cannot go with learned_stop=false")
+            classifier = load_stop_classifier(self.stop_classifier)
+            self.stop_rule = ClassifierStop(classifier, self.stop_threshold or classifier.threshold)
 
     @classmethod
     def from_policy(cls, policy, config: TrainConfig) -> "TeamLearned":
@@ -114,11 +131,21 @@ class TeamLearned:
         if solo:  # it cannot see teammates: candidates near a teammate's target are masked instead
             config = dataclasses.replace(config, env=dataclasses.replace(config.env, mask_teammate_targets=True))
         env = make_team_env(grid_map, config, seed=int(rng.integers(2**31)))
+        stop_rule = self.stop_rule() if self.stop_rule is not None else None
+        world = lambda: env.base_env._env.task.world  # noqa: E731
 
         def act(td):
             view = _as_solo_view(td) if solo else td.clone(False)
-            if not self.learned_stop:
-                _forbid_stop_while_moving(view, self._config.env.max_candidates)
+            stop = self._config.env.max_candidates
+            if stop_rule is not None:
+                _forbid_stop_while_moving(view, stop)
+                if stop_rule(world()):
+                    mask = view.get(team_key("action_mask"))
+                    only_stop = torch.zeros_like(mask)
+                    only_stop[..., stop] = True
+                    view.set(team_key("action_mask"), only_stop)
+            elif not self.learned_stop:
+                _forbid_stop_while_moving(view, stop)
             elif self.stop_threshold is not None:
                 _stop_at_threshold(self._policy, view, self._config.env.max_candidates, self.stop_threshold)
             td.set(team_key("action"), self._policy(view).get(team_key("action")))
@@ -162,6 +189,19 @@ class PointerMethod(TeamLearned):
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings,
             rng: np.random.Generator) -> EpisodeResult:
         return super().run(grid_map, [start], settings, rng)
+
+
+@dataclass
+class ClassifierStop:
+    """Stop when ``classifier`` gives the belief a probability of at least ``threshold``."""
+
+    classifier: StopClassifier
+    threshold: float
+
+    def __call__(self) -> Callable[[Any], bool]:
+        """One episode's stop test (its own :class:`BeliefStats` history)."""
+        stats = BeliefStats()
+        return lambda world: bool(self.classifier.probability(stats(world)) >= self.threshold)
 
 
 def _as_solo_view(td):
