@@ -4,8 +4,9 @@
         --out checkpoints/lags_pointer_ppo_stop.pt
 
 1. The checkpoint's policy drives ``--episodes`` episodes with its stop ignored, each on a fresh
-   map of its config's map stream (``map_stream``, as in training), one robot, the evaluation's
-   sensor and cap. The maps come from a lane of the stream that no training run draws (one word,
+   map of its config's map stream (``map_stream``, as in training), with one robot (or the team
+   sizes of ``--robots`` in turn, started as in training: :func:`envs.task.team_starts`), the
+   evaluation's sensor and cap. The maps come from a lane of the stream that no training run draws (one word,
    :data:`FIT_LANE`; a training worker's lane has two) and no evaluation set can equal
    (:func:`envs.map_stream.stream_seed`). Before every decision it records the belief statistics
    (:class:`BeliefStats`) and, as the label, whether the true explored rate is past rho.
@@ -32,6 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from envs.map_stream import MapStream, stream_seed
+from envs.task import MAX_ROBOTS, TaskConfig, team_starts
 
 from .checkpoint import CheckpointError, config_of, load_checkpoint
 from .episode import EpisodeSettings
@@ -57,9 +59,9 @@ class FitEpisode:
 _LOADED: dict[str, TeamLearned] = {}  # per process: the checkpoint's method, loaded once
 
 
-def _episode(job: tuple[str, int, int, float]) -> FitEpisode:
-    """Episode ``index`` of the fitting (run in a worker process)."""
-    checkpoint, seed, index, rho = job
+def _episode(job: tuple[str, int, int, float, int]) -> FitEpisode:
+    """Episode ``index`` of the fitting, with ``robots`` robots (run in a worker process)."""
+    checkpoint, seed, index, rho, robots = job
     single_threaded()
     if checkpoint not in _LOADED:
         _LOADED[checkpoint] = TeamLearned(checkpoint=checkpoint, learned_stop=False)
@@ -80,14 +82,16 @@ def _episode(job: tuple[str, int, int, float]) -> FitEpisode:
     stream = MapStream(dataclasses.replace(method._config.map_stream, share=1.0), seed=seed, lane=FIT_LANE)
     grid_map = stream.map_at(index)
     rng = np.random.default_rng(stream_seed(seed, FIT_LANE + (1,), index))
-    result = method.run(grid_map, [grid_map.random_start(rng)], EpisodeSettings(rho=rho), rng)
+    starts = team_starts(grid_map, robots, rng, TaskConfig.start_spread)  # one robot: random_start's cell
+    result = method.run(grid_map, starts, EpisodeSettings(rho=rho), rng)
     stats, rates, paths = zip(*rows)
     return FitEpisode(np.stack(stats), np.array(rates), np.array(paths), result.path_length_to_95, result.path_length)
 
 
-def collect(checkpoint: str, episodes: int, seed: int, workers: int, rho: float) -> list[FitEpisode]:
-    """The fitting episodes, in order (``workers`` processes)."""
-    jobs = [(checkpoint, seed, i, rho) for i in range(episodes)]
+def collect(checkpoint: str, episodes: int, seed: int, workers: int, rho: float,
+            robots: Sequence[int] = (1,)) -> list[FitEpisode]:
+    """The fitting episodes, in order (``workers`` processes); episode i has ``robots[i % len(robots)]``."""
+    jobs = [(checkpoint, seed, i, rho, int(robots[i % len(robots)])) for i in range(episodes)]
     if workers <= 1:
         return [_episode(job) for job in jobs]
     with get_context("spawn").Pool(workers) as pool:
@@ -149,6 +153,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--reach", type=float, default=0.97,
                    help="the threshold is the smallest whose held-out episodes stop past rho this often (default 0.97)")
     p.add_argument("--rho", type=float, default=EpisodeSettings.rho, help="the explored rate to stop past (default 0.95)")
+    p.add_argument("--robots", default="1", help="robots per episode, a comma list taken in turn (default 1; "
+                   "the path is the team's, the distances robot 0's)")
     p.add_argument("--seed", type=int, default=0, help="the stream's seed and the fit's (default 0)")
     p.add_argument("--workers", type=int, default=2, help="processes driving episodes (default 2)")
     p.add_argument("--force", action="store_true", help="replace an existing --out")
@@ -162,6 +168,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 or not 0 < args.rho < 1 or args.seed < 0:
             raise ValueError("need --episodes >= 2, --workers >= 1, 0 < --held-out < 1, 0 < --reach <= 1, "
                              "0 < --rho < 1 and --seed >= 0")
+        try:
+            robots = [int(v) for v in args.robots.split(",")]
+        except ValueError:
+            robots = []
+        if not robots or not all(1 <= n <= MAX_ROBOTS for n in robots):
+            raise ValueError(f"--robots: expected a comma list of robot counts 1-{MAX_ROBOTS}, got {args.robots!r}")
         out = Path(args.out)
         if out.exists() and not args.force:
             raise ValueError(f"{out}: exists; pass --force to replace it")
@@ -173,9 +185,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"driving {args.episodes} episodes of {args.checkpoint} (stop ignored) on map stream lane {FIT_LANE}, "
-          f"seed {args.seed}, {args.workers} worker(s)", flush=True)
-    episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho)
-    info = {"checkpoint": str(args.checkpoint), "seed": args.seed, "rho": args.rho, "lane": list(FIT_LANE),
+          f"seed {args.seed}, robots {robots}, {args.workers} worker(s)", flush=True)
+    episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho, robots)
+    info = {"checkpoint": str(args.checkpoint), "seed": args.seed, "rho": args.rho, "lane": list(FIT_LANE), "robots": robots,
             "episodes": args.episodes, "stats": list(STAT_NAMES)}
     try:
         classifier, table = fit(episodes, args.rho, args.held_out, args.reach, args.seed, info)

@@ -163,6 +163,8 @@ def test_fit_stop_end_to_end_on_the_shipped_pointer(tmp_path, capsys):
     assert main(["--checkpoint", checkpoint, "--out", str(out), "--episodes", "4"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "exists; pass --force" in err and out.read_bytes() == before
-    a, b = _episode((checkpoint, 0, 1, 0.95)), _episode((checkpoint, 0, 1, 0.95))
+    assert main(["--checkpoint", checkpoint, "--out", str(tmp_path / "x.pt"), "--robots", "1,9"]) == 2
+    assert "--robots: expected a comma list of robot counts 1-8, got '1,9'" in capsys.readouterr().err
+    a, b = _episode((checkpoint, 0, 1, 0.95, 1)), _episode((checkpoint, 0, 1, 0.95, 1))
     assert np.array_equal(a.stats, b.stats) and a.final_path == b.final_path
     assert a.rates[0] < 0.95 <= a.rates[-1] and np.all(np.diff(a.paths) > 0)
