@@ -28,7 +28,7 @@ import dataclasses
 import sys
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -92,10 +92,18 @@ def collect(checkpoint: str, episodes: int, seed: int, workers: int, rho: float,
             robots: Sequence[int] = (1,)) -> list[FitEpisode]:
     """The fitting episodes, in order (``workers`` processes); episode i has ``robots[i % len(robots)]``."""
     jobs = [(checkpoint, seed, i, rho, int(robots[i % len(robots)])) for i in range(episodes)]
+    def report(done: Iterator[FitEpisode]) -> list[FitEpisode]:
+        out = []
+        for ep in done:
+            out.append(ep)
+            if len(out) % 100 == 0 or len(out) == len(jobs):
+                print(f"  {len(out)} / {len(jobs)} episodes", flush=True)
+        return out
+
     if workers <= 1:
-        return [_episode(job) for job in jobs]
+        return report(map(_episode, jobs))
     with get_context("spawn").Pool(workers) as pool:
-        return list(pool.imap(_episode, jobs, chunksize=4))
+        return report(pool.imap(_episode, jobs, chunksize=4))
 
 
 def stop_table(probabilities: list[np.ndarray], episodes: list[FitEpisode], rho: float,
