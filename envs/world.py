@@ -251,19 +251,18 @@ class ExplorationWorld:
     def sense(self, cells: np.ndarray) -> int:
         """Scan from every given (N, 2) cell; returns the number of cells that became known."""
         before = self.belief.n_unknown
-        flat = self._first_scans(self.belief.flat_index(cells))
-        if len(flat):
-            self.belief.reveal(self._visibility.revealed(flat[1]), self._visibility.truth_flat)
+        origins = self.belief.flat_index(cells)
+        fresh = self._first_scans(origins)
+        if len(fresh):
+            self.belief.reveal(self._visibility.revealed(origins[fresh]), self._visibility.truth_flat)
         return before - self.belief.n_unknown
 
-    def _first_scans(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray] | tuple[()]:
-        """The positions in ``flat`` (padded flat cells) that no scan was taken from before, and
-        those cells; marks them scanned. Empty when every cell was scanned before."""
-        new = np.flatnonzero(~self._scanned[flat])
-        if not len(new):
-            return ()
-        self._scanned[flat[new]] = True
-        return new, flat[new]
+    def _first_scans(self, flat: np.ndarray) -> np.ndarray:
+        """The positions in ``flat`` (padded flat cells) of the cells no scan was taken from
+        before, now marked scanned."""
+        fresh = np.flatnonzero(~self._scanned[flat])
+        self._scanned[flat[fresh]] = True
+        return fresh
 
     def mi_gain(self, points: np.ndarray) -> np.ndarray:
         """MI gain (eq. 5) of a scan from each (N, 2) cell over the current belief -> (N,) counts."""
@@ -417,12 +416,10 @@ class ExplorationWorld:
     def _sense_traced(self, cells: np.ndarray, lengths: np.ndarray, times: np.ndarray) -> None:
         """Scan from the (N, 2) cells in turn, with a trace point after each scan but the last
         (the caller adds that one): total path ``lengths[i]`` and elapsed time ``times[i]``."""
-        first = self._first_scans(self.belief.flat_index(cells))
-        if first:
-            revealed, by = self._visibility.revealed_by(first[1])
-            by = first[0][by]
-        else:
-            revealed, by = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        origins = self.belief.flat_index(cells)
+        fresh = self._first_scans(origins)
+        revealed, by = self._visibility.revealed_by(origins[fresh])
+        by = fresh[by]  # the position in ``cells`` of the scan that saw each cell
         new = (self.belief.padded.reshape(-1)[revealed] == UNKNOWN) & self._counted_flat[revealed]
         flat, by = revealed[new], by[new]
         order = np.lexsort((by, flat))  # each newly seen free cell counts at its first scan

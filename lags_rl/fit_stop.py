@@ -194,7 +194,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(f"driving {args.episodes} episodes of {args.checkpoint} (stop ignored) on map stream lane {FIT_LANE}, "
           f"seed {args.seed}, robots {robots}, {args.workers} worker(s)", flush=True)
-    episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho, robots)
+    try:
+        episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho, robots)
+    except KeyboardInterrupt:
+        print(f"stopped by SIGINT while driving the episodes: {out} was not written", file=sys.stderr)
+        return 130
     info = {"checkpoint": str(args.checkpoint), "seed": args.seed, "rho": args.rho, "lane": list(FIT_LANE), "robots": robots,
             "episodes": args.episodes, "stats": list(STAT_NAMES)}
     try:
