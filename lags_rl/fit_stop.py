@@ -146,10 +146,10 @@ def fit(episodes: list[FitEpisode], rho: float, held_out: float, reach: float, s
     classifier = StopClassifier.from_sklearn(scaler, mlp, threshold=1.0)
     table = stop_table([classifier.probability(ep.stats) for ep in test], test, rho)
     good = [row["threshold"] for row in table if row["reached"] >= reach]
-    threshold = min(good) if good else max(row["threshold"] for row in table)
-    info = dict(info, fit_episodes=len(train), held_out_episodes=len(test), fit_decisions=len(y),
-                reach=reach, table=table)
-    return StopClassifier.from_sklearn(scaler, mlp, threshold=threshold, info=info), table
+    classifier.threshold = min(good) if good else max(row["threshold"] for row in table)
+    classifier.info = dict(info, fit_episodes=len(train), held_out_episodes=len(test), fit_decisions=len(y),
+                           reach=reach, table=table)
+    return classifier, table
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -137,17 +137,12 @@ class TeamLearned:
         def act(td):
             view = _as_solo_view(td) if solo else td.clone(False)
             stop = self._config.env.max_candidates
-            if stop_rule is not None:
-                _forbid_stop_while_moving(view, stop)
-                if stop_rule(world()):
-                    mask = view.get(team_key("action_mask"))
-                    only_stop = torch.zeros_like(mask)
-                    only_stop[..., stop] = True
-                    view.set(team_key("action_mask"), only_stop)
+            if stop_rule is not None:  # the whole team stops when the rule says so
+                _stop_robots(view, stop, torch.full(view.get(team_key("action_mask")).shape[:-1], stop_rule(world())))
             elif not self.learned_stop:
                 _forbid_stop_while_moving(view, stop)
             elif self.stop_threshold is not None:
-                _stop_at_threshold(self._policy, view, self._config.env.max_candidates, self.stop_threshold)
+                _stop_at_threshold(self._policy, view, stop, self.stop_threshold)
             td.set(team_key("action"), self._policy(view).get(team_key("action")))
             return td
 
@@ -227,12 +222,19 @@ def _stop_at_threshold(policy, view, stop: int, threshold: float) -> None:
     stop for the others while they have another valid action (:func:`_forbid_stop_while_moving`)."""
     mask = view.get(team_key("action_mask"))
     logits = policy(view.clone(False)).get(team_key("logits"))
-    stops = torch.softmax(logits.masked_fill(~mask.bool(), -torch.inf), -1)[..., stop] >= threshold
+    _stop_robots(view, stop, torch.softmax(logits.masked_fill(~mask.bool(), -torch.inf), -1)[..., stop] >= threshold)
+
+
+def _stop_robots(view, stop: int, stops: torch.Tensor) -> None:
+    """Leave only stop (index ``stop``, = K) valid for the robots where ``stops`` (bool, the mask's
+    shape without its action axis) is True; mask stop for the others while they have another
+    valid action (:func:`_forbid_stop_while_moving`)."""
+    dtype = view.get(team_key("action_mask")).dtype
     _forbid_stop_while_moving(view, stop)
     valid = view.get(team_key("action_mask")).bool()
     valid[stops] = False
     valid[..., stop] |= stops
-    view.set(team_key("action_mask"), valid.to(mask.dtype))
+    view.set(team_key("action_mask"), valid.to(dtype))
 
 
 def _forbid_stop_while_moving(view, stop: int) -> None:
