@@ -169,7 +169,8 @@ def train(config: TrainConfig, resume: str | None = None, progress: bool = True,
             bar.update(frames, updates=counters["updates"], episodes=counters["episodes"], fps=f"{stats['frames_per_s']:.1f}")
             if counters["frames"] >= config.optim.total_frames:
                 break
-            if config.time_limit_minutes is not None and elapsed > 60.0 * config.time_limit_minutes:
+            if (config.time_limit_minutes is not None
+                    and time.perf_counter() - started > 60.0 * config.time_limit_minutes):
                 status = "time limit reached"
                 break
     except (KeyboardInterrupt, RunInterrupted, StopRequested):

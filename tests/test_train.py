@@ -379,6 +379,14 @@ def test_single_worker_training_is_reproducible_bit_for_bit(tiny_config, tmp_pat
     assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
 
 
+def test_a_time_limit_stops_the_run_after_an_update_and_saves_it(tiny_config):
+    tiny_config.collector.workers = 1
+    tiny_config.time_limit_minutes = 1e-9  # passed by the first update
+    result = train(tiny_config, progress=False)
+    assert result["status"] == "time limit reached" and result["updates"] == 1
+    assert load_checkpoint(result["checkpoint"])["counters"]["updates"] == 1
+
+
 def test_the_throughput_counts_from_the_first_batch():
     """frames/s and the learner's share cover the run after its first batch arrived (window: 10 s
     in, 100 frames counted, 1 s of learning then); the first update, the run so far."""
