@@ -12,6 +12,7 @@ restarted from the learner's weights when workers or nodes are lost (docs/ray.md
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 from pathlib import Path
@@ -79,10 +80,24 @@ def worker_map_sources(config: TrainConfig, frames_done: int = 0,
             for i, own in enumerate(own_maps)]
 
 
+def worker_configs(config: TrainConfig, workers: int) -> list[TrainConfig]:
+    """The config each of ``workers`` collector workers builds its env from: ``config`` itself, or
+    with ``collector.team_sizes`` worker i's team size ``team_sizes[i % len]`` as ``env.robots``
+    (the network is the same at every size, :mod:`lags_rl.team_env`)."""
+    sizes = config.collector.team_sizes
+    if not sizes:
+        return [config] * workers
+    return [dataclasses.replace(config, env=dataclasses.replace(config.env, robots=sizes[i % len(sizes)]))
+            for i in range(workers)]
+
+
 def _worker_labels(config: TrainConfig, workers: int | None = None) -> list[str]:
-    """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``)."""
+    """Each worker's maps, for messages: ``"a.png, b.png"`` (and ``"map stream"``; ``", 4 robots"``
+    with ``collector.team_sizes``)."""
     stream = ["map stream"] if config.map_stream.enabled else []
-    return [", ".join([Path(m).name for m in own] + stream) for own in worker_maps(config, workers)]
+    owns = worker_maps(config, workers)
+    sizes = [f"{c.env.robots} robots" for c in worker_configs(config, len(owns))] if config.collector.team_sizes else []
+    return [", ".join([Path(m).name for m in own] + stream + sizes[i:i + 1]) for i, own in enumerate(owns)]
 
 
 def worker_failure(config: TrainConfig, dead: list[tuple[int, int | str | None]], detail: str) -> str:
@@ -128,8 +143,9 @@ def _process_collector(config: TrainConfig, policy, frames_done: int):
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
     env_fn = env_factory(config)
-    factories = [functools.partial(env_fn, own, config, seed=config.seed * 1000 + i + frames_done)
-                 for i, own in enumerate(worker_map_sources(config, frames_done))]
+    sources = worker_map_sources(config, frames_done)
+    factories = [functools.partial(env_fn, own, own_config, seed=config.seed * 1000 + i + frames_done)
+                 for i, (own, own_config) in enumerate(zip(sources, worker_configs(config, len(sources))))]
     if config.collector.sync and len(factories) > 1:
         factories = [functools.partial(_torch_seeded, factory, factory.keywords["seed"]) for factory in factories]
     per_update = frames_per_update(config)  # MultiSyncCollector counts frames_per_batch over all workers
@@ -171,9 +187,10 @@ def make_ray_collector(config: TrainConfig, policy, frames_done: int = 0, stops=
         done = frames_done + frames
         groups = [[maps[path] if isinstance(path, str) else path for path in own]
                   for own in worker_map_sources(config, done, count)]
-        return [WorkerSpec(functools.partial(env_fn, group, config, seed=config.seed * 1000 + i + done),
+        return [WorkerSpec(functools.partial(env_fn, group, own_config, seed=config.seed * 1000 + i + done),
                            config.seed * 1000 + i + done, label)
-                for i, (group, label) in enumerate(zip(groups, _worker_labels(config, count)))]
+                for i, (group, own_config, label) in enumerate(zip(groups, worker_configs(config, len(groups)),
+                                                                   _worker_labels(config, count)))]
 
     owns_ray = init_ray(settings.address, timeout_s=settings.timeout_s)
     if not owns_ray:

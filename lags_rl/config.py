@@ -25,7 +25,7 @@ from typing import Any, Sequence
 from envs.map_stream import MapStreamConfig
 from envs.maps import MapError, find_maps, load_map
 from envs.resources import resolve_path
-from envs.task import TaskConfig
+from envs.task import MAX_ROBOTS, TaskConfig
 
 from .dataclass_tree import ConfigError, apply_overrides, build, check_override_keys, read_yaml
 
@@ -190,8 +190,17 @@ class CollectorConfig:
     backend: str = "process"  # "process": worker processes on this machine (MultiAsyncCollector); "ray": one torchrl Collector per Ray actor on a local Ray or a cluster (collector.ray; needs pip install -e ".[distributed]")
     ray: RayConfig = field(default_factory=RayConfig)  # the Ray backend's settings (read with backend=ray)
     sync: bool = False  # False: every worker's T steps are one update as they arrive (MultiAsyncCollector); True: the workers collect in step and one update sees all of them, a [workers, T] batch (MultiSyncCollector), on-policy
+    team_sizes: list[int] = field(default_factory=list)  # the team size of each worker in turn (worker i: team_sizes[i % len]), so that one run trains one network on several sizes at once; []: env.robots for every worker
 
     def __post_init__(self) -> None:
+        _require(isinstance(self.team_sizes, list) and all(isinstance(n, int) and not isinstance(n, bool)
+                                                           and 1 <= n <= MAX_ROBOTS for n in self.team_sizes),
+                 "team_sizes", f"must be a list of robot counts 1-{MAX_ROBOTS}", self.team_sizes)
+        _require(not (self.sync and len(set(self.team_sizes)) > 1), "team_sizes",
+                 "must be one size with sync=true (the workers' batches are stacked)", self.team_sizes)
+        _require(not self.team_sizes or (self.workers or 0) >= len(self.team_sizes), "team_sizes",
+                 f"needs collector.workers >= {len(self.team_sizes)} (one worker per entry at least), "
+                 f"got workers={self.workers}", self.team_sizes)
         _require(self.frames_per_batch >= 1, "frames_per_batch", "must be >= 1", self.frames_per_batch)
         _require(self.workers is None or self.workers >= 1, "workers", "must be >= 1, or null for one per map",
                  self.workers)
@@ -253,15 +262,19 @@ class TrainConfig:
             key = "env.start" if self.env.start is not None else "env.starts"
             raise ValueError(f"{key}: fixed start cells cannot fit every generated map of map_stream; set {key}=null "
                              f"(random starts), got {getattr(self.env, key.split('.')[1])!r}")
-        if self.env.robots > 1 and self.model.kind != "candidate":
-            raise ValueError(f"model.kind: a team (env.robots={self.env.robots}) needs model.kind=candidate, "
+        largest = max(self.collector.team_sizes or [self.env.robots])
+        if largest > 1 and self.model.kind != "candidate":
+            raise ValueError(f"model.kind: a team ({largest} robots) needs model.kind=candidate, "
                              f"got {self.model.kind!r}")
         if self.teacher.enabled and self.model.kind != "candidate":
             raise ValueError(f"teacher.rule: the {self.teacher.rule} teacher labels the candidate pointer "
                              f"(model.kind=candidate), got model.kind={self.model.kind!r}")
-        if self.teacher.enabled and self.env.robots > 1 and not self.model.turn_order:
-            raise ValueError(f"teacher.rule: a team's teacher ({self.env.robots} robots) chooses in turn: set "
+        if self.teacher.enabled and largest > 1 and not self.model.turn_order:
+            raise ValueError(f"teacher.rule: a team's teacher ({largest} robots) chooses in turn: set "
                              f"model.turn_order=true (without it every robot would be taught the same target)")
+        if self.teacher.enabled and len(set(self.collector.team_sizes)) > 1:
+            raise ValueError(f"teacher.rule: the teacher's aggregate holds team decisions of one size; set "
+                             f"collector.team_sizes to one size or teacher.rule=none, got {self.collector.team_sizes}")
         for key, kind, has in (("mask_omega", "lags", "an omega head"), ("stop_label_coef", "candidate", "a stop slot")):
             if getattr(self.loss, key) and self.model.kind != kind:
                 raise ValueError(f"loss.{key}: only model.kind={kind} has {has}, got model.kind={self.model.kind!r}")

@@ -13,7 +13,8 @@ Every finished episode (``episode/...``), for every model kind on the group env 
 team of one: its return is the team return, its path the total path): the team return (the sum
 of the robots' returns), the mean robot return, the makespan (the team's elapsed time, info
 ``elapsed``), the total path of all robots, the explored rate at the end, whether every robot
-stopped (``stopped``) and the team decisions (``steps``).
+stopped (``stopped``) and the team decisions (``steps``). A run on several team sizes
+(``collector.team_sizes``) logs them per size, ``episode/<N>_robots/...``.
 
 Every ``image_every`` updates: a picture of the batch's last belief with every robot's driven
 path, its cell and its candidates or current target. Every ``eval_every`` updates: the
@@ -128,7 +129,8 @@ class RunLogger:
             self._log_pointer_actions(batch, step)
         else:
             self._log_omega_stop(batch, step)
-        self.log_progress(counters, episodes)
+        mixed = len(set(self.config.collector.team_sizes)) > 1  # a batch is one worker's: one team size
+        self.log_progress(counters, episodes, robots=batch.get(GROUP).batch_size[-1] if mixed else None)
 
     def _log_omega_stop(self, batch: TensorDictBase, step: int) -> None:
         omega = batch.get(("action", "omega")).reshape(-1)
@@ -205,14 +207,17 @@ class RunLogger:
             rgb[r, c] = colour
         return upscaled_with_paths(rgb, paths, size, boxes)
 
-    def log_progress(self, counters: dict[str, int], episodes: dict[str, torch.Tensor]) -> None:
-        """The counters, and every finished episode's values under ``episode/``."""
+    def log_progress(self, counters: dict[str, int], episodes: dict[str, torch.Tensor],
+                     robots: int | None = None) -> None:
+        """The counters, and every finished episode's values under ``episode/`` (with ``robots``,
+        a run on several team sizes: ``episode/<robots>_robots/``)."""
         step = counters["frames"]
         self.logger.log_scalar("progress/updates", counters["updates"], step=step)
         self.logger.log_scalar("progress/episodes", counters["episodes"], step=step)
+        prefix = f"episode/{robots}_robots" if robots is not None else "episode"
         for name, values in episodes.items():
             for value in values.tolist():
-                self.logger.log_scalar(f"episode/{name}", value, step=step)
+                self.logger.log_scalar(f"{prefix}/{name}", value, step=step)
 
     def log_evaluation(self, counters: dict[str, int], agent) -> None:
         """The deterministic policy on the evaluation maps, per map size (``eval/<HxW>/...``) and

@@ -537,3 +537,66 @@ def test_the_advantages_from_one_critic_call_are_those_of_torchrls_two_calls(tea
         read = ~terminated.reshape(*batch.shape, -1).any(-1)  # a stop's next value is never read
         torch.testing.assert_close(got.get(("next", GROUP, "state_value"))[read],
                                    expected.get(("next", GROUP, "state_value"))[read], rtol=1e-5, atol=1e-6)
+
+
+# ------------------------------------------------------------------ several team sizes in one run
+def test_workers_of_several_team_sizes_train_one_network(team_config):
+    """collector.team_sizes=[1, 2]: worker 0 explores alone, worker 1 with a teammate; both
+    deliver batches of their own size to the one learner, each action within its robot's mask,
+    and the run trains and saves as any other."""
+    from lags_rl.collect import make_collector, worker_configs
+
+    team_config.collector.team_sizes = [1, 2]
+    assert [c.env.robots for c in worker_configs(team_config, 3)] == [1, 2, 1]
+    assert team_config.env.robots == 2  # the run's own config is left as it was
+    team_config.optim.total_frames = 400  # room for both workers' batches
+    learner = build_learner(team_config)
+    collector = make_collector(team_config, learner.policy)
+    seen = {}
+    try:
+        for batch in collector:
+            action, mask = batch.get(team_key("action")), batch.get(team_key("action_mask"))
+            assert mask.gather(-1, action.unsqueeze(-1)).all()
+            seen[batch.get(GROUP).batch_size[-1]] = batch.get(team_key("observation", "image")).shape[-3]
+            update(learner, batch, max_grad_norm=40.0)
+            if len(seen) == 2:
+                break
+    finally:
+        collector.shutdown()
+    assert seen == {1: 5, 2: 5}  # one robot is a team of one: the same planes, the same network
+    team_config.optim.total_frames = 32
+    result = train(team_config, progress=False)
+    assert result["status"] == "finished" and result["frames"] >= 32
+    assert load_checkpoint(result["checkpoint"])["config"]["collector"]["team_sizes"] == [1, 2]
+
+
+def test_a_run_on_several_team_sizes_logs_its_episodes_per_size(team_config):
+    from lags_rl.monitor import RunLogger
+
+    logged = []
+
+    class Scalars:
+        experiment = None
+
+        def log_scalar(self, name, value, step):
+            logged.append(name)
+
+    episodes = {"makespan": torch.tensor([3.0, 4.0])}
+    RunLogger(Scalars(), team_config).log_progress({"frames": 8, "updates": 1, "episodes": 2}, episodes)
+    RunLogger(Scalars(), team_config).log_progress({"frames": 8, "updates": 1, "episodes": 2}, episodes, robots=4)
+    assert logged.count("episode/makespan") == 2 and logged.count("episode/4_robots/makespan") == 2
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["collector.team_sizes=[0, 2]"], "collector.team_sizes: must be a list of robot counts 1-8"),
+    (["collector.team_sizes=[2, 9]"], "collector.team_sizes: must be a list of robot counts 1-8"),
+    (["collector.team_sizes=[2, 4]", "collector.workers=1"], r"collector.team_sizes: needs collector.workers >= 2"),
+    (["collector.team_sizes=[2, 4]", "collector.sync=true"], "collector.team_sizes: must be one size with sync=true"),
+    (["collector.team_sizes=[1, 2]", "model.kind=lags"], "model.kind: a team"),
+    (["collector.team_sizes=[2, 4]", "teacher.rule=lags-fixed", "model.turn_order=true"],
+     "teacher.rule: the teacher's aggregate holds team decisions of one size"),
+])
+def test_team_sizes_are_checked_when_read(team_config, overrides, message):
+    base = ["env.robots=2", "model.kind=candidate", "collector.workers=2", "logger.eval_every=0"]
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, base + overrides)
