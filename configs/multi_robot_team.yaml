@@ -7,7 +7,7 @@ maps: []  # no fixed maps: every episode on a generated one (docs/maps.md)
 map_stream:
   share: 1.0
 env:
-  robots: 2  # the network does not depend on it: go on with --resume ... env.robots=4 (a curriculum)
+  robots: 2  # the network does not depend on it: several sizes at once with collector.team_sizes=[2,4], a curriculum with --resume
   image_size: [95, 95]
   max_steps: 100
   candidate_source: lattice  # as good as BO at a few ms a decision (docs/candidates.md)
