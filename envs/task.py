@@ -51,6 +51,7 @@ class TaskConfig:
     path_weight: float = 0.1  # lambda of the path-length cost in the reward
     reward: str = "paper"  # "paper": MI gain - path cost (eq. 12); "path": path cost + progress to rho (the metric; see ExplorationTask); "team": one reward for every robot, the team's progress to rho - its time and mean path
     progress_weight: float = 1.0  # reward="path": reward for raising the explored rate from 0 to rho
+    team_path_share: float = 0.5  # reward="team": the share of the robots' mean path in a decision's cost, the rest the team's time (dt); 0: the time alone, what the makespan adds up
     invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # the image (H, W): smaller maps padded, larger ones downsampled; None = largest map
@@ -80,6 +81,8 @@ class TaskConfig:
             raise ValueError(f"reward: expected one of {', '.join(REWARDS)}, got {self.reward!r}")
         if self.progress_weight < 0:
             raise ValueError(f"progress_weight: must be >= 0, got {self.progress_weight}")
+        if not 0.0 <= self.team_path_share <= 1.0:
+            raise ValueError(f"team_path_share: must be in [0, 1], got {self.team_path_share}")
         if self.max_candidates < 1:
             raise ValueError(f"max_candidates: must be >= 1, got {self.max_candidates}")
         if self.candidate_source not in CANDIDATE_SOURCES:
@@ -303,11 +306,12 @@ class ExplorationTask:
     ``stop_failure_reward`` must then outweigh the path a policy could save by stopping early.
 
     ``reward="team"`` gives every robot one reward, the team's: the same progress term, minus the
-    time the decision took (``dt``, what the makespan adds up) and the robots' mean path, each at
-    half the weight, so that one robot (``dt = L``) gets exactly the ``"path"`` reward:
+    time the decision took (``dt``, what the makespan adds up) and the robots' mean path, weighted
+    ``1 - s`` and ``s`` (``s = team_path_share``, 0.5 by default), so that one robot (``dt = L``)
+    gets exactly the ``"path"`` reward whatever ``s``:
 
         r = progress_weight * (min(e_t, rho) - min(e_{t-1}, rho)) / rho
-            - path_weight * (dt + sum_i L_i / N) / (2 R)
+            - path_weight * ((1 - s) dt + s sum_i L_i / N) / R
 
     A robot whose candidate source offers nothing (every safe cell sees nothing new) is offered
     the same source's candidates without its clearance filter (``clearance_fallback``), so rooms
@@ -457,8 +461,9 @@ class ExplorationTask:
             gain = cfg.progress_weight * (min(world.explored_rate, cfg.rho) - min(explored_before, cfg.rho)) / cfg.rho
         else:  # eq. 12: the entropy drop in units of the largest gain of one scan
             gain = (entropy_before - world.entropy) / self.sensor.max_gain
-        if cfg.reward == "team":  # one reward for all: progress - (time + mean path) / 2
-            cost = (world.elapsed - elapsed_before + sum(moved.values()) / self.n_robots) / 2
+        if cfg.reward == "team":  # one reward for all: progress - ((1 - s) time + s mean path)
+            share = cfg.team_path_share
+            cost = (1.0 - share) * (world.elapsed - elapsed_before) + share * sum(moved.values()) / self.n_robots
             rewards = [r + gain - cfg.path_weight * cost / self.sensor.radius for r in rewards]  # r: a penalty
         for i in paths:
             if cfg.reward != "team":

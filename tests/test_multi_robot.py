@@ -413,25 +413,29 @@ def test_one_robot_is_the_single_robot_gymnasium_episode():
                 assert (step[2]["robot_0"], step[3]["robot_0"]) == gym_step[2:4]
 
 
-def test_the_team_reward_is_one_for_all_and_with_one_robot_the_path_reward():
-    """reward="team": every robot gets progress - path_weight (dt + mean path) / 2R, read back
-    from the infos' elapsed time and total path; one robot gets exactly reward="path"'s rewards."""
+@pytest.mark.parametrize("share", [0.5, 0.0, 1.0])
+def test_the_team_reward_is_one_for_all_and_with_one_robot_the_path_reward(share):
+    """reward="team": every robot gets progress - path_weight ((1 - s) dt + s mean path) / R
+    (s = team_path_share), read back from the infos' elapsed time and total path; one robot gets
+    exactly reward="path"'s rewards whatever s."""
     for robots in (2, 3):
-        env = make(robots, max_steps=20, reward="team", path_weight=0.1, invalid_action_penalty=0.0)
+        env = make(robots, max_steps=20, reward="team", path_weight=0.1, invalid_action_penalty=0.0,
+                   team_path_share=share)
         steps = episode(env, seed=1, policy_seed=2)
         rho, radius = env.task.config.rho, env.task.sensor.radius
         for before, after in zip(steps, steps[1:]):
             rewards, info0, info1 = after[1], before[-1]["robot_0"], after[-1]["robot_0"]
             assert len(set(rewards.values())) == 1, rewards  # shared
             progress = (min(info1["explored_rate"], rho) - min(info0["explored_rate"], rho)) / rho
-            cost = (info1["elapsed"] - info0["elapsed"] + (info1["path_length"] - info0["path_length"]) / robots) / 2
+            time, mean_path = info1["elapsed"] - info0["elapsed"], (info1["path_length"] - info0["path_length"]) / robots
+            cost = (1 - share) * time + share * mean_path
             terminal = 0.0
             if all(after[2].values()) and env.task.stop_reason == "terminal":
                 terminal = env.task.config.stop_success_reward if info1["explored_rate"] > rho else \
                     env.task.config.stop_failure_reward
             assert rewards["robot_0"] == pytest.approx(progress - 0.1 * cost / radius + terminal, abs=1e-9)
     for seed in (0, 4):
-        team = episode(make(1, max_steps=15, reward="team"), seed=seed, policy_seed=seed)
+        team = episode(make(1, max_steps=15, reward="team", team_path_share=share), seed=seed, policy_seed=seed)
         path = episode(make(1, max_steps=15, reward="path"), seed=seed, policy_seed=seed)
         assert len(team) == len(path) >= 3
         for a, b in zip(team[1:], path[1:]):
