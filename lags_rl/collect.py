@@ -128,6 +128,9 @@ def make_collector(config: TrainConfig, policy, frames_done: int = 0, stops=None
     generator (the policy's sampling) is seeded like its episodes (:func:`_torch_seeded`), so such
     a run is reproducible bit for bit on the CPU too.
 
+    ``collector.team_sizes``: worker i explores with ``team_sizes[i % len]`` robots
+    (:func:`worker_configs`), so the one policy learns from teams of several sizes.
+
     ``collector.backend=ray``: the same workers as remote collectors on Ray
     (:func:`make_ray_collector`), asynchronous, restarted when one dies (``restarts``: how many
     times a resumed run already did; ``stops``: the run's :class:`lags_rl.stopping.StopSignals`,

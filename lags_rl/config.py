@@ -199,8 +199,8 @@ class CollectorConfig:
         _require(not (self.sync and len(set(self.team_sizes)) > 1), "team_sizes",
                  "must be one size with sync=true (the workers' batches are stacked)", self.team_sizes)
         _require(not self.team_sizes or (self.workers or 0) >= len(self.team_sizes), "team_sizes",
-                 f"needs collector.workers >= {len(self.team_sizes)} (one worker per entry at least), "
-                 f"got workers={self.workers}", self.team_sizes)
+                 f"needs collector.workers >= {len(self.team_sizes)}, one worker per entry at least "
+                 f"(collector.workers={self.workers})", self.team_sizes)
         _require(self.frames_per_batch >= 1, "frames_per_batch", "must be >= 1", self.frames_per_batch)
         _require(self.workers is None or self.workers >= 1, "workers", "must be >= 1, or null for one per map",
                  self.workers)
