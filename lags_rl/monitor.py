@@ -20,8 +20,8 @@ Every ``image_every`` updates: a picture of the batch's last belief with every r
 path, its cell and its candidates or current target. Every ``eval_every`` updates: the
 deterministic policy on the evaluation maps, computed as ``python -m lags_rl.evaluate`` computes
 ``summary_by_size.csv`` (path length to 95 % against nearest frontier from the same starts, a
-ratio of sums), per map size (``eval/<HxW>/...``) and over all evaluation maps (``eval/...``).
-Once: the config as text and hparams.
+ratio of sums), per map size (``eval/<HxW>/...``) and over all evaluation maps (``eval/...``);
+with several team sizes, at each (``eval/<N>_robots/...``). Once: the config as text and hparams.
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ class RunLogger:
         self.logger = logger
         self.writer = logger.experiment
         self.config = config
-        self._eval: tuple[list, list, list] | None = None  # evaluation maps, jobs, NF rows
+        self._eval: dict[int, tuple[list, list, list]] | None = None  # per team size: evaluation maps, jobs, NF rows
 
     def log_config(self) -> None:
         """The config as YAML text, and its scalar settings as hparams (``section.key``), both in
@@ -225,20 +225,27 @@ class RunLogger:
         its summaries (same starts, same random numbers): ``--methods nf,<lags|gs|pointer> --robots
         <env.robots> --maps <eval_maps> --episodes <eval_episodes> --seed <seed>``; with one robot
         ``summary_by_size.csv`` (path length to 95 % against nearest frontier), with a team its
-        rows of ``summary_by_robots.csv`` (makespan to 95 % against ``nf`` with as many robots)."""
+        rows of ``summary_by_robots.csv`` (makespan to 95 % against ``nf`` with as many robots).
+        A run on several team sizes (``collector.team_sizes``) is evaluated at each, under
+        ``eval/<N>_robots/...``."""
         if self._eval is None:  # the starts and the reference episodes, computed once
-            self._eval = self._evaluation_plan()
-        grid_maps, jobs, reference = self._eval
-        by_name = {m.name: m for m in grid_maps}
+            self._eval = {robots: self._evaluation_plan(robots) for robots in self._team_sizes()}
         policy = agent.get_policy_operator()
         method = (TeamPointer.from_policy(policy, self.config) if self.config.model.kind == "candidate"
                   else LagsMethod.from_policy(policy, self.config))
-        rows = reference + [run_episode(method, job, by_name[job.map_name], self._settings())["row"] for job in jobs]
         step = counters["frames"]
-        for prefix, summary in self._summaries(rows, grid_maps):
-            for field, tag in (TEAM_EVAL_SCALARS if "robots" in summary else EVAL_SCALARS).items():
-                if summary[field] is not None:
-                    self.logger.log_scalar(f"{prefix}/{tag}", float(summary[field]), step=step)
+        for robots, (grid_maps, jobs, reference) in self._eval.items():
+            by_name = {m.name: m for m in grid_maps}
+            rows = reference + [run_episode(method, job, by_name[job.map_name], self._settings())["row"] for job in jobs]
+            root = "eval" if len(self._eval) == 1 else f"eval/{robots}_robots"
+            for prefix, summary in self._summaries(rows, grid_maps, root):
+                for field, tag in (TEAM_EVAL_SCALARS if "robots" in summary else EVAL_SCALARS).items():
+                    if summary[field] is not None:
+                        self.logger.log_scalar(f"{prefix}/{tag}", float(summary[field]), step=step)
+
+    def _team_sizes(self) -> list[int]:
+        """The team sizes the run trains on: its workers' (``collector.team_sizes``), else ``env.robots``."""
+        return sorted(set(self.config.collector.team_sizes)) or [self.config.env.robots]
 
     def _settings(self) -> EpisodeSettings:
         env = self.config.env
@@ -250,28 +257,28 @@ class RunLogger:
             return "nf", "pointer"
         return "nf", "lags" if self.config.scoring.use_local else "gs"
 
-    def _evaluation_plan(self) -> tuple[list, list, list]:
-        """The evaluation maps, the learned method's jobs and the reference's result rows."""
+    def _evaluation_plan(self, robots: int) -> tuple[list, list, list]:
+        """The evaluation maps, the learned method's jobs and the reference's result rows, with
+        ``robots`` robots."""
         reference, label = self._labels()
         maps = [(path, load_map(path)) for path in find_maps(self.config.logger.eval_maps)]
-        robots = self.config.env.robots
         jobs = make_jobs(maps, [reference, label], self.config.logger.eval_episodes, self.config.seed, robots=[robots])
         method, by_name = make_method(reference, robots=robots), {m.name: m for _, m in maps}
         rows = [run_episode(method, job, by_name[job.map_name], self._settings())["row"]
                 for job in jobs if job.method == reference]
         return [m for _, m in maps], [job for job in jobs if job.method == label], rows
 
-    def _summaries(self, rows: list[dict], grid_maps: list) -> list[tuple[str, dict]]:
+    def _summaries(self, rows: list[dict], grid_maps: list, root: str = "eval") -> list[tuple[str, dict]]:
         """(tag prefix, summary row) of the learned method: per map size and over all maps."""
         label = self._labels()[1]
         if "robots" in rows[0]:  # the team summary, keyed by size; "all": every map as one size
             everything = [types.SimpleNamespace(name=m.name, height=0, width=0) for m in grid_maps]
-            pairs = [(f"eval/{s['size']}", s) for s in summarise_team(rows, grid_maps)]
-            pairs += [("eval", s) for s in summarise_team(rows, everything)]
+            pairs = [(f"{root}/{s['size']}", s) for s in summarise_team(rows, grid_maps)]
+            pairs += [(root, s) for s in summarise_team(rows, everything)]
         else:
             rows = add_sizes(rows, grid_maps)
-            pairs = [(f"eval/{s['map']}", s) for s in summarise(rows, "size")]  # summarise keeps the group in "map"
-            pairs += [("eval", s) for s in summarise_pooled(rows)]
+            pairs = [(f"{root}/{s['map']}", s) for s in summarise(rows, "size")]  # summarise keeps the group in "map"
+            pairs += [(root, s) for s in summarise_pooled(rows)]
         return [(prefix, s) for prefix, s in pairs if s["method"] == label]
 
     def close(self) -> None:

@@ -150,9 +150,11 @@ def test_the_shipped_team_checkpoint_loads_and_explores():
     assert result.robots == 2 and result.steps >= 1 and result.explored_rate > 0.1
 
 
-def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_path):
+@pytest.mark.parametrize("team_sizes", [[], [2, 3]])
+def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_path, team_sizes):
     """A team run's eval/ curves are summary_by_robots.csv of ``python -m lags_rl.evaluate
-    --methods nf,pointer --robots 2`` for the same weights: same starts, same random numbers."""
+    --methods nf,pointer --robots 2`` for the same weights: same starts, same random numbers. A
+    run on several team sizes is evaluated at each, under eval/<N>_robots/."""
     import csv
 
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -163,29 +165,34 @@ def test_periodic_team_evaluation_equals_the_evaluate_command(team_config, tmp_p
     team_config.logger.eval_maps = [maps]
     team_config.logger.eval_every = 4  # the last of the 4 updates, whose weights the final checkpoint holds
     team_config.seed = 3
+    team_config.collector.team_sizes = team_sizes
     result = train(team_config, progress=False)
     assert result["updates"] == 4
     events = EventAccumulator(str(tmp_path / "runs" / "team"))
     events.Reload()
     logged = {tag: events.Scalars(tag)[-1].value for tag in events.Tags()["scalars"] if tag.startswith("eval/")}
-    assert "eval/makespan" in logged and "eval/explored_rate" in logged
+    sizes = team_sizes or [2]
+    roots = {n: "eval" if len(sizes) == 1 else f"eval/{n}_robots" for n in sizes}
+    for root in roots.values():
+        assert f"{root}/makespan" in logged and f"{root}/explored_rate" in logged
     out = tmp_path / "evaluation"
     assert main(["--methods", "nf,pointer", "--checkpoint", f"pointer={result['checkpoint']}", "--maps", maps,
-                 "--robots", "2", "--episodes", "2", "--seed", "3", "--sensor-radius", "6", "--sensor-beams", "120",
-                 "--out", str(out), "--quiet", "--workers", "1", "--no-figures"]) == 0
-    with open(out / "summary_by_robots.csv") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["method"] == "pointer" and r["robots"] == "2"]
-    assert rows
-    for row in rows:
-        for column, tag in (("makespan", "makespan"), ("explored_rate", "explored_rate"), ("path_length", "path_length"),
-                            ("reached_95", "reached_95"), ("makespan_to_95", "makespan_to_95"),
-                            ("ratio_to_nf_95", "makespan_to_95_vs_nf")):
-            if row[column] == "":
-                assert f"eval/{row['size']}/{tag}" not in logged
-                continue
-            assert logged[f"eval/{row['size']}/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column
-    if len(rows) == 1:  # one map size: all = that size
-        assert logged["eval/makespan"] == pytest.approx(float(rows[0]["makespan"]), abs=1e-4)
+                 "--robots", ",".join(map(str, sizes)), "--episodes", "2", "--seed", "3", "--sensor-radius", "6",
+                 "--sensor-beams", "120", "--out", str(out), "--quiet", "--workers", "1", "--no-figures"]) == 0
+    for n, root in roots.items():
+        with open(out / "summary_by_robots.csv") as fh:
+            rows = [r for r in csv.DictReader(fh) if r["method"] == "pointer" and r["robots"] == str(n)]
+        assert rows
+        for row in rows:
+            for column, tag in (("makespan", "makespan"), ("explored_rate", "explored_rate"),
+                                ("path_length", "path_length"), ("reached_95", "reached_95"),
+                                ("makespan_to_95", "makespan_to_95"), ("ratio_to_nf_95", "makespan_to_95_vs_nf")):
+                if row[column] == "":
+                    assert f"{root}/{row['size']}/{tag}" not in logged
+                    continue
+                assert logged[f"{root}/{row['size']}/{tag}"] == pytest.approx(float(row[column]), abs=1e-4), column
+        if len(rows) == 1:  # one map size: all = that size
+            assert logged[f"{root}/makespan"] == pytest.approx(float(rows[0]["makespan"]), abs=1e-4)
 
 
 @pytest.mark.parametrize("robots", [1, 2, 4, 8])
