@@ -129,7 +129,7 @@ class RunLogger:
             self._log_pointer_actions(batch, step)
         else:
             self._log_omega_stop(batch, step)
-        mixed = len(set(self.config.collector.team_sizes)) > 1  # a batch is one worker's: one team size
+        mixed = len(self._team_sizes()) > 1  # a batch is one worker's: one team size
         self.log_progress(counters, episodes, robots=batch.get(GROUP).batch_size[-1] if mixed else None)
 
     def _log_omega_stop(self, batch: TensorDictBase, step: int) -> None:
