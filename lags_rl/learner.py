@@ -191,7 +191,8 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames
     term, the total, the entropy (with a composite action also per head: ``entropy_omega``,
     ``entropy_stop``), the loss's diagnostics (A2C ``log_ratio``, the policy lag,
     :class:`DiagnosedA2CLoss`, before the step; PPO ``clip_fraction``, ``kl_approx``, ``ESS``),
-    the gradient norm and the rate; with several steps, each the mean over the steps.
+    the gradient norm and the rate; with several steps, each the mean over the steps; and the
+    critic's :func:`explained_variance` of the batch's value targets.
 
     With a teacher (``frames``: collected before this batch) the batch is labelled and
     ``loss_clone`` (its weight times the cross-entropy to the teacher's actions) joins the sum;
@@ -211,8 +212,21 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames
         replayed, _ = teacher.cross_entropy(teacher.replay())
         _step(learner, replayed, max_grad_norm)
     out = {name: sum(step[name] for step in steps) / len(steps) for name in steps[0]}
+    keys = learner.advantage.tensor_keys
+    out["explained_variance"] = explained_variance(batch.get(keys.value), batch.get(keys.value_target))
     out["lr"] = learner.optimizer.param_groups[0]["lr"]
     return out
+
+
+def explained_variance(values: torch.Tensor, targets: torch.Tensor) -> float:
+    """1 - Var[target - value] / Var[target] over a batch (the critic's fit, as SB3 and CleanRL log
+    it): 1 for a perfect critic, 0 for one no better than the mean, negative when worse; NaN when
+    the targets do not vary. The values are the critic's before the batch's step."""
+    values, targets = values.detach().double().reshape(-1), targets.detach().double().reshape(-1)
+    spread = targets.var(unbiased=False)
+    if not spread > 0:
+        return float("nan")
+    return float(1.0 - (targets - values).var(unbiased=False) / spread)
 
 
 def minibatches(batch: TensorDictBase, labelled: TensorDictBase | None, epochs: int, count: int):

@@ -59,13 +59,17 @@ def test_the_loss_decreases_on_a_fixed_batch(team_config):
     team_config.optim.total_frames = 100_000
     learner = build_learner(team_config)
     batch = rollout(team_config, learner)
-    first = update(learner, batch.clone(), max_grad_norm=40.0)
+    first_batch = batch.clone()
+    first = update(learner, first_batch, max_grad_norm=40.0)
+    value, target = (first_batch.get(team_key(k)).double().numpy().ravel() for k in ("state_value", "value_target"))
+    assert first["explained_variance"] == pytest.approx(1 - np.var(target - value) / np.var(target), rel=1e-3)
     # 20 steps, not more: on one fixed batch the policy-gradient term of a categorical is unbounded
     # below (the log-probabilities of negative-advantage actions go to -inf), and after ~40 steps
     # at this learning rate it drags the shared trunk, and the critic with it, away
     for _ in range(20):
         last = update(learner, batch.clone(), max_grad_norm=40.0)
     assert last["loss_critic"] < 0.7 * first["loss_critic"]
+    assert last["explained_variance"] > first["explained_variance"]  # the critic fits the batch's targets better
     assert last["loss_objective"] < first["loss_objective"]
     assert np.isfinite(last["loss_objective"]) and last["grad_norm"] > 0 and last["entropy"] > 0
 

@@ -18,7 +18,7 @@ from lags_rl.team_env import make_team_env
 from lags_rl.models import ActorHead
 from lags_rl.checkpoint import CheckpointError, export_checkpoint, load_checkpoint
 from lags_rl.collect import make_collector
-from lags_rl.learner import acting_policy, build_learner, update
+from lags_rl.learner import acting_policy, build_learner, explained_variance, update
 from lags_rl.train import train
 from lags_rl.learner import save as save_checkpoint
 
@@ -604,6 +604,24 @@ def test_update_logs_each_head_entropy_and_the_policy_lag(tiny_config):
     stale.set(("action", "omega_log_prob"), stale.get(("action", "omega_log_prob")) + 0.25)
     learner = build_learner(tiny_config)  # the same seed: the same weights as at collection
     assert update(learner, stale, max_grad_norm=40.0)["log_ratio"] == pytest.approx(-0.25, abs=1e-5)
+
+
+def test_explained_variance_is_one_for_a_perfect_critic_zero_for_the_mean_and_nan_without_spread():
+    targets = torch.tensor([1.0, -2.0, 0.5, 3.0])
+    assert explained_variance(targets, targets) == pytest.approx(1.0)
+    assert explained_variance(torch.full((4,), float(targets.mean())), targets) == pytest.approx(0.0)
+    assert explained_variance(-targets, targets) < 0  # worse than the mean
+    noisy = targets + torch.tensor([0.5, -0.5, 0.5, -0.5])
+    expected = 1 - np.var((targets - noisy).numpy()) / np.var(targets.numpy())
+    assert explained_variance(noisy.reshape(2, 2, 1), targets.reshape(2, 2, 1)) == pytest.approx(expected)
+    assert np.isnan(explained_variance(torch.zeros(3), torch.ones(3)))
+
+
+def test_an_lags_update_reports_the_critics_explained_variance(tiny_config):
+    learner = build_learner(tiny_config)
+    batch = collect_batch(tiny_config, learner, steps=8)
+    stats = update(learner, batch, max_grad_norm=40.0)  # the advantages are written into batch
+    assert stats["explained_variance"] == pytest.approx(explained_variance(batch["state_value"], batch["value_target"]))
 
 
 def test_stop_bias_sets_a_fresh_networks_stop_logit(tiny_config):
