@@ -114,7 +114,7 @@ build its specs from the reset):
 | `robot_path_length` | this robot's own path |
 | `robot_step_length` | this robot's path in the last decision |
 | `stopped` | this robot has stopped (bool) |
-| `stop_reason` | index into `envs.task.STOP_REASONS`: 0 running, 1 terminal (all stopped), 2 no candidates, 3 max steps |
+| `stop_reason` | index into `envs.task.STOP_REASONS`: 0 running, 1 terminal (all stopped), 2 no candidates, 3 max steps, 4 rho passed (`end_at_rho`) |
 
 ### State
 

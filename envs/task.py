@@ -23,7 +23,7 @@ from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
 from .world import ExplorationWorld
 
 Cell = tuple[int, int]
-STOP_REASONS = ("", "terminal", "no_candidates", "max_steps")
+STOP_REASONS = ("", "terminal", "no_candidates", "max_steps", "rho")
 MAX_ROBOTS = 8
 CANDIDATE_PLANES = ("binary", "gain")
 REWARDS = ("paper", "path", "team")  # TaskConfig.reward: eq. 12's information reward, the metric's path cost, or the team's
@@ -52,6 +52,7 @@ class TaskConfig:
     reward: str = "paper"  # "paper": MI gain - path cost (eq. 12); "path": path cost + progress to rho (the metric; see ExplorationTask); "team": one reward for every robot, the team's progress to rho - its time and mean path
     progress_weight: float = 1.0  # reward="path": reward for raising the explored rate from 0 to rho
     team_path_share: float = 0.5  # reward="team": the share of the robots' mean path in a decision's cost, the rest the team's time (dt); 0: the time alone, what the makespan adds up
+    end_at_rho: bool = False  # train the way to rho alone: the episode ends (terminated, with stop_success_reward) at the decision the explored rate passes rho, and stop is valid only for a robot with nothing else to do (as an evaluation with the stop ignored); for a policy whose stop is learned apart (lags_rl.fit_stop)
     invalid_action_penalty: float = 0.1  # reward lost by choosing an empty candidate slot
     start: tuple[int, int] | None = None  # fixed start cell; None = random every episode
     image_size: tuple[int, int] | None = None  # the image (H, W): smaller maps padded, larger ones downsampled; None = largest map
@@ -318,6 +319,13 @@ class ExplorationTask:
     behind a corridor too narrow for the filter stay reachable. The episode also ends,
     terminated without a terminal reward, when no robot has a candidate or a target left, and
     is truncated after ``max_steps`` decisions.
+
+    ``end_at_rho`` trains the way to ``rho`` alone, for a policy whose stop is learned apart
+    (:mod:`lags_rl.fit_stop`): the episode ends at the decision the explored rate passes ``rho``
+    (terminated, stop reason ``"rho"``, every robot gets ``stop_success_reward`` on top of that
+    decision's reward), and stop is in a robot's mask only when it has no other action. The
+    return is then the metric's alone (path or time to ``rho``), without the chance of a stop
+    taken too early or too late.
     """
 
     def __init__(self, maps: GridMap | str | MapStream | Sequence[GridMap | str | MapStream],
@@ -480,6 +488,9 @@ class ExplorationTask:
             success = world.explored_rate > cfg.rho
             terminal = cfg.stop_success_reward if success else cfg.stop_failure_reward
             rewards = [r + terminal for r in rewards] if self.n_robots > 1 else [terminal]
+        elif cfg.end_at_rho and world.explored_rate > cfg.rho:
+            terminated, self.stop_reason = True, "rho"
+            rewards = [r + cfg.stop_success_reward for r in rewards]
         elif all(self.stopped[i] or (len(self.team_candidates[i]) == 0 and self.targets[i] is None)
                  for i in range(self.n_robots)):
             terminated, self.stop_reason = True, "no_candidates"
@@ -561,7 +572,7 @@ class ExplorationTask:
             "candidate_clearance": clearance,
             "candidate_is_local": is_local,
             "candidate_mask": mask,
-            "action_mask": np.append(mask, True),
+            "action_mask": np.append(mask, n == 0 or not self.config.end_at_rho),
             "explored_rate": np.array([world.explored_rate], dtype=np.float32),
         }
         if team:
@@ -586,9 +597,10 @@ class ExplorationTask:
         self._near_teammate[robot] = near
         valid = mask & ~near if self.config.mask_teammate_targets else mask
         keep_going = self.targets[robot] is not None and not self.stopped[robot]
+        may_stop = not self.config.end_at_rho or not (valid.any() or keep_going)
         return {
             "candidate_near_teammate": near,
             "teammate_positions": positions,
             "teammate_targets": targets,
-            "action_mask": np.concatenate([valid, [True, keep_going]]),
+            "action_mask": np.concatenate([valid, [may_stop, keep_going]]),
         }

@@ -22,7 +22,7 @@ class ExplorationEnv(EnvBase):
     candidates or, with ``K``, stops. The observation keys, the reward and the termination rules
     are those of :class:`envs.task.ExplorationTask` (see its docstring); the step output also
     carries ``path_length``, ``entropy``, ``efficiency`` and ``stop_reason`` (index into
-    ``envs.task.STOP_REASONS``: none, terminal, no_candidates, max_steps).
+    ``envs.task.STOP_REASONS``: none, terminal, no_candidates, max_steps, rho).
 
     Example::
 

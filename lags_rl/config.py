@@ -278,6 +278,12 @@ class TrainConfig:
         for key, kind, has in (("mask_omega", "lags", "an omega head"), ("stop_label_coef", "candidate", "a stop slot")):
             if getattr(self.loss, key) and self.model.kind != kind:
                 raise ValueError(f"loss.{key}: only model.kind={kind} has {has}, got model.kind={self.model.kind!r}")
+        if self.env.end_at_rho and self.model.kind != "candidate":
+            raise ValueError(f"env.end_at_rho: trains the candidate pointer (model.kind=candidate), whose action mask "
+                             f"holds the stop; the (omega, stop) head of model.kind={self.model.kind!r} would still stop")
+        if self.env.end_at_rho and self.loss.stop_label_coef:
+            raise ValueError("env.end_at_rho: the stop is masked while anything else is valid, so loss.stop_label_coef "
+                             "has nothing to teach; set it to 0")
         if self.loss.algorithm == "ppo" and self.model.kind != "candidate":
             raise ValueError(f"loss.algorithm: ppo trains the candidate pointer (model.kind=candidate; its minibatches "
                              f"would cut the LSTM's sequences), got model.kind={self.model.kind!r}")

@@ -238,3 +238,55 @@ def test_a_target_the_team_has_already_seen_is_dropped():
     observations, *_ = task.step_team(same, rng)
     assert task.targets == [None, None]
     assert not any(o["action_mask"][task.continue_action] for o in observations)
+
+
+def moving_episode(task: ExplorationTask, seed: int, stop_at: float | None = None):
+    """A seeded episode of random moves (never stop, unless the explored rate is past ``stop_at``:
+    then every robot stops): per decision the robots' actions, rewards, masks and the stop reason."""
+    rng, policy = np.random.default_rng(seed), np.random.default_rng(seed + 7)
+    observations = task.reset_team(rng)
+    history = []
+    while True:
+        masks = [obs["action_mask"].copy() for obs in observations]
+        if stop_at is not None and task.world.explored_rate > stop_at:
+            actions = [task.stop_action] * task.n_robots
+        else:
+            actions = []
+            for mask in masks:
+                moves = np.flatnonzero(mask)
+                moves = moves[moves != task.stop_action]
+                actions.append(int(policy.choice(moves)) if len(moves) else task.stop_action)
+        explored = task.world.explored_rate
+        observations, rewards, terminated, truncated, info = task.step_team(actions, rng)
+        history.append({"actions": actions, "rewards": rewards, "masks": masks, "explored_before": explored,
+                        "explored": info["explored_rate"], "reason": info["stop_reason"]})
+        if terminated or truncated:
+            return history
+
+
+@pytest.mark.parametrize("robots, reward", [(1, "path"), (2, "team"), (3, "team")])
+def test_end_at_rho_ends_the_episode_when_rho_is_passed_as_a_stop_right_after_it_would(robots, reward):
+    """The same seeded moves with and without ``end_at_rho``: the same decisions and rewards up
+    to the one that passes rho, which ends the episode with the success reward added; there the
+    episode without it stops every robot at the next decision and gets the success reward alone.
+    No robot may stop while it has another action."""
+    options = dict(reward=reward, stop_failure_reward=-2.0, sensor_radius=6, sensor_beams=180, max_steps=200)
+    make = lambda **extra: ExplorationTask(two_rooms(20, 40, name="rho"),  # noqa: E731
+                                           TaskConfig(robots=robots, candidate_source="frontier", **options, **extra))
+    for seed in (0, 1, 2):
+        ended = moving_episode(make(end_at_rho=True), seed)
+        plain = moving_episode(make(), seed, stop_at=0.95)
+        last = ended[-1]
+        assert last["reason"] == "rho" and last["explored"] > 0.95 >= last["explored_before"]
+        assert all(step["explored"] <= 0.95 for step in ended[:-1])
+        assert len(plain) == len(ended) + 1 and plain[-1]["reason"] == "terminal"
+        for a, b in zip(ended[:-1], plain):
+            assert a["actions"] == b["actions"] and a["rewards"] == b["rewards"]
+        assert last["actions"] == plain[len(ended) - 1]["actions"]
+        success = plain[-1]["rewards"]
+        assert success == [pytest.approx(1.0)] * robots  # the stop right after rho: the success reward alone
+        assert last["rewards"] == pytest.approx([r + 1.0 for r in plain[len(ended) - 1]["rewards"]])
+        stop = make().stop_action
+        for step in ended:
+            for mask in step["masks"]:
+                assert mask[stop] == (not np.delete(mask, stop).any())  # stop only with nothing else to do

@@ -598,6 +598,29 @@ def test_a_run_on_several_team_sizes_logs_its_episodes_per_size(team_config):
     assert logged.count("episode/makespan") == 2 and logged.count("episode/4_robots/makespan") == 2
 
 
+def test_a_run_that_ends_at_rho_trains_and_is_evaluated_to_its_stop(team_config, tmp_path):
+    """env.end_at_rho: the training episodes end when rho is passed; an evaluation of the
+    checkpoint still drives on past rho (here with the stop ignored, to the end of the map)."""
+    team_config.env.end_at_rho = True
+    team_config.env.reward = "team"
+    team_config.env.max_steps = 40
+    team_config.collector.workers = 1
+    learner = build_learner(team_config)
+    batch = rollout(team_config, learner, steps=120)
+    ended = batch.get(("next", "done")).reshape(-1)
+    explored = batch.get(("next", *team_key("observation", "explored_rate")))[:, 0, 0]
+    assert ended.any() and (explored[ended] > 0.95).all()  # every episode that ended passed rho
+    assert (explored[~ended] <= 0.95).all()  # and none went on past it
+    result = train(team_config, progress=False)
+    assert load_checkpoint(result["checkpoint"])["config"]["env"]["end_at_rho"] is True
+    method = make_method("pointer", checkpoint=result["checkpoint"], learned_stop=False)
+    grid_map = load_map(find_maps(team_config.maps)[0])
+    episode = method.run(grid_map, [(5, 5), (5, 20)], EpisodeSettings(sensor_radius=6, sensor_beams=120, max_steps=60),
+                         np.random.default_rng(0))
+    assert episode.stop_reason != "rho" and episode.path_length_to_95 is not None
+    assert episode.path_length > episode.path_length_to_95  # it drove on past rho
+
+
 @pytest.mark.parametrize("overrides, message", [
     (["collector.team_sizes=[0, 2]"], "collector.team_sizes: must be a list of robot counts 1-8"),
     (["collector.team_sizes=[2, 9]"], "collector.team_sizes: must be a list of robot counts 1-8"),

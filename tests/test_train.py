@@ -652,6 +652,9 @@ def test_deterministic_evaluation_takes_the_beta_mean_and_the_bernoulli_mode(tin
     (["loss.mask_omega=true", "model.kind=candidate", "logger.eval_every=0"],
      "loss.mask_omega: only model.kind=lags has an omega head"),
     (["collector.sync=true", "collector.backend=ray"], "collector.sync: needs backend=process"),
+    (["env.end_at_rho=true"], "env.end_at_rho: trains the candidate pointer"),
+    (["env.end_at_rho=true", "model.kind=candidate", "logger.eval_every=0", "loss.stop_label_coef=0.5"],
+     "env.end_at_rho: the stop is masked"),
 ])
 def test_training_setup_settings_are_checked_when_read(overrides, message):
     from lags_rl.config import ConfigError

@@ -114,11 +114,13 @@ class TeamLearned:
         self._policy = agent.get_policy_operator()
 
     def task_config(self, grid_map: GridMap, starts: list[Cell], settings: EpisodeSettings) -> TrainConfig:
-        """The checkpoint's config with this episode's team, starts, sensor, cap and image size."""
+        """The checkpoint's config with this episode's team, starts, sensor, cap and image size
+        (and never ``env.end_at_rho``)."""
         env = dataclasses.replace(
             self._config.env, robots=len(starts), starts=starts, start=None, max_steps=settings.max_steps,
             sensor_radius=settings.sensor_radius, sensor_beams=settings.sensor_beams, rho=settings.rho,
-            image_size=(max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE)), trace_cells=True)
+            image_size=(max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE)), trace_cells=True,
+            end_at_rho=False)  # an evaluation runs to the policy's stop (or the cap), whatever its training did
         return episode_on_map(self._config, env, grid_map.name)
 
     def run(self, grid_map: GridMap, starts: Sequence[Cell], settings: EpisodeSettings,
