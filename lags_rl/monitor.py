@@ -4,10 +4,10 @@ and team size.
 Every update (``train/...``): each loss term, the total, the entropy and each head's
 (``entropy_omega``, ``entropy_stop``; the candidate pointer has one head, ``entropy``), the policy
 lag ``log_ratio`` (mean of log pi_current(a) - the stored log-prob, before the step), the learning
-rate, the gradient norm, the critic's ``explained_variance`` of the batch's value targets, frames/s (a frame
-is one decision of the team). ``policy/...``: with
-the (omega, stop) head the omega distribution, the stop rate and the share of steps where omega
-mattered (``omega_matters_rate``, the steps whose omega term ``loss.mask_omega`` keeps); with the
+rate, the gradient norm, the critic's ``explained_variance`` of the batch's value targets,
+frames/s (a frame is one decision of the team). ``policy/...``: with the (omega, stop) head the
+omega distribution, the stop rate and the share of steps where omega mattered
+(``omega_matters_rate``, the steps whose omega term ``loss.mask_omega`` keeps); with the
 candidate pointer the share of robot decisions that chose stop, "continue" and a candidate.
 
 Every finished episode (``episode/...``), for every model kind on the group env (one robot is a
