@@ -318,14 +318,8 @@ class ExplorationTask:
     the same source's candidates without its clearance filter (``clearance_fallback``), so rooms
     behind a corridor too narrow for the filter stay reachable. The episode also ends,
     terminated without a terminal reward, when no robot has a candidate or a target left, and
-    is truncated after ``max_steps`` decisions.
-
-    ``end_at_rho`` trains the way to ``rho`` alone, for a policy whose stop is learned apart
-    (:mod:`lags_rl.fit_stop`): the episode ends at the decision the explored rate passes ``rho``
-    (terminated, stop reason ``"rho"``, every robot gets ``stop_success_reward`` on top of that
-    decision's reward), and stop is in a robot's mask only when it has no other action. The
-    return is then the metric's alone (path or time to ``rho``), without the chance of a stop
-    taken too early or too late.
+    is truncated after ``max_steps`` decisions. ``end_at_rho`` ends it at the decision that passes
+    ``rho`` (reason ``"rho"``, ``stop_success_reward`` for all; stop valid only with nothing else).
     """
 
     def __init__(self, maps: GridMap | str | MapStream | Sequence[GridMap | str | MapStream],
