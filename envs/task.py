@@ -19,7 +19,8 @@ from .candidates import CANDIDATE_SOURCES, CandidateSet, make_candidate_source, 
 from .map_stream import MapStream
 from .maps import GridMap, MapError, load_map
 from .resources import data_path
-from .sensor import FREE, OCCUPIED, UNKNOWN, BeamSensor
+from .image import BELIEF_TO_PROBABILITY, GAIN_PLANE_FLOOR, block_max, image_factor, mark
+from .sensor import BeamSensor
 from .world import ExplorationWorld
 
 Cell = tuple[int, int]
@@ -27,9 +28,6 @@ STOP_REASONS = ("", "terminal", "no_candidates", "max_steps", "rho")
 MAX_ROBOTS = 8
 CANDIDATE_PLANES = ("binary", "gain")
 REWARDS = ("paper", "path", "team")  # TaskConfig.reward: eq. 12's information reward, the metric's path cost, or the team's
-# "gain" plane: a candidate shows as GAIN_PLANE_FLOOR + (1 - floor) * min(MI / G_max, 1), so a
-# candidate is always visible and its brightness says how much one scan there would reveal
-GAIN_PLANE_FLOOR = 0.25
 # the maps this project generated itself (maps/train, maps/test), the default for training
 EMBEDDED_MAPS = data_path("maps")
 
@@ -134,13 +132,6 @@ def map_sources(maps: GridMap | str | MapStream | Sequence[GridMap | str | MapSt
     return out, (streams[0] if streams else None)
 
 
-# belief -> occupancy probability (paper section 4.1: unknown cells have p = 0.5)
-_BELIEF_TO_PROBABILITY = np.zeros(3, dtype=np.float32)
-_BELIEF_TO_PROBABILITY[UNKNOWN] = 0.5
-_BELIEF_TO_PROBABILITY[FREE] = 0.0
-_BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
-
-
 def team_starts(grid_map: GridMap, robots: int, rng: np.random.Generator, spread: float | None = 5.0,
                 first: Cell | None = None) -> list[Cell]:
     """Start cells for a team: robot 0 at ``first`` or else uniformly in the largest free component
@@ -161,34 +152,6 @@ def team_starts(grid_map: GridMap, robots: int, rng: np.random.Generator, spread
         others = near if len(near) >= robots - 1 else others
     picked = rng.choice(len(others), size=robots - 1, replace=False)
     return [first] + [tuple(int(v) for v in others[i]) for i in picked]
-
-
-# belief -> occupancy probability (paper section 4.1: unknown cells have p = 0.5)
-_BELIEF_TO_PROBABILITY = np.zeros(3, dtype=np.float32)
-_BELIEF_TO_PROBABILITY[UNKNOWN] = 0.5
-_BELIEF_TO_PROBABILITY[FREE] = 0.0
-_BELIEF_TO_PROBABILITY[OCCUPIED] = 1.0
-
-
-def image_factor(map_shape: tuple[int, int], image_size: tuple[int, int]) -> int:
-    """The one integer reduction that fits a ``map_shape`` map into an ``image_size`` image:
-    1 if it fits (the map is only padded), else ``ceil(max(H / h, W / w))``, the same on both
-    axes so the aspect ratio (and the shape of rooms) is kept."""
-    (height, width), (h, w) = map_shape, image_size
-    return max(1, -(-height // h), -(-width // w))
-
-
-def block_max(plane: np.ndarray, f: int) -> np.ndarray:
-    """(H, W) -> (ceil(H / f), ceil(W / f)): the maximum of every f x f block of ``plane``
-    (values >= 0; a block at the lower or right edge covers only the cells it holds). ``f = 1``
-    returns ``plane`` itself."""
-    if f == 1:
-        return plane
-    height, width = plane.shape
-    rows, cols = -(-height // f), -(-width // f)
-    padded = np.zeros((rows * f, cols * f), dtype=plane.dtype)  # 0 cannot win a max over values >= 0
-    padded[:height, :width] = plane
-    return padded.reshape(rows, f, cols, f).max(axis=(1, 3))
 
 
 def as_action_index(action: Any) -> int | None:
@@ -225,12 +188,6 @@ def describe_value(value: Any) -> str:
     return f"{text if len(text) <= 40 else text[:37] + '...'} ({type(value).__name__})"
 
 
-def _mark(plane: np.ndarray, pixels: np.ndarray, values) -> None:
-    """``plane[pixel] = max(plane[pixel], value)`` for every (row, col) of ``pixels`` (several
-    cells may share a pixel of a downsampled image: the largest value shows)."""
-    np.maximum.at(plane, (pixels[:, 0], pixels[:, 1]), values)
-
-
 class ExplorationTask:
     """``robots`` robots (default one) exploring maps drawn at random with one shared belief; at
     every decision each robot picks one of its candidates, or stops. ``maps``: maps, map files,
@@ -246,9 +203,9 @@ class ExplorationTask:
       instead of 1, so the network also sees what each candidate would reveal. With several
       robots two more planes: the teammates' cells, and their current targets.
     * A map larger than ``image_size`` is seen as a *downsampled global view*: every plane is
-      reduced by one integer factor ``f = ceil(max(H / h, W / w))`` (:func:`image_factor`, the
+      reduced by one integer factor ``f = ceil(max(H / h, W / w))`` (:func:`envs.image.image_factor`, the
       same on both axes, so rooms keep their shape), taking the **maximum** over each f x f block
-      (:func:`block_max`), then padded as above. Cell ``(r, c)`` is pixel ``(r // f, c // f)``
+      (:func:`envs.image.block_max`), then padded as above. Cell ``(r, c)`` is pixel ``(r // f, c // f)``
       (``position`` and ``candidate_points`` stay in map cells). Why the maximum: on the belief
       it reads occupied > unknown > free, so a block with any wall shows as a wall (a one-cell
       wall survives any f), a block with any unknown cell as unknown, and only a wholly known-free
@@ -384,7 +341,7 @@ class ExplorationTask:
     @property
     def image_factor(self) -> int:
         """The reduction ``f`` from the current map to the image (1 when the map fits): map cell
-        ``(r, c)`` is image pixel ``(r // f, c // f)``; see :func:`image_factor`."""
+        ``(r, c)`` is image pixel ``(r // f, c // f)``; see :func:`envs.image.image_factor`."""
         return image_factor(self._require_world().map.shape, self.image_size)
 
     @property
@@ -535,15 +492,15 @@ class ExplorationTask:
         f = image_factor((h, w), self.image_size)  # 1: the map fits and is only padded
         image = np.zeros((5 if team else 3,) + self.image_size, dtype=np.float32)
         image[0].fill(1.0)
-        belief = block_max(_BELIEF_TO_PROBABILITY[world.belief.array], f)
+        belief = block_max(BELIEF_TO_PROBABILITY[world.belief.array], f)
         image[0, : belief.shape[0], : belief.shape[1]] = belief
         r, c = world.robots[robot].position
         image[1, r // f, c // f] = 1.0
         if self.config.candidate_plane == "gain":
             share = np.minimum(cand.mi / self.sensor.max_gain, 1.0)
-            _mark(image[2], cand.points // f, GAIN_PLANE_FLOOR + (1.0 - GAIN_PLANE_FLOOR) * share)
+            mark(image[2], cand.points // f, GAIN_PLANE_FLOOR + (1.0 - GAIN_PLANE_FLOOR) * share)
         else:
-            _mark(image[2], cand.points // f, 1.0)
+            mark(image[2], cand.points // f, 1.0)
         points = np.zeros((k, 2), dtype=np.int64)
         points[:n] = cand.points
         mi = np.zeros(k, dtype=np.float32)
@@ -581,9 +538,9 @@ class ExplorationTask:
         positions = np.array([world.robots[j].position for j in mates], dtype=np.int64)
         targets = np.array([self.targets[j] if self.targets[j] is not None else (-1, -1) for j in mates], dtype=np.int64)
         f = self.image_factor
-        _mark(image[3], positions // f, 1.0)
+        mark(image[3], positions // f, 1.0)
         claimed = targets[(targets >= 0).all(axis=1)]
-        _mark(image[4], claimed // f, 1.0)
+        mark(image[4], claimed // f, 1.0)
         near = np.zeros(len(points), dtype=bool)
         if len(claimed):
             d2 = ((points[:, None, :] - claimed[None, :, :]) ** 2).sum(axis=-1)

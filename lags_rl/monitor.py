@@ -307,7 +307,7 @@ def last_episode_start(batch: TensorDictBase) -> int:
 
 
 def _image_factor(cells: np.ndarray, image_shape: tuple[int, int]) -> int:
-    """The reduction from map cells to image pixels (:func:`envs.task.image_factor`) for cells
+    """The reduction from map cells to image pixels (:func:`envs.image.image_factor`) for cells
     ``(..., 2)`` the robots stood on: the batch does not hold the map's shape, so the smallest
     integer factor that puts every cell inside the image (1 when the map fits it, as on every map
     up to the image's size; on a larger map it can only be under the true factor if the robots

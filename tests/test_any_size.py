@@ -21,7 +21,8 @@ from envs.gym_env import ExplorationGymEnv
 from envs.mapgen import FloorPlanParams, generate_floor_plan
 from envs.multi_robot import MultiRobotExplorationEnv
 from envs.sensor import FREE, OCCUPIED, UNKNOWN
-from envs.task import ExplorationTask, TaskConfig, block_max, image_factor
+from envs.image import block_max, image_factor
+from envs.task import ExplorationTask, TaskConfig
 from envs.torchrl_env import ExplorationEnv
 from lags_rl.checkpoint import CheckpointError
 from lags_rl.evaluate import main as evaluate_main
