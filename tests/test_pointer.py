@@ -39,10 +39,12 @@ def trained(pointer_config, tmp_path):
     return str(tmp_path / "runs" / "pointer" / "checkpoint.pt")
 
 
-def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings) -> tuple[float, int, str]:
+def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings,
+           image_size: tuple[int, int] | None = None) -> tuple[float, int, str]:
     """The episode of ``lags-pointer`` recomputed without torchrl's env: the plain task, seen as a
     team of one (two empty teammate planes, no candidate near a teammate, "continue" invalid),
-    the network's logits, the best valid action at every decision."""
+    the network's logits, the best valid action at every decision. The image is as large as the
+    map, or ``image_size``."""
     from lags_rl.checkpoint import config_of, load_checkpoint
     from lags_rl.team_env import make_team_agent
 
@@ -55,7 +57,7 @@ def replay(checkpoint: str, grid_map: GridMap, start, settings: EpisodeSettings)
     task = ExplorationTask([grid_map], config.env.__class__(
         **{**config.env.__dict__, "start": start, "max_steps": settings.max_steps,
            "sensor_radius": settings.sensor_radius, "sensor_beams": settings.sensor_beams,
-           "image_size": (max(grid_map.height, 20), max(grid_map.width, 20))}))
+           "image_size": image_size or (max(grid_map.height, 20), max(grid_map.width, 20))}))
     rng = np.random.default_rng(0)
     obs = task.reset(rng)
     steps = 0
@@ -86,6 +88,25 @@ def test_a_single_robot_run_trains_and_lags_pointer_replays_it_exactly(pointer_c
     assert (result.path_length, result.steps, result.stop_reason) == pytest.approx((path, steps, reason))
     again = make_method("lags-pointer", checkpoint=checkpoint).run(grid_map, (5, 5), SETTINGS, np.random.default_rng(1))
     assert again.path_length == result.path_length  # deterministic: the mode of the masked categorical
+
+
+def test_pointer_image_training_sees_maps_padded_or_downsampled_as_in_training(pointer_config, tmp_path):
+    """``image=training``: the network's image is the checkpoint's env.image_size (40x40), a smaller
+    map padded and a larger one downsampled (f = 2), exactly as the plain task builds it."""
+    checkpoint = trained(pointer_config, tmp_path)
+    small = load_map(find_maps(pointer_config.maps)[0])  # 20x29
+    large = two_rooms(40, 28, door=6, name="large")  # 42x59: downsampled by 2 into 40x40
+    for grid_map, start in ((small, (5, 5)), (large, (5, 5))):
+        method = make_method("lags-pointer", checkpoint=checkpoint, learned_stop=False, image="training")
+        result = method.run(grid_map, start, SETTINGS, np.random.default_rng(0))
+        assert method.task_config(grid_map, [start], SETTINGS).env.image_size == (40, 40)
+        path, steps, reason = replay(checkpoint, grid_map, start, SETTINGS, image_size=(40, 40))
+        assert (result.path_length, result.steps, result.stop_reason) == pytest.approx((path, steps, reason))
+    full = make_method("lags-pointer", checkpoint=checkpoint)
+    full.load()
+    assert full.task_config(large, [(5, 5)], SETTINGS).env.image_size == large.shape  # the default: the map's size
+    with pytest.raises(ValueError, match="image must be one of map, training, got 'half'"):
+        make_method("lags-pointer", checkpoint=checkpoint, image="half")
 
 
 def always_stop_checkpoint(pointer_config, tmp_path) -> str:

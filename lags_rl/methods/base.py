@@ -86,7 +86,8 @@ def register_method(name: str, *, team_variant: bool = False, deprecated: str | 
             TEAM_VARIANTS[name] = cls
             return cls
         METHODS[name] = cls
-        cls.name = name
+        if deprecated is None or "name" not in vars(cls):  # an old alias does not rename the class
+            cls.name = name
         if deprecated is not None:
             DEPRECATED[name] = deprecated
         return cls

@@ -37,6 +37,7 @@ from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, reg
 
 SHIPPED = data_path("checkpoints")
 BEST_POINTER = "lags_pointer_ppo.pt"  # the best shipped single-robot policy: what `pointer` runs by default
+IMAGES = ("map", "training")  # TeamLearned.image: the image the network sees, as large as the map or as in training
 
 
 def load_team_agent(config: TrainConfig):
@@ -64,6 +65,10 @@ class TeamLearned:
     policy's own stop is then ignored, as with ``learned_stop=false``; with a team, it stops the
     whole team (its statistics are those of the shared belief and the team's path).
 
+    ``image="training"`` shows the policy the map as it saw maps in training: in an image of the
+    checkpoint's ``env.image_size``, a smaller map padded and a larger one downsampled (the
+    default, ``"map"``, gives the network an image as large as the map: full resolution, no padding).
+
     ``stop_rule``, when set, is called at the start of every episode and returns that episode's
     stop test: called with the world before every decision, it stops the episode by returning
     True (``stop_classifier`` sets it; ``lags_rl.fit_stop`` collects its data through it).
@@ -73,6 +78,7 @@ class TeamLearned:
     learned_stop: bool = True
     stop_threshold: float | None = None  # None: stop when stop is the most probable action (the mode)
     stop_classifier: str = ""  # a stop classifier file: it decides the stop (lags_rl.fit_stop)
+    image: str = "map"  # "map": an image as large as the map; "training": the checkpoint's env.image_size
     team = True
     team_sizes = ANY_TEAM
     _policy: Any = field(default=None, init=False, repr=False)
@@ -80,6 +86,8 @@ class TeamLearned:
     stop_rule: Callable[[], Callable[[Any], bool]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        if self.image not in IMAGES:
+            raise ValueError(f"{self.name}: image must be one of {', '.join(IMAGES)}, got {self.image!r}")
         if self.stop_threshold is not None:
             if isinstance(self.stop_threshold, bool) or not isinstance(self.stop_threshold, (int, float)) \
                     or not 0.0 < self.stop_threshold <= 1.0:
@@ -116,10 +124,13 @@ class TeamLearned:
     def task_config(self, grid_map: GridMap, starts: list[Cell], settings: EpisodeSettings) -> TrainConfig:
         """The checkpoint's config with this episode's team, starts, sensor, cap and image size
         (and never ``env.end_at_rho``)."""
+        image_size = (max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE))
+        if self.image == "training" and self._config.env.image_size is not None:
+            image_size = tuple(self._config.env.image_size)  # padded or downsampled as in training
         env = dataclasses.replace(
             self._config.env, robots=len(starts), starts=starts, start=None, max_steps=settings.max_steps,
             sensor_radius=settings.sensor_radius, sensor_beams=settings.sensor_beams, rho=settings.rho,
-            image_size=(max(grid_map.height, MIN_IMAGE_SIZE), max(grid_map.width, MIN_IMAGE_SIZE)), trace_cells=True,
+            image_size=image_size, trace_cells=True,
             end_at_rho=False)  # an evaluation runs to the policy's stop (or the cap), whatever its training did
         return episode_on_map(self._config, env, grid_map.name)
 
