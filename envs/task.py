@@ -203,11 +203,11 @@ class ExplorationTask:
       instead of 1, so the network also sees what each candidate would reveal. With several
       robots two more planes: the teammates' cells, and their current targets.
     * A map larger than ``image_size`` is seen as a *downsampled global view*: every plane is
-      reduced by one integer factor ``f = ceil(max(H / h, W / w))`` (:func:`envs.image.image_factor`, the
-      same on both axes, so rooms keep their shape), taking the **maximum** over each f x f block
-      (:func:`envs.image.block_max`), then padded as above. Cell ``(r, c)`` is pixel ``(r // f, c // f)``
-      (``position`` and ``candidate_points`` stay in map cells). Why the maximum: on the belief
-      it reads occupied > unknown > free, so a block with any wall shows as a wall (a one-cell
+      reduced by one integer factor ``f = ceil(max(H / h, W / w))``
+      (:func:`envs.image.image_factor`, the same on both axes, so rooms keep their shape), taking
+      the **maximum** over each f x f block (:func:`envs.image.block_max`), then padded as above.
+      Cell ``(r, c)`` is pixel ``(r // f, c // f)`` (``position`` and ``candidate_points`` stay in
+      map cells). Why the maximum: on the belief it reads occupied > unknown > free, so a block with any wall shows as a wall (a one-cell
       wall survives any f), a block with any unknown cell as unknown, and only a wholly known-free
       block as free: the view never shows a wall or an unexplored area as free, and its pixels keep
       the three values a network was trained on (a mean would give 0.25 or 0.5 for a free block
