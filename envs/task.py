@@ -207,12 +207,13 @@ class ExplorationTask:
       (:func:`envs.image.image_factor`, the same on both axes, so rooms keep their shape), taking
       the **maximum** over each f x f block (:func:`envs.image.block_max`), then padded as above.
       Cell ``(r, c)`` is pixel ``(r // f, c // f)`` (``position`` and ``candidate_points`` stay in
-      map cells). Why the maximum: on the belief it reads occupied > unknown > free, so a block with any wall shows as a wall (a one-cell
-      wall survives any f), a block with any unknown cell as unknown, and only a wholly known-free
-      block as free: the view never shows a wall or an unexplored area as free, and its pixels keep
-      the three values a network was trained on (a mean would give 0.25 or 0.5 for a free block
-      with a wall in it, which reads as unknown). On the robot and candidate planes it keeps the
-      robot and every candidate visible (several candidates in one block: the brightest). Why one
+      map cells). Why the maximum: on the belief it reads occupied > unknown > free, so a block
+      with any wall shows as a wall (a one-cell wall survives any f), a block with any unknown
+      cell as unknown, and only a wholly known-free block as free: the view never shows a wall or
+      an unexplored area as free, and its pixels keep the three values a network was trained on
+      (a mean would give 0.25 or 0.5 for a free block with a wall in it, which reads as unknown).
+      On the robot and candidate planes it keeps the robot and every candidate visible (several
+      candidates in one block: the brightest). Why one
       global view and not a crop: the fixed-size networks of Table 3 (``lags``, ``gs``) then run
       on any map without retraining and still see the whole map, which the global score needs. A
       map that fits (``f = 1``) is not resampled, so its image is exactly what it always was.
