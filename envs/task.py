@@ -227,7 +227,8 @@ class ExplorationTask:
       int64 (a teammate without a target: -1, -1).
     * ``action_mask``: the valid candidates, then the stop action (always valid), then, with
       several robots, "continue to my current target" (valid while the robot has one).
-    * ``explored_rate`` (1,) float32.
+    * ``explored_rate`` (1,) float32 and ``unexplored_cells`` (1,) float32, the free cells still to
+      explore: both read the true map, for a privileged critic (a policy must not read them).
 
     Action of a robot: an integer; ``i < K`` drives to candidate ``i``, ``K`` stops, and with
     several robots ``K + 1`` keeps its current target. Choosing an empty slot wastes the step: the
@@ -526,6 +527,7 @@ class ExplorationTask:
             "candidate_mask": mask,
             "action_mask": np.append(mask, n == 0 or not self.config.end_at_rho),
             "explored_rate": np.array([world.explored_rate], dtype=np.float32),
+            "unexplored_cells": np.array([world.unexplored_cells], dtype=np.float32),
         }
         if team:
             obs.update(self._teammate_view(robot, image, points, mask))

@@ -230,11 +230,20 @@ class ExplorationWorld:
     def explored_rate(self) -> float:
         """Known-free cells of the start's free component over that component's size (eq. 15)."""
 
-        def rate() -> float:
-            known_free = self.belief.array == FREE
-            return float(np.count_nonzero(known_free & self._component)) / self._component_size
+        return self._known_free_count / self._component_size
 
-        return self._cached("explored_rate", rate, per_position=False)
+    @property
+    def unexplored_cells(self) -> int:
+        """Cells of the start's free component the belief does not yet hold free: the true free
+        area still to explore (privileged: it reads the true map)."""
+        return self._component_size - self._known_free_count
+
+    @property
+    def _known_free_count(self) -> int:
+        def count() -> int:
+            return int(np.count_nonzero((self.belief.array == FREE) & self._component))
+
+        return self._cached("known_free_count", count, per_position=False)
 
     @property
     def efficiency(self) -> float:

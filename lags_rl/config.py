@@ -68,6 +68,9 @@ class ModelConfig:
     kind: str = "lags"  # "lags": the (omega, stop) network of Table 3 (one robot); "candidate": a shared-parameter policy that picks a candidate itself (teams: env.robots > 1)
     stop_bias: float = -3.0  # initial bias of the stop logit (only a fresh network; a loaded one keeps its weights): -3 (p = 0.047) stops within 30 decisions with p = 0.76, -5 (p = 0.0067) with 0.18
     privileged_critic: bool = False  # model.kind=candidate: the critic also reads the true explored rate (the known map; training only, the actor never sees it): an asymmetric actor-critic
+    privileged_area: bool = False  # with privileged_critic: the critic also reads the free cells still to explore (true map; the explored rate alone does not give them across map sizes)
+    critic_hidden: int = 0  # model.kind=candidate: 0: the value is linear in its inputs; > 0: an MLP with two hidden layers of this width
+    critic_detached: bool = False  # model.kind=candidate: the value loss does not train the image encoder (the critic reads the embedding without its gradient)
     init_from: str | None = None  # a checkpoint whose weights start a new run (not a resume: a fresh optimiser and counters); every actor tensor must fit, critic tensors are taken where they fit (a team run from a single-robot pointer)
     centralised_critic: bool = False  # model.kind=candidate: one value for the whole team, from every robot's embedding (pooled: any team size) and, with privileged_critic, the true explored rate; for env.reward=team
     candidate_attention: int = 0  # model.kind=candidate: transformer layers over the candidates before they are scored (each scored knowing the others; stop also reads them); 0: each candidate scored alone
@@ -80,6 +83,12 @@ class ModelConfig:
                  "needs model.kind=candidate (the paper's network has no separate critic input)", self.privileged_critic)
         _require(not self.centralised_critic or self.kind == "candidate", "centralised_critic",
                  "needs model.kind=candidate (the paper's network drives one robot)", self.centralised_critic)
+        _require(not self.privileged_area or self.privileged_critic, "privileged_area",
+                 "needs model.privileged_critic=true (both read the true map)", self.privileged_area)
+        _require(self.critic_hidden >= 0, "critic_hidden", "must be >= 0", self.critic_hidden)
+        for name in ("critic_hidden", "critic_detached"):
+            _require(not getattr(self, name) or self.kind == "candidate", name,
+                     "needs model.kind=candidate (the paper's network shares its LSTM with the critic)", getattr(self, name))
         _require(self.candidate_attention >= 0, "candidate_attention", "must be >= 0", self.candidate_attention)
         _require(not self.candidate_attention or self.kind == "candidate", "candidate_attention",
                  "needs model.kind=candidate (the paper's network scores no candidates)", self.candidate_attention)
@@ -102,12 +111,14 @@ class LossConfig:
     max_grad_norm: float = 40.0  # gradients are clipped to this norm
     normalize_advantage: str = "batch"  # "batch": standardise the advantages over each update's batch (one worker's T steps, or every worker's with collector.sync); "none": the raw GAE advantages
     mask_omega: bool = False  # model.kind=lags: drop omega's log-probability where omega did not matter (a stop, or no omega in [0, 1] changes the chosen candidate); unbiased, less variance
+    critic_warmup_frames: int = 0  # the first frames update the critic only (every other term reported but not applied): a new critic learns before its advantages move the actor; with model.critic_detached the actor stays as it was
     stop_label_coef: float = 0.0  # model.kind=candidate: weight of a binary cross-entropy teaching the stop probability whether the true explored rate is above env.rho (a privileged label: training only, the actor never reads it); 0: the stop learns from the reward alone
 
     def __post_init__(self) -> None:
         _require(0.0 < self.gamma <= 1.0, "gamma", "must be in (0, 1]", self.gamma)
         _require(0.0 <= self.lmbda <= 1.0, "lmbda", "must be in [0, 1]", self.lmbda)
         _require(self.critic_coeff >= 0.0, "critic_coeff", "must be >= 0", self.critic_coeff)
+        _require(self.critic_warmup_frames >= 0, "critic_warmup_frames", "must be >= 0", self.critic_warmup_frames)
         for name in ("entropy_coeff", "stop_label_coef"):
             _require(getattr(self, name) >= 0.0, name, "must be >= 0", getattr(self, name))
         _require(self.max_grad_norm > 0.0, "max_grad_norm", "must be > 0", self.max_grad_norm)

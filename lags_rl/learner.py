@@ -47,6 +47,7 @@ class Learner:
     teacher: Teacher | None = None  # config.teacher: DAgger, then a decaying cloning term (lags_rl.teacher)
     policy: Any = None  # acting_policy(agent, config)
     passes: tuple[int, int] = (1, 1)  # (epochs, minibatches) of each batch: A2C one step on it, PPO loss.ppo_*
+    critic_warmup_frames: int = 0  # loss.critic_warmup_frames: until then only the critic's term is applied
     counters: dict[str, int] = field(default_factory=lambda: {"updates": 0, "frames": 0, "episodes": 0})
 
 
@@ -76,7 +77,7 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
     teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
     learner = Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher, acting_policy(agent, config),
-                      passes)
+                      passes, config.loss.critic_warmup_frames)
     if resume is not None:
         state = resume_state(resume, config, agent)
         optimizer.load_state_dict(state["optimizer"])
@@ -138,8 +139,8 @@ def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.o
 
 # the settings that shape the network: a resumed run that changes one cannot load its weights (not
 # env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
-NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.centralised_critic", "model.candidate_attention",
-                "env.image_size")
+NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.privileged_area", "model.critic_hidden",
+                "model.centralised_critic", "model.candidate_attention", "env.image_size")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:
@@ -197,18 +198,20 @@ def update(learner: Learner, batch: TensorDictBase, max_grad_norm: float, frames
     With a teacher (``frames``: collected before this batch) the batch is labelled and
     ``loss_clone`` (its weight times the cross-entropy to the teacher's actions) joins the sum;
     while imitating, the policy-gradient and entropy terms are reported but not applied, and
-    ``teacher.replay_batches`` more steps are taken on minibatches of the aggregate (DAgger)."""
+    ``teacher.replay_batches`` more steps are taken on minibatches of the aggregate (DAgger).
+    Before ``loss.critic_warmup_frames`` only the critic's term is applied (and no replay)."""
     with torch.no_grad(), set_recurrent_mode(True):
         learner.advantage(batch)
     teacher = learner.teacher
     imitating = teacher is not None and teacher.imitating(frames)
+    warming = frames < learner.critic_warmup_frames
     labelled = teacher.label(batch) if teacher is not None else None  # flat, as the minibatches
     if imitating:
         teacher.add(labelled)
-    steps = [_objective_step(learner, part, labels, frames, imitating, max_grad_norm)
+    steps = [_objective_step(learner, part, labels, frames, imitating, warming, max_grad_norm)
              for part, labels in minibatches(batch, labelled, *learner.passes)]
     learner.scheduler.step()
-    for _ in range(teacher.settings.replay_batches if imitating else 0):  # DAgger: retrain on the aggregate
+    for _ in range(teacher.settings.replay_batches if imitating and not warming else 0):  # DAgger: retrain on the aggregate
         replayed, _ = teacher.cross_entropy(teacher.replay())
         _step(learner, replayed, max_grad_norm)
     out = {name: sum(step[name] for step in steps) / len(steps) for name in steps[0]}
@@ -243,9 +246,9 @@ def minibatches(batch: TensorDictBase, labelled: TensorDictBase | None, epochs: 
 
 
 def _objective_step(learner: Learner, batch: TensorDictBase, labelled: TensorDictBase | None, frames: int,
-                    imitating: bool, max_grad_norm: float) -> dict[str, float]:
-    """The loss on ``batch`` (with the teacher's cloning term on ``labelled``), one step on it,
-    and what :func:`update` reports of it."""
+                    imitating: bool, warming: bool, max_grad_norm: float) -> dict[str, float]:
+    """The loss on ``batch`` (with the teacher's cloning term on ``labelled``), one step on it
+    (on the critic's term alone while ``warming``), and what :func:`update` reports of it."""
     losses = learner.loss(batch)
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     teacher, extra = learner.teacher, {}
@@ -257,7 +260,8 @@ def _objective_step(learner: Learner, batch: TensorDictBase, labelled: TensorDic
     for name, value in terms.items():
         if not torch.isfinite(value):
             raise TrainingError(f"{name} is {value.item()} (non-finite)")
-    applied = {k: v for k, v in terms.items() if not (imitating and k in ("loss_objective", "loss_entropy"))}
+    applied = ({"loss_critic": terms["loss_critic"]} if warming else
+               {k: v for k, v in terms.items() if not (imitating and k in ("loss_objective", "loss_entropy"))})
     total = sum(applied.values())
     grad_norm = _step(learner, total, max_grad_norm)
     out = {k: float(v.detach()) for k, v in terms.items()}

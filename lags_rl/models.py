@@ -28,6 +28,8 @@ PettingZoo group as a batch dimension it is the shared-parameter team policy (on
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict.nn import CompositeDistribution, TensorDictModule, TensorDictSequential
 from torch import nn
@@ -268,37 +270,76 @@ class CandidateHead(nn.Module):
         return torch.cat([scores, self.extra(summary)], dim=-1)
 
 
-class PrivilegedValue(nn.Module):
-    """V = w . [embedding, e] + b, with e the true explored rate (an asymmetric actor-critic: the
+AREA_SCALE = 1000.0  # a privileged critic reads the free cells still to explore in thousands
+
+
+@dataclass(frozen=True)
+class CriticSettings:
+    """What the value reads and how (``config.model``): ``privileged`` the true explored rate e,
+    ``area`` also the free cells still to explore (``unexplored_cells`` / :data:`AREA_SCALE`),
+    ``width`` 0 a linear value, else an MLP with two hidden layers of that width, ``detached``
+    the value loss does not train the image encoder (the critic reads the embedding without
+    its gradient: the actor's features learn from the policy's terms only)."""
+
+    privileged: bool = False
+    area: bool = False
+    width: int = 0
+    detached: bool = False
+
+    @property
+    def privileged_keys(self) -> tuple[str, ...]:
+        return ("explored_rate",) * self.privileged + ("unexplored_cells",) * self.area
+
+    def layers(self, inputs: int) -> tuple[str, nn.Module]:
+        """The value's layers over ``inputs`` numbers, and their attribute name (``linear``, as
+        in every checkpoint before the MLP, or ``mlp``)."""
+        if not self.width:
+            return "linear", nn.Linear(inputs, 1)
+        return "mlp", nn.Sequential(nn.Linear(inputs, self.width), nn.ReLU(), nn.Linear(self.width, self.width),
+                                    nn.ReLU(), nn.Linear(self.width, 1))
+
+    def inputs(self, embedding: torch.Tensor, privileged: tuple[torch.Tensor, ...]) -> list[torch.Tensor]:
+        """The embedding (detached if so set) and the privileged inputs, scaled, as one list."""
+        scale = {"explored_rate": 1.0, "unexplored_cells": 1.0 / AREA_SCALE}
+        extra = [value.to(embedding.dtype) * scale[key] for key, value in zip(self.privileged_keys, privileged)]
+        return [embedding.detach() if self.detached else embedding, *extra]
+
+
+class RobotValue(nn.Module):
+    """Each robot's value from its own embedding: V = w . [embedding, e] + b, with e the true explored rate (an asymmetric actor-critic: the
     critic reads what only training knows). Under ``env.reward=path`` the value is the progress
     still to come, ``progress_weight * (1 - min(e, rho) / rho)``, minus the path still to drive: the
     first part is linear in e, which the belief image can only guess (it does not show how much of
-    the map is still unseen)."""
+    the map is still unseen). The path still to drive grows with the free area still unseen,
+    which e alone does not give across map sizes: with ``settings.area`` the value also reads
+    it; with ``settings.width`` it is an MLP of its inputs (:class:`CriticSettings`)."""
 
-    def __init__(self, hidden: int) -> None:
+    def __init__(self, hidden: int, settings: CriticSettings = CriticSettings(privileged=True)) -> None:
         super().__init__()
-        self.linear = nn.Linear(hidden + 1, 1)
+        self.settings = settings
+        self.layer_name, layers = settings.layers(hidden + len(settings.privileged_keys))
+        self.add_module(self.layer_name, layers)
 
-    def forward(self, embedding: torch.Tensor, explored_rate: torch.Tensor) -> torch.Tensor:
-        return self.linear(torch.cat([embedding, explored_rate.to(embedding.dtype)], dim=-1))
+    def forward(self, embedding: torch.Tensor, *privileged: torch.Tensor) -> torch.Tensor:
+        return getattr(self, self.layer_name)(torch.cat(self.settings.inputs(embedding, privileged), dim=-1))
 
 
 class TeamValue(nn.Module):
     """A centralised critic for a team with one reward: V = w . [mean_i h_i, max_i h_i, e] + b,
     the same for every robot, from every robot's embedding ``h_i`` (``[..., N, hidden]``, pooled
     over the robots, so it runs with any team size) and, when privileged, the true explored rate
-    ``e`` (the team's: robot 0's); else ``e`` is left out. Returns ``[..., N, 1]``."""
+    ``e`` (the team's: robot 0's); else ``e`` is left out. Returns ``[..., N, 1]``. The other
+    :class:`CriticSettings` as in :class:`RobotValue`."""
 
-    def __init__(self, hidden: int, privileged: bool) -> None:
+    def __init__(self, hidden: int, settings: CriticSettings = CriticSettings()) -> None:
         super().__init__()
-        self.privileged = privileged
-        self.linear = nn.Linear(2 * hidden + int(privileged), 1)
+        self.settings = settings
+        self.layer_name, layers = settings.layers(2 * hidden + len(settings.privileged_keys))
+        self.add_module(self.layer_name, layers)
 
-    def forward(self, embedding: torch.Tensor, explored_rate: torch.Tensor | None = None) -> torch.Tensor:
-        parts = [embedding.mean(-2), embedding.amax(-2)]
-        if self.privileged:
-            parts.append(explored_rate[..., 0, :].to(embedding.dtype))
-        value = self.linear(torch.cat(parts, dim=-1))
+    def forward(self, embedding: torch.Tensor, *privileged: torch.Tensor) -> torch.Tensor:
+        team, *extra = self.settings.inputs(embedding, tuple(value[..., 0, :] for value in privileged))
+        value = getattr(self, self.layer_name)(torch.cat([team.mean(-2), team.amax(-2), *extra], dim=-1))
         return value.unsqueeze(-2).expand(*embedding.shape[:-1], 1)
 
 
@@ -318,6 +359,7 @@ def make_candidate_agent(
     turn_radius: float | None = None,
     centralised_critic: bool = False,
     candidate_attention: int = 0,
+    critic: CriticSettings | None = None,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -329,9 +371,10 @@ def make_candidate_agent(
     -> ``logits`` -> ``MaskedCategorical`` (the mask as bool; stop is always valid); critic: a
     linear value of the same embedding (decentralised: each robot's own observation, which already
     holds the shared belief and every teammate's cell and target). With ``privileged_critic`` the
-    value is linear in the embedding and the true explored rate (:class:`PrivilegedValue`), which
+    value is linear in the embedding and the true explored rate (:class:`RobotValue`), which
     the actor never reads: the policy stays a function of the belief, and only the advantages
-    (training) use the known map. ``scoring``: the LAGS rule whose local score is a candidate
+    (training) use the known map. ``critic`` (:class:`CriticSettings`, the default from
+    ``privileged_critic``) can add the unexplored area, an MLP and a detached embedding. ``scoring``: the LAGS rule whose local score is a candidate
     feature (:func:`candidate_features`; the run's ``config.scoring``). With ``turn_radius`` the
     robots of a decision choose in turn (:class:`lags_rl.turns.TurnOrderedCategorical`, needs
     ``group``): each without the candidates within that many cells of the targets chosen before it.
@@ -374,13 +417,16 @@ def make_candidate_agent(
         distribution_kwargs=dist_kwargs,
         return_log_prob=True,
     )
+    settings = critic if critic is not None else CriticSettings(privileged=privileged_critic)
+    if settings.privileged != privileged_critic:
+        raise ValueError(f"critic={settings} disagrees with privileged_critic={privileged_critic}")
+    if settings.area and not settings.privileged:
+        raise ValueError("a critic reading the unexplored area needs privileged_critic=True")
+    value_in = [key("embedding")] + [obs(name) for name in settings.privileged_keys]
     if centralised_critic:
-        critic = ValueOperator(TeamValue(hidden, privileged_critic),
-                               in_keys=[key("embedding")] + ([obs("explored_rate")] if privileged_critic else []),
-                               out_keys=[key("state_value")])
-    elif privileged_critic:
-        critic = ValueOperator(PrivilegedValue(hidden), in_keys=[key("embedding"), obs("explored_rate")],
-                               out_keys=[key("state_value")])
+        value = TeamValue(hidden, settings)
+    elif settings != CriticSettings():
+        value = RobotValue(hidden, settings)
     else:
-        critic = ValueOperator(nn.Linear(hidden, 1), in_keys=[key("embedding")], out_keys=[key("state_value")])
-    return ActorValueOperator(encoder, actor, critic)
+        value = nn.Linear(hidden, 1)
+    return ActorValueOperator(encoder, actor, ValueOperator(value, in_keys=value_in, out_keys=[key("state_value")]))

@@ -39,7 +39,7 @@ from envs import BeamSensor, GridMap
 from envs.multi_robot import MultiRobotExplorationEnv
 
 from .config import TrainConfig, turn_radius
-from .models import RECURRENT_KEYS, make_candidate_agent
+from .models import RECURRENT_KEYS, CriticSettings, make_candidate_agent
 
 GROUP = "robot"
 IMAGE_PLANES = 5  # belief, own cell, candidates, teammates' cells, teammates' targets (envs.multi_robot)
@@ -239,4 +239,12 @@ def make_team_agent(config: TrainConfig):
                                 scoring=config.scoring,
                                 turn_radius=turn_radius(config),
                                 centralised_critic=config.model.centralised_critic,
-                                candidate_attention=config.model.candidate_attention)
+                                candidate_attention=config.model.candidate_attention,
+                                critic=critic_settings(config))
+
+
+def critic_settings(config: TrainConfig) -> CriticSettings:
+    """What the run's critic reads and how (``config.model``'s critic settings)."""
+    model = config.model
+    return CriticSettings(privileged=model.privileged_critic, area=model.privileged_area, width=model.critic_hidden,
+                          detached=model.critic_detached)

@@ -14,7 +14,7 @@ from envs import GridMap, find_maps, load_map
 from envs.task import ExplorationTask
 from lags_rl.config import load_config
 from lags_rl.methods import EpisodeSettings, make_method
-from lags_rl.models import CandidateHead, PrivilegedValue
+from lags_rl.models import CandidateHead, RobotValue
 from lags_rl.learner import build_learner, save
 from lags_rl.train import train
 
@@ -180,7 +180,7 @@ def test_the_privileged_critic_reads_the_true_explored_rate_and_the_actor_never_
     td = env.reset()
     rate_key = team_key("observation", "explored_rate")
     with torch.no_grad():
-        weight_e = next(m for m in critic.modules() if isinstance(m, PrivilegedValue)).linear.weight[0, -1]
+        weight_e = next(m for m in critic.modules() if isinstance(m, RobotValue)).linear.weight[0, -1]
         values, logits = [], []
         for rate in (0.1, 0.6):
             probe = td.clone()

@@ -31,6 +31,7 @@ def test_initial_state_by_hand():
     expected = {(r, c) for r in range(1, 4) for c in range(1, 29) if (r - 2) ** 2 + (c - 2) ** 2 <= 9}
     assert known_free == expected
     assert world.explored_rate == pytest.approx(len(expected) / (3 * 28))
+    assert world.unexplored_cells == 3 * 28 - len(expected)
     assert world.entropy == np.count_nonzero(belief == UNKNOWN)
     assert world.initial_entropy == 5 * 30
     assert world.path_length == 0.0 and world.efficiency == 0.0
@@ -239,3 +240,22 @@ def test_driving_back_over_scanned_cells_reveals_what_fresh_scans_do(test_maps_d
     for cell in set(cells):
         expected |= brute_force_scan(m.occupied, cell, 8, 360)
     assert {tuple(x) for x in np.argwhere(world.belief.array != UNKNOWN)} == expected
+
+
+def test_the_unexplored_cells_are_the_start_components_free_cells_not_yet_known_free():
+    """The privileged area still to explore, counted by hand: the start's component (the two
+    rooms and their door, not the closet) minus its known-free cells, after every move; a map
+    fully explored has none left."""
+    grid_map = two_rooms()
+    world = ExplorationWorld(grid_map, start=(3, 3), sensor=BeamSensor(4, 360))
+    free = grid_map.free
+    component = np.zeros_like(free)
+    component[1:7, 1:18] = free[1:7, 1:18]  # both rooms and the door; the closet lies at columns 19..20
+    assert np.count_nonzero(component) == world.free_cells
+    for _ in range(5):  # on to the known cell farthest right, then the next: the whole component
+        reachable = np.argwhere(np.isfinite(world.distances(0)))
+        world.move_to(tuple(reachable[np.lexsort((reachable[:, 0], reachable[:, 1]))[-1]]))
+        known = np.count_nonzero((world.belief.array == FREE) & component)
+        assert world.unexplored_cells == np.count_nonzero(component) - known
+        assert world.explored_rate == known / np.count_nonzero(component)
+    assert world.unexplored_cells == 0 and world.explored_rate == 1.0
