@@ -306,13 +306,14 @@ class CriticSettings:
 
 
 class RobotValue(nn.Module):
-    """Each robot's value from its own embedding: V = w . [embedding, e] + b, with e the true explored rate (an asymmetric actor-critic: the
-    critic reads what only training knows). Under ``env.reward=path`` the value is the progress
-    still to come, ``progress_weight * (1 - min(e, rho) / rho)``, minus the path still to drive: the
-    first part is linear in e, which the belief image can only guess (it does not show how much of
-    the map is still unseen). The path still to drive grows with the free area still unseen,
-    which e alone does not give across map sizes: with ``settings.area`` the value also reads
-    it; with ``settings.width`` it is an MLP of its inputs (:class:`CriticSettings`)."""
+    """Each robot's value from its own embedding: V = w . [embedding, e] + b, with e the true
+    explored rate (an asymmetric actor-critic: the critic reads what only training knows). Under
+    ``env.reward=path`` the value is the progress still to come, ``progress_weight * (1 - min(e,
+    rho) / rho)``, minus the path still to drive: the first part is linear in e, which the belief
+    image can only guess (it does not show how much of the map is still unseen). The path still
+    to drive grows with the free area still unseen, which e alone does not give across map sizes:
+    with ``settings.area`` the value also reads it; with ``settings.width`` it is an MLP of its
+    inputs (:class:`CriticSettings`)."""
 
     def __init__(self, hidden: int, settings: CriticSettings = CriticSettings(privileged=True)) -> None:
         super().__init__()
@@ -374,8 +375,9 @@ def make_candidate_agent(
     value is linear in the embedding and the true explored rate (:class:`RobotValue`), which
     the actor never reads: the policy stays a function of the belief, and only the advantages
     (training) use the known map. ``critic`` (:class:`CriticSettings`, the default from
-    ``privileged_critic``) can add the unexplored area, an MLP and a detached embedding. ``scoring``: the LAGS rule whose local score is a candidate
-    feature (:func:`candidate_features`; the run's ``config.scoring``). With ``turn_radius`` the
+    ``privileged_critic``) can add the unexplored area, an MLP and a detached embedding.
+    ``scoring``: the LAGS rule whose local score is a candidate feature
+    (:func:`candidate_features`; the run's ``config.scoring``). With ``turn_radius`` the
     robots of a decision choose in turn (:class:`lags_rl.turns.TurnOrderedCategorical`, needs
     ``group``): each without the candidates within that many cells of the targets chosen before it.
     With ``centralised_critic`` (needs ``group``) the value is the team's, one for every robot,
