@@ -16,9 +16,12 @@ from kit import REPO, TEST_MAPS_DIR, TRAIN_MAPS_DIR, two_rooms
 GOLDEN = REPO / "tests" / "data" / "single_robot_episodes.json"
 
 
+ADDED_SINCE = ("unexplored_cells",)  # observation keys newer than the recording: checked apart
+
+
 def digest(obs: dict) -> str:
     h = hashlib.sha256()
-    for key in sorted(obs):
+    for key in sorted(set(obs) - set(ADDED_SINCE)):
         h.update(key.encode())
         h.update(np.ascontiguousarray(obs[key]).tobytes())
     return h.hexdigest()[:16]
@@ -41,6 +44,8 @@ def record_single_robot_episodes() -> list[dict]:
                 if policy.random() < 0.05:
                     action = int(cfg.max_candidates - 1)  # sometimes an empty slot (invalid)
                 obs, reward, terminated, truncated, info = task.step(action, rng)
+                free = task.world.free_cells  # the newer key agrees with the recorded explored rate
+                assert obs["unexplored_cells"][0] == free - round(float(obs["explored_rate"][0]) * free)
                 steps.append({"action": action, "reward": reward.hex(), "obs": digest(obs), "terminated": terminated,
                               "truncated": truncated, "path_length": info["path_length"].hex(),
                               "stop_reason": info["stop_reason"]})
@@ -54,7 +59,8 @@ def record_single_robot_episodes() -> list[dict]:
 
 def test_one_robot_is_the_single_robot_task_bit_for_bit():
     """tests/data/single_robot_episodes.json was recorded by the single-robot task before it
-    served teams (commit 37941c0): observations, rewards (float hex), path lengths, traces."""
+    served teams (commit 37941c0): observations (the keys of that time), rewards (float hex), path
+    lengths, traces."""
     assert record_single_robot_episodes() == json.loads(GOLDEN.read_text())
 
 
