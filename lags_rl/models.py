@@ -286,6 +286,10 @@ class CriticSettings:
     width: int = 0
     detached: bool = False
 
+    def __post_init__(self) -> None:
+        if self.area and not self.privileged:
+            raise ValueError("a critic reading the unexplored area needs privileged=True (both read the true map)")
+
     @property
     def privileged_keys(self) -> tuple[str, ...]:
         return ("explored_rate",) * self.privileged + ("unexplored_cells",) * self.area
@@ -355,12 +359,11 @@ def make_candidate_agent(
     teammates: bool = True,
     candidate_hidden: int = 64,
     stop_bias: float = -3.0,
-    privileged_critic: bool = False,
+    critic: CriticSettings = CriticSettings(),
     scoring: LagsScoring | None = None,
     turn_radius: float | None = None,
     centralised_critic: bool = False,
     candidate_attention: int = 0,
-    critic: CriticSettings | None = None,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -371,17 +374,17 @@ def make_candidate_agent(
     sharing). Trunk: :class:`PooledConvEncoder` -> ``embedding``; actor: :class:`CandidateHead`
     -> ``logits`` -> ``MaskedCategorical`` (the mask as bool; stop is always valid); critic: a
     linear value of the same embedding (decentralised: each robot's own observation, which already
-    holds the shared belief and every teammate's cell and target). With ``privileged_critic`` the
+    holds the shared belief and every teammate's cell and target). With ``critic.privileged`` the
     value is linear in the embedding and the true explored rate (:class:`RobotValue`), which
     the actor never reads: the policy stays a function of the belief, and only the advantages
-    (training) use the known map. ``critic`` (:class:`CriticSettings`, the default from
-    ``privileged_critic``) can add the unexplored area, an MLP and a detached embedding.
+    (training) use the known map; the other :class:`CriticSettings` add the unexplored area, an
+    MLP and a detached embedding.
     ``scoring``: the LAGS rule whose local score is a candidate feature
     (:func:`candidate_features`; the run's ``config.scoring``). With ``turn_radius`` the
     robots of a decision choose in turn (:class:`lags_rl.turns.TurnOrderedCategorical`, needs
     ``group``): each without the candidates within that many cells of the targets chosen before it.
     With ``centralised_critic`` (needs ``group``) the value is the team's, one for every robot,
-    from all robots' embeddings (:class:`TeamValue`; with ``privileged_critic`` also the true
+    from all robots' embeddings (:class:`TeamValue`; with ``critic.privileged`` also the true
     explored rate): the critic of a team rewarded as one (``env.reward=team``). With
     ``candidate_attention`` layers the candidates attend to each other before they are scored
     (:class:`CandidateAttention`).
@@ -419,16 +422,11 @@ def make_candidate_agent(
         distribution_kwargs=dist_kwargs,
         return_log_prob=True,
     )
-    settings = critic if critic is not None else CriticSettings(privileged=privileged_critic)
-    if settings.privileged != privileged_critic:
-        raise ValueError(f"critic={settings} disagrees with privileged_critic={privileged_critic}")
-    if settings.area and not settings.privileged:
-        raise ValueError("a critic reading the unexplored area needs privileged_critic=True")
-    value_in = [key("embedding")] + [obs(name) for name in settings.privileged_keys]
+    value_in = [key("embedding")] + [obs(name) for name in critic.privileged_keys]
     if centralised_critic:
-        value = TeamValue(hidden, settings)
-    elif settings != CriticSettings():
-        value = RobotValue(hidden, settings)
+        value = TeamValue(hidden, critic)
+    elif critic != CriticSettings():
+        value = RobotValue(hidden, critic)
     else:
         value = nn.Linear(hidden, 1)
     return ActorValueOperator(encoder, actor, ValueOperator(value, in_keys=value_in, out_keys=[key("state_value")]))

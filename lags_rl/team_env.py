@@ -235,12 +235,11 @@ def make_team_agent(config: TrainConfig):
     return make_candidate_agent(IMAGE_PLANES, config.model.hidden,
                                 max_gain=float(BeamSensor(env.sensor_radius, env.sensor_beams).max_gain),
                                 radius=float(env.sensor_radius), group=GROUP, n_extra=2, teammates=True,
-                                stop_bias=config.model.stop_bias, privileged_critic=config.model.privileged_critic,
+                                stop_bias=config.model.stop_bias, critic=critic_settings(config),
                                 scoring=config.scoring,
                                 turn_radius=turn_radius(config),
                                 centralised_critic=config.model.centralised_critic,
-                                candidate_attention=config.model.candidate_attention,
-                                critic=critic_settings(config))
+                                candidate_attention=config.model.candidate_attention)
 
 
 def critic_settings(config: TrainConfig) -> CriticSettings:
