@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -26,10 +27,11 @@ import torch
 from tensordict.nn import InteractionType
 
 from envs import GridMap
-from envs.resources import data_path
+from envs.resources import data_path, resolve_path
 
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import MIN_IMAGE_SIZE, TrainConfig, episode_on_map
+from ..ensemble import mixture_policy
 from ..rollout import drive_episode
 from ..stop_classifier import BeliefStats, StopClassifier, load_stop_classifier
 from ..team_env import make_team_agent, make_team_env, team_key
@@ -37,7 +39,10 @@ from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, reg
 
 SHIPPED = data_path("checkpoints")
 BEST_POINTER = "lags_pointer_ppo.pt"  # the best shipped single-robot policy: what `pointer` runs by default
-IMAGES = ("map", "training")  # TeamLearned.image: the image the network sees, as large as the map or as in training
+IMAGES = ("map", "training")
+# the task settings that shape what a policy reads and chooses among: members of an ensemble share them
+SAME_OBSERVATION = ("max_candidates", "candidate_source", "candidate_options", "clearance_fallback", "candidate_plane",
+                    "teammate_radius")  # TeamLearned.image: the image the network sees, as large as the map or as in training
 
 
 def load_team_agent(config: TrainConfig):
@@ -69,6 +74,11 @@ class TeamLearned:
     checkpoint's ``env.image_size``, a smaller map padded and a larger one downsampled (the
     default, ``"map"``, gives the network an image as large as the map: full resolution, no padding).
 
+    ``ensemble=A.pt+B.pt`` adds policies that vote with the checkpoint's: the action probabilities
+    of all of them are averaged (:func:`lags_rl.ensemble.mixture_policy`) and the mode of the
+    mixture acts. Each must read the observation of the checkpoint's task (the same candidates,
+    candidate count and image planes; :data:`SAME_OBSERVATION`) and choose in turn alike.
+
     ``stop_rule``, when set, is called at the start of every episode and returns that episode's
     stop test: called with the world before every decision, it stops the episode by returning
     True (``stop_classifier`` sets it; ``lags_rl.fit_stop`` collects its data through it).
@@ -79,6 +89,7 @@ class TeamLearned:
     stop_threshold: float | None = None  # None: stop when stop is the most probable action (the mode)
     stop_classifier: str = ""  # a stop classifier file: it decides the stop (lags_rl.fit_stop)
     image: str = "map"  # "map": an image as large as the map; "training": the checkpoint's env.image_size
+    ensemble: str = ""  # more checkpoints, joined by "+", whose policies vote with this one's (mean probabilities)
     team = True
     team_sizes = ANY_TEAM
     _policy: Any = field(default=None, init=False, repr=False)
@@ -109,17 +120,40 @@ class TeamLearned:
         return method
 
     def load(self) -> None:
-        state = load_checkpoint(self.checkpoint)
+        config, policy = self._load_policy(self.checkpoint)
+        policies = [policy]
+        for path in self.ensemble_paths():
+            member, member_policy = self._load_policy(path)
+            differ = [f"env.{key}" for key in SAME_OBSERVATION if getattr(member.env, key) != getattr(config.env, key)]
+            differ += ["model.turn_order"] * (member.model.turn_order != config.model.turn_order)
+            differ += ["env.robots (one robot or a team)"] * ((member.env.robots == 1) != (config.env.robots == 1))
+            if differ:
+                raise CheckpointError(f"{path}: {self.name}: ensemble: its {', '.join(differ)} differ from "
+                                      f"{self.checkpoint}'s; the members must read the same observation")
+            policies.append(member_policy)
+        self._config = config
+        self._policy = mixture_policy(policies)
+
+    def ensemble_paths(self) -> list[str]:
+        """The ``ensemble`` checkpoints, resolved; CheckpointError for one that is not a file."""
+        paths = [str(resolve_path(part)) for part in self.ensemble.split("+") if part.strip()]
+        for path in paths:
+            if not Path(path).is_file():
+                raise CheckpointError(f"{self.name}: ensemble: {path}: no such file")
+        return paths
+
+    def _load_policy(self, path: str):
+        """(config, policy operator in eval mode) of a ``model.kind=candidate`` checkpoint."""
+        state = load_checkpoint(path)
         config = config_of(state)
         if config.model.kind != "candidate":
-            raise CheckpointError(f"{self.checkpoint}: {self.name} needs a model.kind=candidate checkpoint "
+            raise CheckpointError(f"{path}: {self.name} needs a model.kind=candidate checkpoint "
                                   f"(configs/multi_robot.yaml, configs/lags_pointer.yaml), this one is "
                                   f"model.kind={config.model.kind} (run it with lags or gs)")
         agent = load_team_agent(config)
-        load_weights(agent, state["model"], self.checkpoint,
+        load_weights(agent, state["model"], path,
                      f"the network of its config (model.kind=candidate, model.hidden={config.model.hidden})")
-        self._config = config
-        self._policy = agent.get_policy_operator()
+        return config, agent.get_policy_operator()
 
     def task_config(self, grid_map: GridMap, starts: list[Cell], settings: EpisodeSettings) -> TrainConfig:
         """The checkpoint's config with this episode's team, starts, sensor, cap and image size
