@@ -39,10 +39,10 @@ from .base import ANY_TEAM, ONE_ROBOT, Cell, EpisodeResult, EpisodeSettings, reg
 
 SHIPPED = data_path("checkpoints")
 BEST_POINTER = "lags_pointer_ppo.pt"  # the best shipped single-robot policy: what `pointer` runs by default
-IMAGES = ("map", "training")
-# the task settings that shape what a policy reads and chooses among: members of an ensemble share them
+IMAGES = ("map", "training")  # TeamLearned.image: the image the network sees, as large as the map or as in training
+# the task settings that shape what a policy reads and chooses among: the members of an ensemble share them
 SAME_OBSERVATION = ("max_candidates", "candidate_source", "candidate_options", "clearance_fallback", "candidate_plane",
-                    "teammate_radius")  # TeamLearned.image: the image the network sees, as large as the map or as in training
+                    "teammate_radius")
 
 
 def load_team_agent(config: TrainConfig):
