@@ -48,9 +48,15 @@ def mixture_policy(policies: Sequence[ProbabilisticTensorDictSequential]) -> Pro
         return policies[0]
     distribution = policies[0].module[-1]
     logits_key, mask_key = distribution.in_keys[0], distribution.in_keys[1]  # (logits, mask, ...) of make_candidate_agent
+    if _leaf(logits_key) != "logits" or _leaf(mask_key) != "action_mask":
+        raise ValueError(f"mixture_policy: the distribution reads {distribution.in_keys}, not (logits, action_mask, ...)")
     members = [TensorDictSequential(*policy.module[:-1]) for policy in policies]
     for policy, member in zip(policies, members):
         if logits_key not in member.out_keys or type(policy.module[-1]) is not type(distribution) \
                 or policy.module[-1].in_keys != distribution.in_keys:
             raise ValueError("mixture_policy: every policy must write the same logits into the same distribution")
     return type(policies[0])(MixtureLogits(members, logits_key, mask_key), distribution)
+
+
+def _leaf(key) -> str:
+    return key[-1] if isinstance(key, tuple) else key
