@@ -67,7 +67,7 @@ def test_an_ensemble_of_a_policy_with_itself_drives_its_episode():
 
 
 def test_an_ensemble_member_must_read_the_same_observation_and_exist():
-    with pytest.raises(CheckpointError, match=r"lags_pointer\.pt: pointer: ensemble: its env\.candidate_source differ"):
+    with pytest.raises(CheckpointError, match=r"lags_pointer\.pt: pointer: ensemble: its env\.candidate_source differs from"):
         loaded(PPO, ensemble=str(SHIPPED / "lags_pointer.pt"))  # frontier candidates, the others lattice
     with pytest.raises(CheckpointError, match="env.robots"):
         loaded(PPO, ensemble=str(SHIPPED / "multi_robot_team_attention.pt"))  # a team's, choosing in turn

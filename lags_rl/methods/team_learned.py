@@ -128,7 +128,8 @@ class TeamLearned:
             differ += ["model.turn_order"] * (member.model.turn_order != config.model.turn_order)
             differ += ["env.robots (one robot or a team)"] * ((member.env.robots == 1) != (config.env.robots == 1))
             if differ:
-                raise CheckpointError(f"{path}: {self.name}: ensemble: its {', '.join(differ)} differ from "
+                raise CheckpointError(f"{path}: {self.name}: ensemble: its {', '.join(differ)} "
+                                      f"{'differs' if len(differ) == 1 else 'differ'} from "
                                       f"{self.checkpoint}'s; the members must read the same observation")
             policies.append(member_policy)
         self._config = config
