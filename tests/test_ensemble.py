@@ -44,7 +44,6 @@ def test_the_mixture_gives_each_action_the_members_mean_probability_and_its_mode
             mixture = torch.softmax(out.get(team_key("logits")).masked_fill(~valid, -torch.inf), -1)
             torch.testing.assert_close(mixture, by_hand, rtol=1e-5, atol=1e-6)
             assert torch.equal(out.get(team_key("action")), by_hand.argmax(-1))
-            assert (mixture[~valid] == 0).all()
             td.set(team_key("action"), out.get(team_key("action")))
             td = env.step(td)
             if bool(td.get(("next", "done")).any()):
