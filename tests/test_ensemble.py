@@ -70,7 +70,7 @@ def test_an_ensemble_member_must_read_the_same_observation_and_exist():
         loaded(PPO, ensemble=str(SHIPPED / "lags_pointer.pt"))  # frontier candidates, the others lattice
     with pytest.raises(CheckpointError, match="env.robots"):
         loaded(PPO, ensemble=str(SHIPPED / "multi_robot_team_attention.pt"))  # a team's, choosing in turn
-    with pytest.raises(CheckpointError, match="ensemble: .*nowhere.pt: no such file"):
+    with pytest.raises(CheckpointError, match="nowhere.pt: no such checkpoint"):
         loaded(PPO, ensemble=f"{ATTENTION}+nowhere.pt")
     assert parse_method_spec(f"pointer:ensemble={ATTENTION}+{PPO}:learned_stop=false") == \
         ("pointer", {"ensemble": f"{ATTENTION}+{PPO}", "learned_stop": False})

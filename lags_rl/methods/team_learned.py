@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -122,7 +121,7 @@ class TeamLearned:
     def load(self) -> None:
         config, policy = self._load_policy(self.checkpoint)
         policies = [policy]
-        for path in self.ensemble_paths():
+        for path in (str(resolve_path(part)) for part in self.ensemble.split("+") if part.strip()):
             member, member_policy = self._load_policy(path)
             differ = [f"env.{key}" for key in SAME_OBSERVATION if getattr(member.env, key) != getattr(config.env, key)]
             differ += ["model.turn_order"] * (member.model.turn_order != config.model.turn_order)
@@ -134,14 +133,6 @@ class TeamLearned:
             policies.append(member_policy)
         self._config = config
         self._policy = mixture_policy(policies)
-
-    def ensemble_paths(self) -> list[str]:
-        """The ``ensemble`` checkpoints, resolved; CheckpointError for one that is not a file."""
-        paths = [str(resolve_path(part)) for part in self.ensemble.split("+") if part.strip()]
-        for path in paths:
-            if not Path(path).is_file():
-                raise CheckpointError(f"{self.name}: ensemble: {path}: no such file")
-        return paths
 
     def _load_policy(self, path: str):
         """(config, policy operator in eval mode) of a ``model.kind=candidate`` checkpoint."""
