@@ -54,6 +54,7 @@ One ``gymnasium.spaces.Dict`` per robot, the robot's own view (K = ``max_candida
 | `candidate_is_local` | (K,) bool (`MultiBinary`) | proposed by the local round of the sampler |
 | `candidate_mask` | (K,) bool (`MultiBinary`) | the slot holds a candidate |
 | `candidate_near_teammate` | (K,) bool (`MultiBinary`) | within `teammate_radius` of a teammate's current target (N > 1 only) |
+| `candidate_teammate_distance` | (K,) float32 | shortest path length to the candidate of any teammate that has not stopped, in cells; inf where none reaches it; empty slots zero (N > 1 only) |
 | `teammate_positions` | (N-1, 2) int64 | the other robots' cells, in robot order (N > 1 only) |
 | `teammate_targets` | (N-1, 2) int64 | their current targets, (-1, -1) for none (N > 1 only) |
 | `explored_rate` | (1,) float32 | known-free cells of the explored component over its size |
@@ -224,6 +225,7 @@ def robot_observation_space(task: ExplorationTask) -> spaces.Dict:
     if n > 1:
         mates = np.broadcast_to(last, (n - 1, 2)).copy()
         entries["candidate_near_teammate"] = spaces.MultiBinary(k)
+        entries["candidate_teammate_distance"] = spaces.Box(0.0, np.inf, shape=(k,), dtype=np.float32)
         entries["teammate_positions"] = spaces.Box(np.zeros((n - 1, 2), dtype=np.int64), mates, dtype=np.int64)
         entries["teammate_targets"] = spaces.Box(np.full((n - 1, 2), -1, dtype=np.int64), mates, dtype=np.int64)
     return spaces.Dict(entries)

@@ -223,8 +223,10 @@ class ExplorationTask:
       (K,) distance to the nearest known obstacle, ``candidate_is_local`` (K,) bool,
       ``candidate_mask`` (K,) bool (valid slot). Empty slots are zero.
     * with several robots: ``candidate_near_teammate`` (K,) bool (within ``teammate_radius`` of a
-      teammate's current target), ``teammate_positions`` and ``teammate_targets`` (N - 1, 2)
-      int64 (a teammate without a target: -1, -1).
+      teammate's current target), ``candidate_teammate_distance`` (K,) float32 (the shortest path
+      length to the candidate of any teammate that has not stopped, inf where none reaches it),
+      ``teammate_positions`` and ``teammate_targets`` (N - 1, 2) int64 (a teammate without a
+      target: -1, -1).
     * ``action_mask``: the valid candidates, then the stop action (always valid), then, with
       several robots, "continue to my current target" (valid while the robot has one).
     * ``explored_rate`` (1,) float32 and ``unexplored_cells`` (1,) float32, the free cells still to
@@ -535,7 +537,8 @@ class ExplorationTask:
 
     def _teammate_view(self, robot: int, image: np.ndarray, points: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:
         """The teammates' planes (image planes 3 and 4), their cells and targets, the flag of
-        candidates near a teammate's target, and the action mask with "continue"."""
+        candidates near a teammate's target, the nearest teammate's path to each candidate, and
+        the action mask with "continue"."""
         world = self._require_world()
         mates = [j for j in range(self.n_robots) if j != robot]
         positions = np.array([world.robots[j].position for j in mates], dtype=np.int64)
@@ -549,11 +552,17 @@ class ExplorationTask:
             d2 = ((points[:, None, :] - claimed[None, :, :]) ** 2).sum(axis=-1)
             near = mask & (d2 <= self.config.teammate_radius**2).any(axis=1)
         self._near_teammate[robot] = near
+        teammate_distance = np.zeros(len(points), dtype=np.float32)
+        if mask.any():  # the nearest teammate still exploring, by its own path (inf: none reaches it)
+            rows, cols = points[mask, 0], points[mask, 1]
+            paths = [world.distances(j)[rows, cols] for j in mates if not self.stopped[j]]
+            teammate_distance[mask] = np.min(paths, axis=0) if paths else np.inf
         valid = mask & ~near if self.config.mask_teammate_targets else mask
         keep_going = self.targets[robot] is not None and not self.stopped[robot]
         may_stop = not self.config.end_at_rho or not (valid.any() or keep_going)
         return {
             "candidate_near_teammate": near,
+            "candidate_teammate_distance": teammate_distance,
             "teammate_positions": positions,
             "teammate_targets": targets,
             "action_mask": np.concatenate([valid, [may_stop, keep_going]]),

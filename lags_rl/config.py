@@ -74,6 +74,7 @@ class ModelConfig:
     init_from: str | None = None  # a checkpoint whose weights start a new run (not a resume: a fresh optimiser and counters); every actor tensor must fit, critic tensors are taken where they fit (a team run from a single-robot pointer)
     centralised_critic: bool = False  # model.kind=candidate: one value for the whole team, from every robot's embedding (pooled: any team size) and, with privileged_critic, the true explored rate; for env.reward=team
     candidate_attention: int = 0  # model.kind=candidate: transformer layers over the candidates before they are scored (each scored knowing the others; stop also reads them); 0: each candidate scored alone
+    teammate_distance: bool = False  # model.kind=candidate: each candidate also reads the nearest teammate's path to it (exp(-d / 2R); 0 alone or where no teammate reaches it); from a checkpoint without it (init_from), that input starts unread
     turn_order: bool = False  # model.kind=candidate: the robots of a team decision choose in turn (rotating with the decision), each without the candidates within env.teammate_radius of the targets chosen before it (lags_rl.turns)
 
     def __post_init__(self) -> None:
@@ -92,6 +93,8 @@ class ModelConfig:
         _require(self.candidate_attention >= 0, "candidate_attention", "must be >= 0", self.candidate_attention)
         _require(not self.candidate_attention or self.kind == "candidate", "candidate_attention",
                  "needs model.kind=candidate (the paper's network scores no candidates)", self.candidate_attention)
+        _require(not self.teammate_distance or self.kind == "candidate", "teammate_distance",
+                 "needs model.kind=candidate (the paper's network scores no candidates)", self.teammate_distance)
         _require(not self.turn_order or self.kind == "candidate", "turn_order",
                  "needs model.kind=candidate (the paper's network drives one robot)", self.turn_order)
 

@@ -24,7 +24,7 @@ from .collect import frames_per_update
 from .config import ConfigError, OptimConfig, TrainConfig
 from .lags_head import decision_head
 from .loss import DiagnosedA2CLoss, DiagnosedClipPPOLoss, StopLabel, a2c_objective, ppo_objective
-from .models import make_agent
+from .models import make_agent, unread_features
 from .teacher import Teacher
 from .team_env import GROUP, make_team_agent
 
@@ -92,10 +92,13 @@ def start_from(agent, path: str | Path) -> None:
     """``model.init_from``: load the weights of the checkpoint ``path`` into a new run's ``agent``.
     Every tensor of the actor (the image encoder and the policy head) must fit, else one
     :class:`CheckpointError` line; the critic's are taken where their shapes fit and start
-    fresh elsewhere (e.g. a team's centralised critic over a single-robot pointer)."""
+    fresh elsewhere (e.g. a team's centralised critic over a single-robot pointer). A candidate
+    feature this network reads and the file's did not (``model.teammate_distance``) starts with
+    zero weights (:func:`lags_rl.models.unread_features`): the policy starts as the file's."""
     if not Path(path).is_file():
         raise CheckpointError(f"model.init_from={path}: no such checkpoint")
-    weights, own = load_checkpoint(path)["model"], agent.state_dict()
+    own = agent.state_dict()
+    weights = unread_features(load_checkpoint(path)["model"], own)
     fits = {k: v for k, v in weights.items() if k in own and getattr(v, "shape", None) == own[k].shape}
     actor = {t.data_ptr() for t in agent.get_policy_operator().state_dict().values()}
     missing = [k for k, v in own.items() if v.data_ptr() in actor and k not in fits]
@@ -140,7 +143,7 @@ def _polynomial_schedule(optim: OptimConfig, per_update: int, optimizer: torch.o
 # the settings that shape the network: a resumed run that changes one cannot load its weights (not
 # env.robots: the observation and action shapes are the same at every team size, lags_rl.team_env)
 NETWORK_KEYS = ("model.kind", "model.hidden", "model.privileged_critic", "model.privileged_area", "model.critic_hidden",
-                "model.centralised_critic", "model.candidate_attention", "env.image_size")
+                "model.centralised_critic", "model.candidate_attention", "model.teammate_distance", "env.image_size")
 
 
 def _setting(config: TrainConfig, key: str) -> Any:

@@ -165,6 +165,9 @@ def make_agent(image_size: tuple[int, int], hidden: int = 256, stop_bias: float 
 # pointer express the LAGS rule's score exactly (the teacher's, lags_rl.teacher): distance / the decision's
 # largest distance (eq. 13's d) and the local score of eq. 10-11
 CANDIDATE_FEATURES = 9
+# with ``teammate_distance``: one more, the nearest teammate's path to the candidate as exp(-d / (2R))
+# (0 where no teammate reaches it, so a robot alone reads 0 everywhere)
+TEAMMATE_DISTANCE_SCALE = 2.0
 CANDIDATE_KEYS = ("position", "candidate_points", "candidate_mi", "candidate_distance", "candidate_clearance",
                   "candidate_is_local")
 
@@ -189,11 +192,14 @@ class PooledConvEncoder(ImageEncoder):
 
 
 def candidate_features(position, points, mi, distance, clearance, is_local, near_teammate, max_gain: float,
-                       radius: float, scoring: LagsScoring | None = None) -> torch.Tensor:
+                       radius: float, scoring: LagsScoring | None = None, teammate_distance=None) -> torch.Tensor:
     """(..., K, 9) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`).
     The last two: ``d`` of eq. 13 (empty slots are zero, so the largest distance is the valid
     slots' largest) and the local score of eq. 10-11 under ``scoring`` (default: the paper's), so
-    the rule's score at omega = 0, ``local + eta (1 - d)`` (eq. 14), is linear in the features."""
+    the rule's score at omega = 0, ``local + eta (1 - d)`` (eq. 14), is linear in the features.
+    With ``teammate_distance`` (the env's ``candidate_teammate_distance``, cells) a tenth:
+    ``exp(-d_mate / (2R))``, near 1 where a teammate is about as close as the robot could be, 0
+    where none reaches the candidate."""
     scoring = scoring if scoring is not None else LagsScoring()
     offset = (points - position.unsqueeze(-2)).float() / radius
     if near_teammate is None:
@@ -204,7 +210,24 @@ def candidate_features(position, points, mi, distance, clearance, is_local, near
     local = local_scores(mi, clearance, max_gain, scoring)  # eq. 10-11
     scalars = torch.stack([mi / max_gain, distance / radius, clearance / radius, is_local.float(),
                            near_teammate.float()], dim=-1)
-    return torch.cat([scalars, offset, share.unsqueeze(-1), local.unsqueeze(-1)], dim=-1)
+    columns = [scalars, offset, share.unsqueeze(-1), local.unsqueeze(-1)]
+    if teammate_distance is not None:
+        columns.append(torch.exp(-teammate_distance.float() / (TEAMMATE_DISTANCE_SCALE * radius)).unsqueeze(-1))
+    return torch.cat(columns, dim=-1)
+
+
+def unread_features(weights: dict, own: dict) -> dict:
+    """``weights`` (a candidate pointer's state dict) for a network ``own`` that reads more
+    candidate features: each ``phi.0.weight`` with fewer input columns than ``own``'s gets zero
+    columns for the features it never read (:func:`candidate_features` appends them last), so
+    the network's outputs are the file's."""
+    out = dict(weights)
+    for key, value in weights.items():
+        target = own.get(key)
+        if (key.endswith("phi.0.weight") and target is not None and value.ndim == 2 and target.ndim == 2
+                and value.shape[0] == target.shape[0] and value.shape[1] < target.shape[1]):
+            out[key] = torch.cat([value, value.new_zeros(value.shape[0], target.shape[1] - value.shape[1])], 1)
+    return out
 
 
 class CandidateAttention(nn.Module):
@@ -237,15 +260,19 @@ class CandidateHead(nn.Module):
     fresh policy rarely stops), continue at 0. With ``attention`` layers (:class:`CandidateAttention`)
     the ``phi_i`` first attend to each other, and the extra logits also read the valid candidates'
     largest ``phi`` (stop can weigh the best gain left); the forward then needs ``valid``, the
-    candidates' part of the action mask.
+    candidates' part of the action mask. With ``teammate_distance`` each candidate also has the
+    tenth feature of :func:`candidate_features` (the nearest teammate's path to it), and the
+    forward needs it.
     """
 
     def __init__(self, hidden: int, max_gain: float, radius: float, n_extra: int = 2, candidate_hidden: int = 64,
-                 stop_bias: float = -3.0, scoring: LagsScoring | None = None, attention: int = 0) -> None:
+                 stop_bias: float = -3.0, scoring: LagsScoring | None = None, attention: int = 0,
+                 teammate_distance: bool = False) -> None:
         super().__init__()
         self.max_gain, self.radius = float(max_gain), float(radius)
         self.scoring = scoring if scoring is not None else LagsScoring()
-        self.phi = nn.Sequential(nn.Linear(CANDIDATE_FEATURES, candidate_hidden), nn.ReLU(),
+        self.teammate_distance = teammate_distance
+        self.phi = nn.Sequential(nn.Linear(CANDIDATE_FEATURES + teammate_distance, candidate_hidden), nn.ReLU(),
                                  nn.Linear(candidate_hidden, candidate_hidden), nn.ReLU())
         self.attention = CandidateAttention(candidate_hidden, attention) if attention else None
         self.score = nn.Sequential(nn.Linear(candidate_hidden + hidden, candidate_hidden), nn.ReLU(),
@@ -255,9 +282,13 @@ class CandidateHead(nn.Module):
             self.extra.bias.zero_()
             self.extra.bias[0].fill_(stop_bias)
 
-    def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None, valid=None):
+    def forward(self, embedding, position, points, mi, distance, clearance, is_local, near_teammate=None, valid=None,
+                teammate_distance=None):
+        if self.teammate_distance and teammate_distance is None:
+            raise ValueError("CandidateHead(teammate_distance=True) needs the candidates' teammate distances")
         features = candidate_features(position, points, mi, distance, clearance, is_local, near_teammate,
-                                      self.max_gain, self.radius, self.scoring)
+                                      self.max_gain, self.radius, self.scoring,
+                                      teammate_distance if self.teammate_distance else None)
         phi = self.phi(features)
         summary = embedding
         if self.attention is not None:
@@ -364,6 +395,7 @@ def make_candidate_agent(
     turn_radius: float | None = None,
     centralised_critic: bool = False,
     candidate_attention: int = 0,
+    teammate_distance: bool = False,
 ) -> ActorValueOperator:
     """The candidate-pointer actor-critic: the policy picks a candidate slot (or stop, continue).
 
@@ -387,7 +419,8 @@ def make_candidate_agent(
     from all robots' embeddings (:class:`TeamValue`; with ``critic.privileged`` also the true
     explored rate): the critic of a team rewarded as one (``env.reward=team``). With
     ``candidate_attention`` layers the candidates attend to each other before they are scored
-    (:class:`CandidateAttention`).
+    (:class:`CandidateAttention`). With ``teammate_distance`` (needs ``teammates``) the head also
+    reads ``candidate_teammate_distance``, the nearest teammate's path to each candidate.
     """
     from torchrl.modules import MaskedCategorical
 
@@ -400,12 +433,14 @@ def make_candidate_agent(
     candidate_in = [obs(k) for k in CANDIDATE_KEYS] + ([obs("candidate_near_teammate")] if teammates else [])
     encoder = TensorDictModule(PooledConvEncoder(in_channels, hidden), in_keys=[obs("image")],
                                out_keys=[key("embedding")])
-    if candidate_attention:
+    if candidate_attention or teammate_distance:
         if not teammates:
-            raise ValueError("candidate_attention needs teammates=True (the mask follows near_teammate)")
-        candidate_in.append(key("action_mask"))
+            raise ValueError("candidate_attention and teammate_distance need teammates=True (the team's keys)")
+        candidate_in.append(key("action_mask"))  # ``valid``, read with attention
+    if teammate_distance:
+        candidate_in.append(obs("candidate_teammate_distance"))
     head = TensorDictModule(CandidateHead(hidden, max_gain, radius, n_extra, candidate_hidden, stop_bias, scoring,
-                                          candidate_attention),
+                                          candidate_attention, teammate_distance),
                             in_keys=[key("embedding"), *candidate_in], out_keys=[key("logits")])
     if turn_radius is None:
         distribution, dist_keys, dist_kwargs = MaskedCategorical, {}, {}

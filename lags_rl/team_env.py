@@ -52,7 +52,8 @@ def team_key(*names: str) -> tuple[str, ...]:
 
 class TeamOfOne(Transform):
     """The observation layout of a team for a group of one robot: the image gets the two
-    teammate planes (zero: no teammate), ``candidate_near_teammate`` is all zero, and the action
+    teammate planes (zero: no teammate), ``candidate_near_teammate`` is all zero,
+    ``candidate_teammate_distance`` inf on every candidate (no teammate reaches it), and the action
     mask gets the "continue" slot (K + 1), never valid alone: the single-robot task drives to the
     target before the next decision, so there is nothing to keep. The env's actions stay those of
     the single-robot task (K candidates and stop: ``envs.task.ExplorationTask.check_action``
@@ -60,6 +61,7 @@ class TeamOfOne(Transform):
 
     IMAGE, MASK = team_key("observation", "image"), team_key("action_mask")
     NEAR, MI = team_key("observation", "candidate_near_teammate"), team_key("observation", "candidate_mi")
+    MATE_DISTANCE, CANDIDATES = team_key("observation", "candidate_teammate_distance"), team_key("observation", "candidate_mask")
 
     def __init__(self) -> None:
         super().__init__(in_keys=[], out_keys=[])
@@ -69,6 +71,8 @@ class TeamOfOne(Transform):
         planes = image.new_zeros(*image.shape[:-3], IMAGE_PLANES - image.shape[-3], *image.shape[-2:])
         tensordict.set(self.IMAGE, torch.cat([image, planes], -3))
         tensordict.set(self.NEAR, torch.zeros(tensordict.get(self.MI).shape, dtype=torch.int8))
+        filled = tensordict.get(self.CANDIDATES).bool()
+        tensordict.set(self.MATE_DISTANCE, torch.where(filled, torch.inf, 0.0).to(torch.float32))
         mask = tensordict.get(self.MASK)
         tensordict.set(self.MASK, torch.cat([mask, mask.new_zeros(*mask.shape[:-1], 1)], -1))
         return tensordict
@@ -81,6 +85,9 @@ class TeamOfOne(Transform):
         spec[self.IMAGE] = Bounded(0.0, 1.0, shape=(*image.shape[:-3], IMAGE_PLANES, *image.shape[-2:]),
                                    dtype=image.dtype, device=image.device)
         spec[self.NEAR] = spec[team_key("observation", "candidate_is_local")].clone()  # as with a team: int8 flags
+        distance = spec[team_key("observation", "candidate_distance")]
+        spec[self.MATE_DISTANCE] = Bounded(0.0, torch.inf, shape=distance.shape, dtype=distance.dtype,
+                                           device=distance.device)
         mask = spec[self.MASK]
         spec[self.MASK] = Categorical(2, shape=(*mask.shape[:-1], mask.shape[-1] + 1), dtype=mask.dtype,
                                       device=mask.device)
@@ -239,7 +246,8 @@ def make_team_agent(config: TrainConfig):
                                 scoring=config.scoring,
                                 turn_radius=turn_radius(config),
                                 centralised_critic=config.model.centralised_critic,
-                                candidate_attention=config.model.candidate_attention)
+                                candidate_attention=config.model.candidate_attention,
+                                teammate_distance=config.model.teammate_distance)
 
 
 def critic_settings(config: TrainConfig) -> CriticSettings:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.sparse import lil_matrix
+from scipy.sparse.csgraph import dijkstra
 
 
 def march_beam(origin: tuple[int, int], angle: float, radius: float) -> list[tuple[int, int]]:
@@ -60,3 +62,22 @@ def brute_force_gain(belief: np.ndarray, origin: tuple[int, int], radius: float,
     """MI gain by walking every beam over the belief: pass unknown, stop at occupied."""
     revealed = brute_force_scan(belief == 1, origin, radius, beams)
     return sum(1 for r, c in revealed if belief[r, c] == -1)
+
+
+def reference_distances(free: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+    """Dijkstra on an explicitly built 8-connected graph without corner cutting."""
+    h, w = free.shape
+    graph = lil_matrix((h * w, h * w))
+    for r in range(h):
+        for c in range(w):
+            if not free[r, c]:
+                continue
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    r2, c2 = r + dr, c + dc
+                    if (dr, dc) == (0, 0) or not (0 <= r2 < h and 0 <= c2 < w) or not free[r2, c2]:
+                        continue
+                    if dr and dc and not (free[r, c2] and free[r2, c]):
+                        continue  # would cut a corner
+                    graph[r * w + c, r2 * w + c2] = math.hypot(dr, dc)
+    return dijkstra(graph.tocsr(), indices=source[0] * w + source[1]).reshape(h, w)

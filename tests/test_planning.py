@@ -7,8 +7,6 @@ import math
 import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_bf
-from scipy.sparse import lil_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from envs.planning import (
     clearance,
@@ -18,25 +16,7 @@ from envs.planning import (
     frontier_mask,
     path_length,
 )
-
-
-def reference_distances(free: np.ndarray, source: tuple[int, int]) -> np.ndarray:
-    """Dijkstra on an explicitly built 8-connected graph without corner cutting."""
-    h, w = free.shape
-    graph = lil_matrix((h * w, h * w))
-    for r in range(h):
-        for c in range(w):
-            if not free[r, c]:
-                continue
-            for dr in (-1, 0, 1):
-                for dc in (-1, 0, 1):
-                    r2, c2 = r + dr, c + dc
-                    if (dr, dc) == (0, 0) or not (0 <= r2 < h and 0 <= c2 < w) or not free[r2, c2]:
-                        continue
-                    if dr and dc and not (free[r, c2] and free[r2, c]):
-                        continue  # would cut a corner
-                    graph[r * w + c, r2 * w + c2] = math.hypot(dr, dc)
-    return dijkstra(graph.tocsr(), indices=source[0] * w + source[1]).reshape(h, w)
+from reference import reference_distances
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from envs import BeamSensor, ExplorationWorld, MapError
+from envs.sensor import FREE
 from envs.task import ExplorationTask, TaskConfig, team_starts
 from kit import REPO, TEST_MAPS_DIR, TRAIN_MAPS_DIR, two_rooms
+from reference import reference_distances
 
 GOLDEN = REPO / "tests" / "data" / "single_robot_episodes.json"
 
@@ -231,6 +233,38 @@ def test_masked_teammate_targets_are_invalid_actions_and_a_single_start_is_refus
     assert rewards[other] == -task.config.invalid_action_penalty and task.world.robots[other].position == before
     with pytest.raises(ValueError, match="start: one start cell for 2 robots"):
         TaskConfig(robots=2, start=(3, 3))
+
+
+def test_each_candidate_has_its_nearest_exploring_teammates_path_length():
+    """``candidate_teammate_distance`` against Dijkstra on a hand-built graph from every robot:
+    the shortest over the teammates that have not stopped, inf once none is left, zero in empty
+    slots. Robot 2 (on the far side) stops at the third decision, robot 1 at the fifth."""
+    task = team_task(robots=3, starts=[(3, 3), (10, 3), (3, 26)])
+    rng, policy = np.random.default_rng(0), np.random.default_rng(1)
+    observations = task.reset_team(rng)
+    checked, alone = 0, 0
+    for step in range(8):
+        free = task.world.belief.array == FREE
+        fields = [reference_distances(free, bot.position) for bot in task.world.robots]
+        for i, obs in enumerate(observations):
+            got, filled = obs["candidate_teammate_distance"], obs["candidate_mask"].astype(bool)
+            assert got.dtype == np.float32 and (got[~filled] == 0).all()
+            mates = [j for j in range(3) if j != i and not task.stopped[j]]
+            for slot in np.flatnonzero(filled):
+                r, c = obs["candidate_points"][slot]
+                want = min((fields[j][r, c] for j in mates), default=np.inf)
+                assert got[slot] == pytest.approx(want, rel=1e-6), (step, i, slot)
+                checked += 1
+                alone += not mates
+        actions = []
+        for i, obs in enumerate(observations):
+            moves = np.flatnonzero(obs["action_mask"][: task.stop_action])
+            stop = (i == 2 and step >= 2) or (i == 1 and step >= 4) or not len(moves)
+            actions.append(task.stop_action if stop else int(policy.choice(moves)))
+        observations, _, terminated, truncated, _ = task.step_team(actions, rng)
+        if terminated or truncated:
+            break
+    assert task.stopped[1] and task.stopped[2] and checked > 20 and alone > 0
 
 
 def test_a_target_the_team_has_already_seen_is_dropped():

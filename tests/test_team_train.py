@@ -253,6 +253,9 @@ def test_the_group_env_has_the_team_layout_at_every_size_and_valid_specs(team_co
     if robots == 1:
         assert not image[..., 3:, :, :].any() and not mask[..., k + 1].any()
         assert not td.get(team_key("observation", "candidate_near_teammate")).any()
+        filled = td.get(team_key("observation", "candidate_mask")).bool()
+        mate_distance = td.get(team_key("observation", "candidate_teammate_distance"))
+        assert torch.isinf(mate_distance[filled]).all() and (mate_distance[~filled] == 0).all()  # no teammate
         assert env.full_action_spec[team_key("action")].n == k + 1  # the single-robot task's actions
         # the plain task with the same seed: the group env's first episode is the seed's first
         task, rng = ExplorationTask(find_maps(config.maps), config.env), np.random.default_rng(0)
@@ -511,6 +514,56 @@ def test_a_team_with_candidate_attention_acts_within_its_masks_and_a_resume_keep
     plain = dataclasses.replace(config, model=dataclasses.replace(config.model, candidate_attention=0))
     with pytest.raises(CheckpointError, match="model.candidate_attention=0 .the checkpoint has 1."):
         resume_state(path, plain)
+
+
+@pytest.mark.parametrize("robots", [1, 2])
+def test_the_teammate_distance_input_starts_unread_and_then_reads_the_teammates(team_config, tmp_path, robots):
+    """model.teammate_distance from a checkpoint without it (init_from): on the env's observations
+    the logits are the file's (the new input starts with zero weights). Once that weight is not
+    zero the logits move when the teammates' distances do, and the file's network, which does not
+    read them, does not move; a robot alone reads no teammate (inf: the feature is 0), so its
+    logits stay the file's. A resume without the setting is one line naming it."""
+    import dataclasses
+
+    from lags_rl.checkpoint import CheckpointError
+    from lags_rl.learner import resume_state, save
+    from lags_rl.models import CandidateHead
+
+    config = dataclasses.replace(team_config, env=dataclasses.replace(team_config.env, robots=robots),
+                                 model=dataclasses.replace(team_config.model, turn_order=robots > 1))
+    source = build_learner(config)
+    path = tmp_path / "source.pt"
+    save(path, source, config, {"updates": 1, "frames": 8, "episodes": 0})
+    reading = dataclasses.replace(config, model=dataclasses.replace(config.model, teammate_distance=True,
+                                                                    init_from=str(path)))
+    learner = build_learner(reading)
+    data = rollout(config, source, steps=10).exclude("next")
+    distance = data.get(team_key("observation", "candidate_teammate_distance"))
+    filled = data.get(team_key("observation", "candidate_mask")).bool()
+    assert torch.isfinite(distance[filled]).all() if robots > 1 else torch.isinf(distance[filled]).all()
+    assert (distance[~filled] == 0).all()
+
+    def logits(which, td):
+        td = td.exclude(team_key("logits"), team_key("embedding"))
+        with torch.no_grad():
+            return which.agent.get_policy_operator()(td).get(team_key("logits"))
+
+    assert torch.equal(logits(learner, data), logits(source, data))
+    head = next(m for m in learner.agent.modules() if isinstance(m, CandidateHead))
+    with torch.no_grad():
+        head.phi[0].weight[:, -1] = 1.0
+    nearer = data.clone()
+    nearer.set(team_key("observation", "candidate_teammate_distance"), distance * 0.5)
+    assert torch.equal(logits(source, nearer), logits(source, data))
+    k = config.env.max_candidates
+    moved = (logits(learner, nearer) != logits(learner, data))[..., :k] & filled
+    unlike_the_file = (logits(learner, data) != logits(source, data))[..., :k] & filled  # empty slots: masked
+    assert (moved.any() and unlike_the_file.any()) if robots > 1 else not (moved.any() or unlike_the_file.any())
+    save(tmp_path / "reading.pt", learner, reading, {"updates": 1, "frames": 8, "episodes": 0})
+    with pytest.raises(CheckpointError, match="model.teammate_distance=False .the checkpoint has True."):
+        resume_state(tmp_path / "reading.pt", config)
+    with pytest.raises(ConfigError, match="model.teammate_distance: needs model.kind=candidate"):
+        load_config(None, ["model.teammate_distance=true"])
 
 
 @pytest.mark.parametrize("robots", [1, 2])
