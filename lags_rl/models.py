@@ -193,13 +193,14 @@ class PooledConvEncoder(ImageEncoder):
 
 def candidate_features(position, points, mi, distance, clearance, is_local, near_teammate, max_gain: float,
                        radius: float, scoring: LagsScoring | None = None, teammate_distance=None) -> torch.Tensor:
-    """(..., K, 9) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`).
-    The last two: ``d`` of eq. 13 (empty slots are zero, so the largest distance is the valid
+    """(..., K, 9) normalised features of every candidate slot (see :data:`CANDIDATE_FEATURES`),
+    (..., K, 10) with ``teammate_distance``.
+    The last two of the nine: ``d`` of eq. 13 (empty slots are zero, so the largest distance is the valid
     slots' largest) and the local score of eq. 10-11 under ``scoring`` (default: the paper's), so
     the rule's score at omega = 0, ``local + eta (1 - d)`` (eq. 14), is linear in the features.
     With ``teammate_distance`` (the env's ``candidate_teammate_distance``, cells) a tenth:
-    ``exp(-d_mate / (2R))``, near 1 where a teammate is about as close as the robot could be, 0
-    where none reaches the candidate."""
+    ``exp(-d_mate / (2R))``, 1 for a teammate on the candidate, 0.61 at one sensor radius R of
+    path, 0 where none reaches it."""
     scoring = scoring if scoring is not None else LagsScoring()
     offset = (points - position.unsqueeze(-2)).float() / radius
     if near_teammate is None:

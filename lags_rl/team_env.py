@@ -61,7 +61,8 @@ class TeamOfOne(Transform):
 
     IMAGE, MASK = team_key("observation", "image"), team_key("action_mask")
     NEAR, MI = team_key("observation", "candidate_near_teammate"), team_key("observation", "candidate_mi")
-    MATE_DISTANCE, CANDIDATES = team_key("observation", "candidate_teammate_distance"), team_key("observation", "candidate_mask")
+    MATE_DISTANCE = team_key("observation", "candidate_teammate_distance")
+    CANDIDATES = team_key("observation", "candidate_mask")
 
     def __init__(self) -> None:
         super().__init__(in_keys=[], out_keys=[])
