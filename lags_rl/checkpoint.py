@@ -28,7 +28,7 @@ from envs.atomic import atomic_path
 
 from .config import CONFIG_VERSION, TrainConfig, config_from_dict
 from .dataclass_tree import to_dict
-from .models import CANDIDATE_FEATURES
+from .models import CANDIDATE_FEATURES, zero_feature_columns
 
 REQUIRED_KEYS = ("model", "optimizer", "scheduler", "counters", "config")
 CHECKPOINT_VERSION = 3  # 2: the candidate pointer has the team layout at every team size; 3: 9 candidate features (upgrade_model)
@@ -104,7 +104,7 @@ def upgrade_model(state: dict[str, Any]) -> dict[str, Any]:
             elif key.endswith("extra.bias") and value.shape[0] < TEAM_EXTRA_ACTIONS:
                 model[key] = torch.cat([value, value.new_zeros(TEAM_EXTRA_ACTIONS - value.shape[0])])
             elif key.endswith("phi.0.weight") and value.shape[1] < CANDIDATE_FEATURES:
-                model[key] = torch.cat([value, value.new_zeros(value.shape[0], CANDIDATE_FEATURES - value.shape[1])], 1)
+                model[key] = zero_feature_columns(value, CANDIDATE_FEATURES)
         if state.get("optimizer"):
             state = {**state, "optimizer": _padded_adam_state(state["optimizer"], state["model"], model)}
     return {**state, "model": model, "version": CHECKPOINT_VERSION}

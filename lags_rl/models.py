@@ -217,6 +217,12 @@ def candidate_features(position, points, mi, distance, clearance, is_local, near
     return torch.cat(columns, dim=-1)
 
 
+def zero_feature_columns(weight: torch.Tensor, width: int) -> torch.Tensor:
+    """A ``phi.0.weight`` (out, features) widened to ``width`` input columns with zeros: the
+    candidate features it never read (appended last by :func:`candidate_features`) change nothing."""
+    return torch.cat([weight, weight.new_zeros(weight.shape[0], width - weight.shape[1])], 1)
+
+
 def unread_features(weights: dict, own: dict) -> dict:
     """``weights`` (a candidate pointer's state dict) for a network ``own`` that reads more
     candidate features: each ``phi.0.weight`` with fewer input columns than ``own``'s gets zero
@@ -227,7 +233,7 @@ def unread_features(weights: dict, own: dict) -> dict:
         target = own.get(key)
         if (key.endswith("phi.0.weight") and target is not None and value.ndim == 2 and target.ndim == 2
                 and value.shape[0] == target.shape[0] and value.shape[1] < target.shape[1]):
-            out[key] = torch.cat([value, value.new_zeros(value.shape[0], target.shape[1] - value.shape[1])], 1)
+            out[key] = zero_feature_columns(value, target.shape[1])
     return out
 
 
