@@ -171,8 +171,9 @@ class FrontierClusters:
 def frontier_clusters(mask: np.ndarray) -> FrontierClusters:
     """Cluster a frontier mask (8-connectivity); representative = member nearest the centroid."""
     labels, n = ndimage.label(mask, structure=_EIGHT)
-    rows, cols = np.nonzero(labels)
-    lab = labels[rows, cols] - 1
+    flat = np.flatnonzero(labels)  # np.nonzero's row-major order, faster than a 2-D nonzero
+    rows, cols = np.divmod(flat, labels.shape[1])
+    lab = labels.reshape(-1)[flat] - 1
     if n == 0:
         empty = np.zeros((0, 2), dtype=np.int64)
         return FrontierClusters(empty, np.zeros(0, dtype=np.int64), empty, np.zeros(0, dtype=np.int64))

@@ -114,7 +114,7 @@ class TruthVisibility:
             visible = self.sensor.visibility(self.truth_flat, self.width, missing)
             self._bits[missing] = np.packbits(visible, axis=1)
             self._known[missing] = True
-        return np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).astype(bool)
+        return np.unpackbits(self._bits[origins], axis=1, count=len(self.offsets)).view(bool)  # 0/1 bytes
 
     def revealed(self, origins: np.ndarray) -> np.ndarray:
         """Padded flat indices of every cell revealed by scans from the origins (with repeats)."""
@@ -123,7 +123,9 @@ class TruthVisibility:
     def revealed_by(self, origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`revealed`, plus for each index the position of the origin that saw it."""
         origins = np.asarray(origins, dtype=np.int64).reshape(-1)
-        rows, cols = np.nonzero(self.visible(origins))
+        visible = self.visible(origins)
+        # np.nonzero's order (row-major); a 2-D nonzero takes three times as long as this
+        rows, cols = np.divmod(np.flatnonzero(visible), visible.shape[1])
         return origins[rows] + self.offsets[cols], rows
 
 

@@ -117,29 +117,33 @@ class RobotGroupWrapper(PettingZooWrapper):
     def _init_env(self):
         out = super()._init_env()
         self._replay_seed = self.seed
-        if not self.parallel or list(self.group_map) != [GROUP] or self.use_mask or self.return_state:
+        if (not self.parallel or list(self.group_map) != [GROUP] or self.use_mask or self.return_state
+                or not self.done_on_any):
             raise ValueError("RobotGroupWrapper wraps the team env only: parallel, one group 'robot', "
-                             "use_mask=False, return_state=False")
+                             "use_mask=False, return_state=False, done_on_any")
         self._robots = list(self.group_map[GROUP])
-        self._observation_keys = list(self.observation_spec[GROUP, "observation"].keys())
-        self._info_keys = (list(self.observation_spec[GROUP, "info"].keys())
-                           if (GROUP, "info") in self.observation_spec.keys(True) else [])
+        self._observation_dtypes = {key: spec.dtype for key, spec in self.observation_spec[GROUP, "observation"].items()}
+        self._info_dtypes = ({key: spec.dtype for key, spec in self.observation_spec[GROUP, "info"].items()}
+                             if (GROUP, "info") in self.observation_spec.keys(True) else {})
         return out
 
     def _fill(self, out: TensorDictBase, observations: dict, infos: dict) -> None:
+        """Set the group's action mask, observations and infos in ``out`` (a structural copy of the
+        cached zero output) as new tensors made from the robots' stacked arrays: no zero tensor is
+        cloned to be overwritten, so no output shares a tensor with the cache or another output."""
         group = out.get(GROUP)
         acting = set(self._env.agents)  # as the stock wrapper: a robot out of the episode gets an all-true mask
         mask = torch.from_numpy(np.stack([np.asarray(observations[r]["action_mask"], bool) if r in acting else
                                           np.ones(len(observations[r]["action_mask"]), bool) for r in self._robots]))
-        group.get("action_mask").copy_(mask)
+        group.set("action_mask", mask)
         self.input_spec["full_action_spec", GROUP, "action"].update_mask(mask.clone())
         observation = group.get("observation")
-        for key in self._observation_keys:
-            observation.get(key).copy_(torch.as_tensor(np.stack([observations[r][key] for r in self._robots])))
-        if self._info_keys:
+        for key, dtype in self._observation_dtypes.items():
+            observation.set(key, torch.from_numpy(np.stack([observations[r][key] for r in self._robots])).to(dtype))
+        if self._info_dtypes:
             info = group.get("info")
-            for key in self._info_keys:
-                info.get(key).copy_(torch.as_tensor(np.array([infos[r][key] for r in self._robots])))
+            for key, dtype in self._info_dtypes.items():
+                info.set(key, torch.as_tensor(np.array([infos[r][key] for r in self._robots]), dtype=dtype))
 
     def _set_seed(self, seed: int | None) -> None:
         self.seed = self._replay_seed = seed
@@ -156,7 +160,7 @@ class RobotGroupWrapper(PettingZooWrapper):
             if reset is not None and not reset.all():
                 raise RuntimeError(f"{type(self).__name__}._reset without a reset signal for the whole team: {reset}")
         observations, infos = self._reset_parallel(**kwargs)
-        out = self.cached_reset_output_zero.clone()
+        out = self.cached_reset_output_zero.clone()  # the done flags stay its (fresh) zeros
         self._fill(out, observations, infos)
         return out
 
@@ -164,19 +168,20 @@ class RobotGroupWrapper(PettingZooWrapper):
         actions = tensordict.get((GROUP, "action")).detach().cpu().numpy()
         observations, rewards, terminations, truncations, infos = self._env.step(
             {robot: actions[i] for i, robot in enumerate(self._robots)})
-        out = self.cached_step_output_zero.clone()
+        out = self.cached_step_output_zero.clone(False)  # its structure: every tensor is set anew below
         self._fill(out, observations, infos)
         group = out.get(GROUP)
-        terminated = torch.tensor([bool(terminations[r]) for r in self._robots]).unsqueeze(-1)
-        truncated = torch.tensor([bool(truncations[r]) for r in self._robots]).unsqueeze(-1)
-        group.get("reward").copy_(torch.tensor([float(rewards[r]) for r in self._robots]).unsqueeze(-1))
-        group.get("terminated").copy_(terminated)
-        group.get("truncated").copy_(truncated)
-        group.get("done").copy_(terminated | truncated)
-        done, terminated, truncated = self._aggregate_done(out, use_any=self.done_on_any)
-        out.set("done", done)
-        out.set("terminated", terminated)
-        out.set("truncated", truncated)
+        terminated = torch.tensor([[bool(terminations[r])] for r in self._robots])
+        truncated = torch.tensor([[bool(truncations[r])] for r in self._robots])
+        done = terminated | truncated
+        group.set("reward", torch.tensor([[float(rewards[r])] for r in self._robots]))
+        group.set("terminated", terminated)
+        group.set("truncated", truncated)
+        group.set("done", done)
+        # the team's flags: any robot's, as the stock wrapper's _aggregate_done for a parallel env
+        out.set("done", done.any(0))
+        out.set("terminated", terminated.any(0))
+        out.set("truncated", truncated.any(0))
         return out
 
 

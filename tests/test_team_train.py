@@ -358,6 +358,43 @@ def test_the_group_wrapper_returns_what_torchrls_pettingzoo_wrapper_returns(team
     assert resets >= 1  # episodes of 12 decisions: the loop crosses resets
 
 
+def test_the_group_wrappers_steps_share_no_tensor_with_each_other_or_its_cached_zero_output(team_config):
+    """Each step's output holds tensors of its own: a later step, or a write into an earlier
+    output, changes neither the earlier output nor the zeros the wrapper builds its outputs from."""
+    from envs.multi_robot import MultiRobotExplorationEnv
+    from lags_rl.team_env import RobotGroupWrapper
+
+    env = RobotGroupWrapper(env=MultiRobotExplorationEnv(team_config.maps[0], team_config.env), use_mask=False,
+                            categorical_actions=True, return_state=False, seed=5)
+    zero = env.cached_step_output_zero.clone()
+    k, rng = team_config.env.max_candidates, np.random.default_rng(0)
+
+    def step(td):
+        mask = td.get(team_key("action_mask")).numpy()
+        action = torch.tensor([rng.choice(np.flatnonzero(row[:k])) if row[:k].any() else k for row in mask])
+        return env.step(td.clone().set(team_key("action"), action)).get("next")
+
+    td = env.reset()
+    outputs = []
+    for _ in range(3):  # candidates only: no stop, so the episode goes on
+        outputs.append(step(td))
+        td = outputs[-1]
+        assert not td.get("done").any()
+    seen = {}
+    for i, out in enumerate(outputs):
+        for key, value in out.items(True, True):
+            pointer = value.untyped_storage().data_ptr()
+            assert pointer not in seen, f"step {i}'s {key} shares storage with {seen[pointer]}"
+            seen[pointer] = (i, key)
+    first, last = outputs[0].clone(), outputs[-1].clone()
+    for out in outputs:
+        for value in out.values(True, True):
+            value.fill_(1) if value.dtype == torch.bool else value.add_(7)
+    later = step(last)
+    assert all(torch.equal(env.cached_step_output_zero.get(key), zero.get(key)) for key in zero.keys(True, True))
+    assert not torch.equal(later.get(team_key("observation", "image")), first.get(team_key("observation", "image")) + 7)
+
+
 def test_a_turn_ordered_team_trains_on_policy_never_shares_a_fresh_target_and_evaluates(team_config, tmp_path):
     """model.turn_order: in the collected decisions no robot drives to within env.teammate_radius
     of a target a robot before it (in the rotating order) has just chosen, unless that left it no
