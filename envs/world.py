@@ -307,8 +307,14 @@ class ExplorationWorld:
         return self.distance_field(robot).distances
 
     def path_to(self, target: Cell, robot: int = 0) -> np.ndarray:
-        """(K, 2) shortest path of cells from the robot to ``target``, both ends included."""
-        return self.distance_field(robot).path_to(target)
+        """(K, 2) shortest path of cells from the robot to ``target``, both ends included; read-only,
+        kept until the world changes (a decision asks for it, then the move it drives)."""
+        field, cell = self.distance_field(robot), (int(target[0]), int(target[1]))
+        paths = self._cached(f"paths{robot}", dict)
+        if cell not in paths:
+            paths[cell] = field.path_to(cell)
+            paths[cell].flags.writeable = False
+        return paths[cell]
 
     def clearance(self) -> np.ndarray:
         """(H, W) distance from each cell to the nearest known-occupied cell (or the map edge)."""

@@ -58,6 +58,22 @@ def test_move_senses_along_the_path():
     assert world.efficiency == pytest.approx((h0 - world.entropy) / 12.0)
 
 
+def test_a_path_is_kept_read_only_until_the_world_changes():
+    """``path_to`` gives the distance field's path, the same read-only array when asked again, and
+    a new path from the robot's new cell once it moved."""
+    from envs.planning import distance_field
+
+    world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 360))
+    path = world.path_to((2, 5))
+    free = world.belief.array == FREE
+    assert np.array_equal(path, distance_field(free, (2, 2)).path_to((2, 5)))
+    assert world.path_to((2, 5)) is path and not path.flags.writeable
+    assert np.array_equal(world.path_to((3, 4)), distance_field(free, (2, 2)).path_to((3, 4)))
+    world.move_to((2, 5))
+    assert np.array_equal(world.path_to((2, 8)), distance_field(world.belief.array == FREE, (2, 5)).path_to((2, 8)))
+    assert world.path_to((2, 5)).tolist() == [[2, 5]]
+
+
 def test_diagonal_move_length():
     world = ExplorationWorld(corridor_map(), start=(1, 1), sensor=BeamSensor(4, 360))
     assert world.move_to((3, 3)) == pytest.approx(2 * math.sqrt(2))
