@@ -14,6 +14,8 @@ CLI::
 
     python -m envs.maps generate --size 60x80 --count 3 --seed 0 --out maps/train
     python -m envs.maps info maps/train maps/test/gen_95x95_s3_0.png
+    python -m envs.maps houseexpo ../shared/maps/houseexpo/source_json --out runs/houseexpo_train \
+        --meters-per-cell 0.1,0.15,0.2 --exclude ../shared/maps/houseexpo/index.json
 """
 
 from __future__ import annotations
@@ -482,6 +484,101 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _excluded_ids(paths: Sequence[str]) -> set[str]:
+    """House ids named by ``--exclude``: a folder gives the stems of its PNGs (any depth), a
+    ``.json`` file the ``id`` of each record of its ``maps`` list (an index such as the HouseExpo
+    sample's), any other file its whitespace-separated words (such as ``bad_json_files.txt``)."""
+    out: set[str] = set()
+    for item in paths:
+        p = Path(item)
+        if p.is_dir():
+            out.update(q.stem for q in p.rglob("*.png"))
+        elif p.suffix.lower() == ".json":
+            records = _load_manifest(p).get("maps", [])
+            out.update(str(r["id"]) for r in records if isinstance(r, dict) and "id" in r)
+        elif p.is_file():
+            out.update(Path(w).stem for w in p.read_text(encoding="utf-8").split())
+        else:
+            raise MapError(f"--exclude {p}: no such file or folder")
+    return out
+
+
+def _parse_fold(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a fold looks like K/N (e.g. 0/4), got {text!r}") from None
+    if not 0 <= k < n:
+        raise argparse.ArgumentTypeError(f"a fold K/N needs 0 <= K < N, got {text!r}")
+    return k, n
+
+
+def house_fold(house_id: str, folds: int) -> int:
+    """The fold (0..folds-1) of a house: crc32 of its id, so a split never depends on which other
+    houses are present."""
+    import zlib  # noqa: PLC0415
+
+    return zlib.crc32(house_id.encode("utf-8")) % folds
+
+
+def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    scales = [float(v) for v in args.meters_per_cell.split(",")]
+    if not scales or min(scales) <= 0:
+        raise MapError(f"--meters-per-cell: positive numbers separated by commas, got {args.meters_per_cell!r}")
+    if not 1 <= args.min_side <= args.max_side:
+        raise MapError(f"--min-side/--max-side: need 1 <= min <= max, got {args.min_side} and {args.max_side}")
+    if args.skip_fold and not args.fold:
+        raise MapError("--skip-fold needs --fold K/N (which fold to leave out)")
+    sources = sorted({q for item in args.sources for q in (sorted(Path(item).glob("*.json")) if Path(item).is_dir()
+                                                              else [_existing_file(item)])})
+    if not sources:
+        raise MapError(f"{' '.join(args.sources)}: no HouseExpo .json houses")
+    excluded = _excluded_ids(args.exclude)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / MANIFEST
+    manifest = _load_manifest(manifest_path)
+    command = "python -m envs.maps " + shlex.join(argv)
+    entries: list[dict[str, Any]] = []
+    skipped = {"excluded": 0, "other fold": 0, "small": 0, "size": 0}
+    for path in sources:
+        house = path.stem
+        if house in excluded:
+            skipped["excluded"] += 1
+            continue
+        if args.fold and (house_fold(house, args.fold[1]) == args.fold[0]) == args.skip_fold:
+            skipped["other fold"] += 1
+            continue
+        x, y = _read_verts(path).T
+        if 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) < args.min_area:  # shoelace
+            skipped["small"] += 1
+            continue
+        for scale in scales:
+            gmap = GridMap.from_houseexpo_json(path, meters_per_cell=scale)
+            if not (args.min_side <= min(gmap.shape) and max(gmap.shape) <= args.max_side):
+                skipped["size"] += 1
+                continue
+            fname = f"{house}_{round(scale * 1000)}mm.png"
+            GridMap.from_array(gmap.occupied, name=Path(fname).stem, source=str(out / fname)).to_png(out / fname)
+            info = gmap.summary()
+            entries.append({"file": fname, "house": house, "source": str(path), "meters_per_cell": scale,
+                            "size": list(gmap.shape), "free_cells": info["free_cells"],
+                            "free_fraction": info["free_fraction"], "command": command})
+            print(f"wrote {out / fname}  {gmap.shape[0]}x{gmap.shape[1]}  free={info['free_cells']}")
+    new_files = {e["file"] for e in entries}
+    kept = [e for e in manifest.get("maps", []) if e.get("file") not in new_files]
+    write_json_atomic(manifest_path, {
+        "convention": "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; rasterised from HouseExpo "
+                      "JSON houses by GridMap.from_houseexpo_json",
+        "maps": sorted(kept + entries, key=lambda e: str(e.get("file"))),
+    })
+    print(f"wrote {len(entries)} maps of {len({e['house'] for e in entries})} houses to {out}; skipped houses: "
+          f"{skipped['excluded']} excluded, {skipped['other fold']} in the other fold, {skipped['small']} below "
+          f"{args.min_area:g} m2; {skipped['size']} (house, scale) "
+          f"pairs outside {args.min_side}-{args.max_side} cells a side")
+    return 0
+
+
 def _cmd_info(args: argparse.Namespace, argv: Sequence[str]) -> int:
     for path in find_maps(args.paths):
         s = load_map(path).summary()
@@ -506,6 +603,22 @@ def _parser() -> argparse.ArgumentParser:
                           "stream's styles and parameter ranges at this size (envs.map_styles); house, dungeon, cave: "
                           "one of its styles (default floorplan)")
     gen.set_defaults(func=_cmd_generate)
+    house = sub.add_parser("houseexpo", help="rasterise HouseExpo JSON houses to PNG + manifest.json (training maps)")
+    house.add_argument("sources", nargs="+", help="HouseExpo .json files and/or folders of them")
+    house.add_argument("--out", required=True, help="output folder (manifest.json is updated there)")
+    house.add_argument("--meters-per-cell", default="0.15",
+                       help="scales, comma-separated: each house is written once per scale (default 0.15)")
+    house.add_argument("--exclude", nargs="*", default=[],
+                       help="house ids to leave out: folders of PNGs (their names), index .json files (their maps' "
+                            "ids) or text files of ids, e.g. the evaluation maps' index and bad_json_files.txt")
+    house.add_argument("--fold", type=_parse_fold, default=None,
+                       help="K/N: only the houses of fold K of N (crc32 of the id mod N); with --skip-fold all the others")
+    house.add_argument("--skip-fold", action="store_true", help="with --fold: every house except fold K's")
+    house.add_argument("--min-area", type=float, default=20.0,
+                       help="skip a house whose polygon covers less (square metres; default 20: a room, not a house)")
+    house.add_argument("--min-side", type=int, default=40, help="skip a (house, scale) with a side below this (default 40)")
+    house.add_argument("--max-side", type=int, default=160, help="skip a (house, scale) with a side above this (default 160)")
+    house.set_defaults(func=_cmd_houseexpo)
     info = sub.add_parser("info", help="print size, free cells and components of maps")
     info.add_argument("paths", nargs="+", help="map files (.png/.json) and/or folders of .png")
     info.set_defaults(func=_cmd_info)

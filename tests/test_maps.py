@@ -464,3 +464,59 @@ def test_generate_refuses_a_size_above_the_limit(tmp_path: Path, capsys) -> None
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --size 100000x100000: 10,000,000,000 cells is above the map size limit")
     assert len(err.splitlines()) == 1 and not out.exists()
+
+
+# ---------------------------------------------------------------------- HouseExpo training maps (CLI)
+def _house(folder: Path, name: str, width_m: float, height_m: float) -> Path:
+    path = folder / f"{name}.json"
+    path.write_text(json.dumps({"id": name, "verts": [[0, 0], [width_m, 0], [width_m, height_m], [0, height_m]]}))
+    return path
+
+
+def test_houseexpo_command_writes_each_kept_house_at_each_scale_and_leaves_out_the_excluded(tmp_path, capsys) -> None:
+    """``python -m envs.maps houseexpo``: one PNG per (house, scale) whose sides fit, each the
+    loader's grid at that scale; houses an index names, houses below --min-area and scales whose
+    map is too large are left out, and the manifest records what was written."""
+    src, out = tmp_path / "json", tmp_path / "out"
+    src.mkdir()
+    _house(src, "big", 8.0, 6.0)  # 48 m2: 80x60 + border at 0.1 m, 40x30 + border at 0.2 m
+    _house(src, "room", 3.0, 3.0)  # 9 m2: below the default 20 m2
+    _house(src, "evaluated", 7.0, 7.0)
+    (tmp_path / "index.json").write_text(json.dumps({"maps": [{"id": "evaluated", "png": "x/evaluated.png"}]}))
+    argv = ["houseexpo", str(src), "--out", str(out), "--meters-per-cell", "0.1,0.2", "--min-side", "20",
+            "--max-side", "70", "--exclude", str(tmp_path / "index.json")]
+    assert maps_main(argv) == 0
+    assert sorted(p.name for p in out.glob("*.png")) == ["big_200mm.png"]  # 0.1 m: 62x82, above --max-side 70
+    written = load_map(out / "big_200mm.png")
+    np.testing.assert_array_equal(written.occupied, GridMap.from_houseexpo_json(src / "big.json", 0.2).occupied)
+    entry, = json.loads((out / "manifest.json").read_text())["maps"]
+    assert (entry["house"], entry["meters_per_cell"], entry["size"]) == ("big", 0.2, [32, 42])
+    assert "1 excluded" in capsys.readouterr().out
+    assert maps_main(argv[:-2] + ["--max-side", "100"]) == 0  # a second run adds to the manifest
+    assert sorted(e["file"] for e in json.loads((out / "manifest.json").read_text())["maps"]) == \
+        ["big_100mm.png", "big_200mm.png", "evaluated_100mm.png", "evaluated_200mm.png"]
+
+
+def test_houseexpo_folds_split_the_houses_by_their_ids_alone(tmp_path, capsys) -> None:
+    """``--fold K/N`` keeps the houses with crc32(id) % N == K and ``--skip-fold`` all the others:
+    the two are disjoint and cover every house, whichever houses are present."""
+    import zlib
+
+    from envs.maps import house_fold
+
+    src = tmp_path / "json"
+    src.mkdir()
+    names = [f"house{i}" for i in range(12)]
+    for name in names:
+        _house(src, name, 5.0, 5.0)
+    kept = {}
+    for extra in ([], ["--skip-fold"]):
+        out = tmp_path / f"out{len(extra)}"
+        assert maps_main(["houseexpo", str(src), "--out", str(out), "--fold", "1/3", "--min-side", "10", *extra]) == 0
+        kept[bool(extra)] = {p.name.split("_")[0] for p in out.glob("*.png")}
+    assert kept[False] == {n for n in names if zlib.crc32(n.encode()) % 3 == 1} == {n for n in names if house_fold(n, 3) == 1}
+    assert kept[False] and kept[True] and not kept[False] & kept[True] and kept[False] | kept[True] == set(names)
+    capsys.readouterr()
+    assert maps_main(["houseexpo", str(src), "--out", str(tmp_path / "x"), "--skip-fold"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "error: --skip-fold needs --fold K/N (which fold to leave out)"
