@@ -8,7 +8,9 @@
    sizes of ``--robots`` in turn, started as in training: :func:`envs.task.team_starts`), the
    evaluation's sensor and cap. The maps come from a lane of the stream that no training run draws (one word,
    :data:`FIT_LANE`; a training worker's lane has two) and no evaluation set can equal
-   (:func:`envs.map_stream.stream_seed`). Before every decision it records the belief statistics
+   (:func:`envs.map_stream.stream_seed`); with ``--maps``, a ``--map-share`` of the episodes is
+   on one of those map files instead (drawn from the seed, e.g. real houses that no evaluation
+   uses: ``python -m envs.maps houseexpo``). Before every decision it records the belief statistics
    (:class:`BeliefStats`) and, as the label, whether the true explored rate is past rho.
 2. scikit-learn's ``MLPClassifier`` (two ReLU layers, early stopping) is fitted on the first
    ``1 - held_out`` of the episodes, on standardised statistics.
@@ -33,6 +35,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from envs.map_stream import MapStream, stream_seed
+from envs.maps import GridMap, MapError, find_maps, load_map
 from envs.task import MAX_ROBOTS, TaskConfig, team_starts
 
 from .checkpoint import CheckpointError, config_of, load_checkpoint
@@ -59,9 +62,18 @@ class FitEpisode:
 _LOADED: dict[str, TeamLearned] = {}  # per process: the checkpoint's method, loaded once
 
 
-def _episode(job: tuple[str, int, int, float, int]) -> FitEpisode:
+def episode_map(seed: int, index: int, stream: MapStream, maps: Sequence[str], share: float) -> GridMap:
+    """The map of fitting episode ``index``: with probability ``share`` one of ``maps`` (uniform),
+    else map ``index`` of the stream; the draw is a pure function of (seed, index)."""
+    pick = np.random.default_rng(stream_seed(seed, FIT_LANE + (2,), index))
+    if maps and pick.random() < share:
+        return load_map(maps[int(pick.integers(len(maps)))])
+    return stream.map_at(index)
+
+
+def _episode(job: tuple[str, int, int, float, int, tuple[str, ...], float]) -> FitEpisode:
     """Episode ``index`` of the fitting, with ``robots`` robots (run in a worker process)."""
-    checkpoint, seed, index, rho, robots = job
+    checkpoint, seed, index, rho, robots, maps, share = job
     single_threaded()
     if checkpoint not in _LOADED:
         _LOADED[checkpoint] = TeamLearned(checkpoint=checkpoint, learned_stop=False)
@@ -80,7 +92,7 @@ def _episode(job: tuple[str, int, int, float, int]) -> FitEpisode:
 
     method.stop_rule = record
     stream = MapStream(dataclasses.replace(method._config.map_stream, share=1.0), seed=seed, lane=FIT_LANE)
-    grid_map = stream.map_at(index)
+    grid_map = episode_map(seed, index, stream, maps, share)
     rng = np.random.default_rng(stream_seed(seed, FIT_LANE + (1,), index))
     starts = team_starts(grid_map, robots, rng, TaskConfig.start_spread)  # one robot: random_start's cell
     result = method.run(grid_map, starts, EpisodeSettings(rho=rho), rng)
@@ -89,9 +101,11 @@ def _episode(job: tuple[str, int, int, float, int]) -> FitEpisode:
 
 
 def collect(checkpoint: str, episodes: int, seed: int, workers: int, rho: float,
-            robots: Sequence[int] = (1,)) -> list[FitEpisode]:
-    """The fitting episodes, in order (``workers`` processes); episode i has ``robots[i % len(robots)]``."""
-    jobs = [(checkpoint, seed, i, rho, int(robots[i % len(robots)])) for i in range(episodes)]
+            robots: Sequence[int] = (1,), maps: Sequence[str] = (), map_share: float = 0.0) -> list[FitEpisode]:
+    """The fitting episodes, in order (``workers`` processes); episode i has ``robots[i % len(robots)]``
+    and its map from :func:`episode_map`."""
+    jobs = [(checkpoint, seed, i, rho, int(robots[i % len(robots)]), tuple(maps), float(map_share))
+            for i in range(episodes)]
     def report(done: Iterator[FitEpisode]) -> list[FitEpisode]:
         out = []
         for ep in done:
@@ -163,6 +177,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rho", type=float, default=EpisodeSettings.rho, help="the explored rate to stop past (default 0.95)")
     p.add_argument("--robots", default="1", help="robots per episode, a comma list taken in turn (default 1; "
                    "the path is the team's, the distances robot 0's)")
+    p.add_argument("--maps", nargs="*", default=[], help="map files or folders: a --map-share of the episodes on "
+                   "one of them (e.g. real houses no evaluation uses), the rest on the stream")
+    p.add_argument("--map-share", type=float, default=None,
+                   help="share of the episodes on --maps (default 0.5 with --maps)")
     p.add_argument("--seed", type=int, default=0, help="the stream's seed and the fit's (default 0)")
     p.add_argument("--workers", type=int, default=2, help="processes driving episodes (default 2)")
     p.add_argument("--force", action="store_true", help="replace an existing --out")
@@ -182,6 +200,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             robots = []
         if not robots or not all(1 <= n <= MAX_ROBOTS for n in robots):
             raise ValueError(f"--robots: expected a comma list of robot counts 1-{MAX_ROBOTS}, got {args.robots!r}")
+        share = (0.5 if args.maps else 0.0) if args.map_share is None else args.map_share
+        if args.map_share is not None and not (args.maps and 0 <= share <= 1):
+            raise ValueError(f"--map-share needs --maps and a share in [0, 1], got {args.map_share}")
+        try:
+            maps = [str(p) for p in find_maps(args.maps)] if args.maps else []
+        except MapError as exc:
+            raise ValueError(f"--maps: {exc}") from None
         out = Path(args.out)
         if out.exists() and not args.force:
             raise ValueError(f"{out}: exists; pass --force to replace it")
@@ -192,15 +217,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"driving {args.episodes} episodes of {args.checkpoint} (stop ignored) on map stream lane {FIT_LANE}, "
+    on_maps = f" and, {share:g} of them, {len(maps)} map files" if maps else ""
+    print(f"driving {args.episodes} episodes of {args.checkpoint} (stop ignored) on map stream lane {FIT_LANE}{on_maps}, "
           f"seed {args.seed}, robots {robots}, {args.workers} worker(s)", flush=True)
     try:
-        episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho, robots)
+        episodes = collect(args.checkpoint, args.episodes, args.seed, args.workers, args.rho, robots, maps, share)
     except KeyboardInterrupt:
         print(f"stopped by SIGINT while driving the episodes: {out} was not written", file=sys.stderr)
         return 130
     info = {"checkpoint": str(args.checkpoint), "seed": args.seed, "rho": args.rho, "lane": list(FIT_LANE), "robots": robots,
-            "episodes": args.episodes, "stats": list(STAT_NAMES)}
+            "maps": maps, "map_share": share, "episodes": args.episodes, "stats": list(STAT_NAMES)}
     try:
         classifier, table = fit(episodes, args.rho, args.held_out, args.reach, args.seed, info)
     except ValueError as exc:

@@ -12,7 +12,7 @@ from test_pointer import SETTINGS, always_stop_checkpoint, pointer_config  # noq
 
 from envs import BeamSensor, ExplorationWorld, find_maps, load_map
 from envs.sensor import FREE, UNKNOWN
-from lags_rl.fit_stop import FitEpisode, _episode, fit, main, stop_table
+from lags_rl.fit_stop import FitEpisode, _episode, episode_map, fit, main, stop_table
 from lags_rl.methods import make_method
 from lags_rl.stop_classifier import STAT_NAMES, BeliefStats, StopClassifier, StopClassifierError, load_stop_classifier
 
@@ -165,6 +165,33 @@ def test_fit_stop_end_to_end_on_the_shipped_pointer(tmp_path, capsys):
     assert err.count("\n") == 1 and "exists; pass --force" in err and out.read_bytes() == before
     assert main(["--checkpoint", checkpoint, "--out", str(tmp_path / "x.pt"), "--robots", "1,9"]) == 2
     assert "--robots: expected a comma list of robot counts 1-8, got '1,9'" in capsys.readouterr().err
-    a, b = _episode((checkpoint, 0, 1, 0.95, 1)), _episode((checkpoint, 0, 1, 0.95, 1))
+    a, b = _episode((checkpoint, 0, 1, 0.95, 1, (), 0.0)), _episode((checkpoint, 0, 1, 0.95, 1, (), 0.0))
     assert np.array_equal(a.stats, b.stats) and a.final_path == b.final_path
     assert a.rates[0] < 0.95 <= a.rates[-1] and np.all(np.diff(a.paths) > 0)
+
+
+def test_fitting_episodes_draw_the_given_maps_for_their_share_and_the_stream_for_the_rest(capsys):
+    """``--maps``/``--map-share``: episode i's map is one of the files with probability share, else
+    stream map i, the same on every call; share 0 is the stream alone, share 1 the files alone."""
+    from envs.map_stream import MapStream, MapStreamConfig
+    from envs.maps import find_maps, load_map
+
+    files = [str(p) for p in find_maps([REPO / "maps" / "train"])]
+    stream = MapStream(MapStreamConfig(share=1.0), seed=0, lane=(7,))
+    own = {f: load_map(f).occupied for f in files}
+
+    def source(share, index):
+        grid = episode_map(0, index, stream, files, share).occupied
+        hits = [f for f, occupied in own.items() if occupied.shape == grid.shape and np.array_equal(occupied, grid)]
+        if hits:
+            return hits[0]
+        assert np.array_equal(grid, stream.map_at(index).occupied)
+        return "stream"
+
+    half = [source(0.5, i) for i in range(40)]
+    assert half == [source(0.5, i) for i in range(40)]
+    assert 10 <= half.count("stream") <= 30 and len(set(half) - {"stream"}) >= 2
+    assert {source(0.0, i) for i in range(10)} == {"stream"} and "stream" not in {source(1.0, i) for i in range(10)}
+    assert main(["--checkpoint", str(REPO / "checkpoints" / "lags_pointer_ppo.pt"), "--out", "x.pt",
+                 "--map-share", "0.3"]) == 2
+    assert capsys.readouterr().err == "error: --map-share needs --maps and a share in [0, 1], got 0.3\n"
