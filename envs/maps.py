@@ -14,7 +14,7 @@ CLI::
 
     python -m envs.maps generate --size 60x80 --count 3 --seed 0 --out maps/train
     python -m envs.maps info maps/train maps/test/gen_95x95_s3_0.png
-    python -m envs.maps houseexpo ../shared/maps/houseexpo/source_json --out runs/houseexpo_train \
+    python -m envs.maps houseexpo ../shared/maps/houseexpo/source_json --out runs/houseexpo/train \
         --meters-per-cell 0.1,0.15,0.2 --exclude ../shared/maps/houseexpo/index.json
 """
 
@@ -27,6 +27,7 @@ import os
 import shlex
 import sys
 import warnings
+import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -516,13 +517,14 @@ def _parse_fold(text: str) -> tuple[int, int]:
 def house_fold(house_id: str, folds: int) -> int:
     """The fold (0..folds-1) of a house: crc32 of its id, so a split never depends on which other
     houses are present."""
-    import zlib  # noqa: PLC0415
-
     return zlib.crc32(house_id.encode("utf-8")) % folds
 
 
 def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    scales = [float(v) for v in args.meters_per_cell.split(",")]
+    try:
+        scales = [float(v) for v in args.meters_per_cell.split(",")]
+    except ValueError:
+        scales = []
     if not scales or min(scales) <= 0:
         raise MapError(f"--meters-per-cell: positive numbers separated by commas, got {args.meters_per_cell!r}")
     if not 1 <= args.min_side <= args.max_side:
@@ -559,7 +561,7 @@ def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
                 skipped["size"] += 1
                 continue
             fname = f"{house}_{round(scale * 1000)}mm.png"
-            GridMap.from_array(gmap.occupied, name=Path(fname).stem, source=str(out / fname)).to_png(out / fname)
+            gmap.to_png(out / fname)
             info = gmap.summary()
             entries.append({"file": fname, "house": house, "source": str(path), "meters_per_cell": scale,
                             "size": list(gmap.shape), "free_cells": info["free_cells"],

@@ -520,3 +520,6 @@ def test_houseexpo_folds_split_the_houses_by_their_ids_alone(tmp_path, capsys) -
     assert maps_main(["houseexpo", str(src), "--out", str(tmp_path / "x"), "--skip-fold"]) == 1
     err = capsys.readouterr().err.strip()
     assert err == "error: --skip-fold needs --fold K/N (which fold to leave out)"
+    assert maps_main(["houseexpo", str(src), "--out", str(tmp_path / "x"), "--meters-per-cell", "0.1,fine"]) == 1
+    assert capsys.readouterr().err.strip() == \
+        "error: --meters-per-cell: positive numbers separated by commas, got '0.1,fine'"
