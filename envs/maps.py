@@ -427,6 +427,23 @@ def _load_manifest(path: Path) -> dict[str, Any]:
     return data
 
 
+def _map_folder(out: Path) -> dict[str, Any]:
+    """Make the output folder of a map command and read its manifest (a bad one fails here,
+    before any map is written)."""
+    out.mkdir(parents=True, exist_ok=True)
+    return _load_manifest(out / MANIFEST)
+
+
+def _write_manifest(out: Path, manifest: dict[str, Any], entries: list[dict[str, Any]], convention: str) -> None:
+    """The folder's manifest with ``entries`` added (replacing earlier entries of the same files),
+    written atomically."""
+    new_files = {e["file"] for e in entries}
+    kept = [e for e in manifest.get("maps", []) if e.get("file") not in new_files]
+    maps = sorted(kept + entries, key=lambda e: str(e.get("file")))
+    write_json_atomic(out / MANIFEST, {"convention": convention, "maps": maps})
+    print(f"updated {out / MANIFEST} ({len(maps)} maps)")
+
+
 def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from envs.map_styles import draw_map  # noqa: PLC0415
     from envs.mapgen import FloorPlanParams, generate_floor_plan  # noqa: PLC0415
@@ -439,9 +456,7 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
                        f"cells; raise it with {MAX_MAP_CELLS_ENV}=N if the machine can take it")
     params = FloorPlanParams()
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / MANIFEST
-    manifest = _load_manifest(manifest_path)
+    manifest = _map_folder(out)
     command = "python -m envs.maps " + shlex.join(argv)
     entries: list[dict[str, Any]] = []
     for i in range(args.count):
@@ -473,15 +488,8 @@ def _cmd_generate(args: argparse.Namespace, argv: Sequence[str]) -> int:
             "command": command,
         })
         print(f"wrote {out / fname}  {height}x{width}  free={info['free_cells']} ({info['free_fraction']:.1%})")
-    new_files = {e["file"] for e in entries}
-    kept = [e for e in manifest.get("maps", []) if e.get("file") not in new_files]
-    manifest = {
-        "convention": "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; "
-                      "free cells form one 4-connected component",
-        "maps": sorted(kept + entries, key=lambda e: str(e.get("file"))),
-    }
-    write_json_atomic(manifest_path, manifest)
-    print(f"updated {manifest_path} ({len(manifest['maps'])} maps)")
+    _write_manifest(out, manifest, entries, "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; "
+                                            "free cells form one 4-connected component")
     return 0
 
 
@@ -537,9 +545,7 @@ def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
         raise MapError(f"{' '.join(args.sources)}: no HouseExpo .json houses")
     excluded = _excluded_ids(args.exclude)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / MANIFEST
-    manifest = _load_manifest(manifest_path)
+    manifest = _map_folder(out)
     command = "python -m envs.maps " + shlex.join(argv)
     entries: list[dict[str, Any]] = []
     skipped = {"excluded": 0, "other fold": 0, "small": 0, "size": 0}
@@ -567,13 +573,8 @@ def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
                             "size": list(gmap.shape), "free_cells": info["free_cells"],
                             "free_fraction": info["free_fraction"], "command": command})
             print(f"wrote {out / fname}  {gmap.shape[0]}x{gmap.shape[1]}  free={info['free_cells']}")
-    new_files = {e["file"] for e in entries}
-    kept = [e for e in manifest.get("maps", []) if e.get("file") not in new_files]
-    write_json_atomic(manifest_path, {
-        "convention": "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; rasterised from HouseExpo "
-                      "JSON houses by GridMap.from_houseexpo_json",
-        "maps": sorted(kept + entries, key=lambda e: str(e.get("file"))),
-    })
+    _write_manifest(out, manifest, entries, "8-bit greyscale PNG, one pixel per cell; 0 = wall, 255 = free; "
+                                            "rasterised from HouseExpo JSON houses by GridMap.from_houseexpo_json")
     print(f"wrote {len(entries)} maps of {len({e['house'] for e in entries})} houses to {out}; skipped houses: "
           f"{skipped['excluded']} excluded, {skipped['other fold']} in the other fold, {skipped['small']} below "
           f"{args.min_area:g} m2; {skipped['size']} (house, scale) "
