@@ -39,6 +39,7 @@ from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
 from .atomic import atomic_path, write_json_atomic
+from .rasterise import grid_shape, polygon_area, rasterise
 
 __all__ = ["MAX_MAP_CELLS", "MapError", "GridMap", "load_map", "find_maps", "map_cell_limit", "main"]
 
@@ -135,9 +136,9 @@ class GridMap:
             )
         limit = map_cell_limit(max_cells)
         verts = _read_verts(path)
-        rows, cols = _grid_shape(verts, float(meters_per_cell))
+        rows, cols = grid_shape(verts, float(meters_per_cell))
         _check_cells(path, rows + 2 * border, cols + 2 * border, limit, f" at {meters_per_cell} m per cell")
-        free = _rasterise(verts, float(meters_per_cell), float(free_fraction))
+        free = rasterise(verts, float(meters_per_cell), float(free_fraction))
         labels, n = ndimage.label(free, structure=_FOUR)
         if n == 0:
             raise MapError(f"{path}: map has no free cell at {meters_per_cell} m per cell")
@@ -345,55 +346,6 @@ def _read_verts(path: Path) -> np.ndarray:
     return verts
 
 
-_MAX_PIXELS = 30_000_000  # supersampled canvas cap (coarser than 1 cm only for huge houses)
-
-
-def _grid_shape(verts: np.ndarray, mpc: float) -> tuple[float, float]:
-    """(ny, nx) cells of the polygon's bounding box at ``mpc`` metres per cell (inf on overflow)."""
-    with np.errstate(over="ignore"):
-        extent = (verts.max(axis=0) - verts.min(axis=0)).tolist()
-    nx, ny = (max(1, math.ceil(e / mpc - 1e-9)) if math.isfinite(e / mpc) else math.inf for e in extent)
-    return ny, nx
-
-
-def _rasterise(verts: np.ndarray, mpc: float, free_fraction: float) -> np.ndarray:
-    """Bool (ny, nx) grid: True where >= free_fraction of the cell lies inside the polygon."""
-    lo = verts.min(axis=0)
-    ny, nx = _grid_shape(verts, mpc)
-    sub = max(1, math.ceil(mpc / 0.01 - 1e-9))  # subsamples per cell side: pixels <= 1 cm
-    sub = max(1, min(sub, math.isqrt(_MAX_PIXELS // (nx * ny))))
-    pix = (verts - lo) / (mpc / sub)  # polygon in pixel units, pixel i spans [i, i+1)
-    counts = np.zeros((ny, nx), dtype=np.int32)
-    band = max(1, 2048 // sub)  # cell rows per chunk, bounds the scanline matrix
-    for r0 in range(0, ny, band):
-        r1 = min(ny, r0 + band)
-        inside = _fill_polygon(pix, r0 * sub, r1 * sub, nx * sub)
-        counts[r0:r1] = inside.reshape(r1 - r0, sub, nx, sub).sum(axis=(1, 3), dtype=np.int32)
-    return counts >= free_fraction * sub * sub - 1e-6
-
-
-def _fill_polygon(pts: np.ndarray, row0: int, row1: int, cols: int) -> np.ndarray:
-    """Even-odd scanline fill of pixel rows [row0, row1): True where the pixel centre is inside."""
-    x0, y0 = pts[:, 0], pts[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    rows = row1 - row0
-    yc = np.arange(row0, row1)[:, None] + 0.5
-    crosses = (y0 <= yc) != (y1 <= yc)  # half-open rule: each vertex counted once
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xs = x0 + (yc - y0) * (x1 - x0) / (y1 - y0)
-    xs = np.sort(np.where(crosses, xs, np.inf), axis=1)
-    k = xs.shape[1] // 2
-    starts, stops = xs[:, 0:2 * k:2], xs[:, 1:2 * k:2]
-    valid = np.isfinite(starts) & np.isfinite(stops)
-    row_idx = np.broadcast_to(np.arange(rows)[:, None], starts.shape)[valid]
-    first = np.clip(np.ceil(starts[valid] - 0.5), 0, cols).astype(np.intp)  # centre >= start
-    last = np.clip(np.ceil(stops[valid] - 0.5), 0, cols).astype(np.intp)  # centre < stop
-    diff = np.zeros((rows, cols + 1), dtype=np.int16)
-    np.add.at(diff, (row_idx, first), 1)
-    np.add.at(diff, (row_idx, last), -1)
-    return np.cumsum(diff[:, :cols], axis=1, dtype=np.int16) > 0
-
-
 def _readonly(arr: np.ndarray) -> np.ndarray:
     arr.flags.writeable = False
     return arr
@@ -557,8 +509,7 @@ def _cmd_houseexpo(args: argparse.Namespace, argv: Sequence[str]) -> int:
         if args.fold and (house_fold(house, args.fold[1]) == args.fold[0]) == args.skip_fold:
             skipped["other fold"] += 1
             continue
-        x, y = _read_verts(path).T
-        if 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) < args.min_area:  # shoelace
+        if polygon_area(_read_verts(path)) < args.min_area:
             skipped["small"] += 1
             continue
         for scale in scales:

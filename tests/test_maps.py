@@ -523,3 +523,12 @@ def test_houseexpo_folds_split_the_houses_by_their_ids_alone(tmp_path, capsys) -
     assert maps_main(["houseexpo", str(src), "--out", str(tmp_path / "x"), "--meters-per-cell", "0.1,fine"]) == 1
     assert capsys.readouterr().err.strip() == \
         "error: --meters-per-cell: positive numbers separated by commas, got '0.1,fine'"
+
+
+def test_polygon_area_by_hand() -> None:
+    from envs.rasterise import polygon_area
+
+    assert polygon_area(np.array([[0, 0], [8, 0], [8, 6], [0, 6]])) == 48.0
+    assert polygon_area(np.array([[0, 0], [0, 6], [8, 6], [8, 0]])) == 48.0  # either orientation
+    # an L: a 4 x 4 square without its 2 x 2 top-right quarter
+    assert polygon_area(np.array([[0, 0], [4, 0], [4, 2], [2, 2], [2, 4], [0, 4]])) == 12.0
