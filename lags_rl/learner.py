@@ -23,7 +23,7 @@ from .checkpoint import CheckpointError, config_of, is_resumable, load_checkpoin
 from .collect import frames_per_update
 from .config import ConfigError, OptimConfig, TrainConfig
 from .lags_head import decision_head
-from .loss import DiagnosedA2CLoss, DiagnosedClipPPOLoss, StopLabel, a2c_objective, ppo_objective
+from .loss import DiagnosedA2CLoss, DiagnosedClipPPOLoss, StopLabel, a2c_objective, ppo_objective, with_trunk
 from .models import make_agent, unread_features
 from .teacher import Teacher
 from .team_env import GROUP, make_team_agent
@@ -75,7 +75,7 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     passes = (config.loss.ppo_epochs, config.loss.ppo_minibatches) if ppo else (1, 1)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
-    teacher = Teacher(config, agent.get_policy_operator(), GROUP) if config.teacher.enabled else None
+    teacher = Teacher(config, agent.get_policy_operator(), GROUP, agent.get_policy_head()) if config.teacher.enabled else None
     learner = Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher, acting_policy(agent, config),
                       passes, config.loss.critic_warmup_frames)
     if resume is not None:
@@ -251,12 +251,15 @@ def minibatches(batch: TensorDictBase, labelled: TensorDictBase | None, epochs: 
 def _objective_step(learner: Learner, batch: TensorDictBase, labelled: TensorDictBase | None, frames: int,
                     imitating: bool, warming: bool, max_grad_norm: float) -> dict[str, float]:
     """The loss on ``batch`` (with the teacher's cloning term on ``labelled``), one step on it
-    (on the critic's term alone while ``warming``), and what :func:`update` reports of it."""
+    (on the critic's term alone while ``warming``), and what :func:`update` reports of it. The
+    shared trunk runs once, here, and the actor's, the critic's and the cloning terms read its
+    output (:func:`lags_rl.loss.with_trunk`)."""
+    batch, labelled = with_trunk(learner.agent, batch, labelled)
     losses = learner.loss(batch)
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     teacher, extra = learner.teacher, {}
     if teacher is not None:
-        cross_entropy, agreement = teacher.cross_entropy(labelled)
+        cross_entropy, agreement = teacher.cross_entropy(labelled, embedded=True)
         extra = {"clone_weight": teacher.clone_weight(frames), "teacher_agreement": float(agreement),
                  "clone_cross_entropy": float(cross_entropy.detach())}
         terms["loss_clone"] = extra["clone_weight"] * cross_entropy

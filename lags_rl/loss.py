@@ -8,6 +8,14 @@ of the robot group with GAE per robot over the time dimension (:class:`Diagnosed
 candidate pointer). As torchrl's multiagent ``mappo_ippo.py``, the loss and the advantage read
 the group keys (each robot's reward and value, the team's done); the agent dimension is a
 batch dimension (shared parameters).
+
+The losses hold the actor's and the critic's heads only (``get_policy_head``,
+``get_value_head``): the learner runs the shared trunk (the image encoder, and the LSTM of
+Table 3) once on each batch, with the gradient, and both terms read its output
+(:func:`with_trunk`, called by :func:`lags_rl.learner.update`). torchrl's operators would each
+run the trunk, twice per step; the gradient is the same. A loss given a batch whose trunk output
+carries no gradient (e.g. the embedding the collector stored) refuses it in one line. The advantage estimators hold the whole value operator (their values
+are taken without a gradient, before the step).
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import CompositeDistribution
+from torchrl.modules import set_recurrent_mode
 from torchrl.modules.distributions.utils import composite_entropy
 from torchrl.objectives import A2CLoss, ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -22,14 +31,44 @@ from torchrl.objectives.value import GAE
 from .config import LossConfig
 
 
+def head_inputs(agent) -> list:
+    """The keys of the shared trunk's output that the actor's and the critic's heads read (its
+    out keys but the LSTM's next state)."""
+    return [key for key in agent.module[0].out_keys if not (isinstance(key, tuple) and key[0] == "next")]
+
+
+def with_trunk(agent, batch: TensorDictBase, labelled: TensorDictBase | None = None):
+    """``batch`` (a shallow copy) with the output of ``agent``'s shared trunk (its common module:
+    the image embedding, the LSTM's features), computed once with the gradient, for the loss's
+    heads; and ``labelled`` (the same decisions, flattened: the teacher's) with the same output.
+    In recurrent mode, as torchrl's losses run their networks: the LSTM goes through each row's
+    time dimension, and the gradient through its states."""
+    with set_recurrent_mode(True):
+        batch = agent.module[0](batch.clone(False))
+    if labelled is not None:
+        labelled = labelled.clone(False)
+        for key in head_inputs(agent):
+            value = batch.get(key)
+            labelled.set(key, value.reshape(*labelled.batch_size, *value.shape[batch.batch_dims:]))
+    return batch, labelled
+
+
 class _Diagnostics:
     """What a loss of this stack adds to torchrl's outputs, detached where it is for logging: the
     entries its forward pass records in ``self._diagnostics`` (the :class:`StopLabel` term among
-    them, computed on the objective's own distribution by :meth:`_record_stop_label`)."""
+    them, computed on the objective's own distribution by :meth:`_record_stop_label`). With
+    ``trunk_keys`` (the heads' inputs from the shared trunk) a batch whose trunk output has no
+    gradient while one is taken is refused: it did not go through :func:`with_trunk`."""
 
     stop_label: "StopLabel | None" = None
+    trunk_keys: tuple = ()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if torch.is_grad_enabled():
+            for key in self.trunk_keys:
+                if not tensordict.get(key).requires_grad:
+                    raise ValueError(f"the loss reads the shared trunk's output {key!r} and it has no gradient: "
+                                     "pass the batch through lags_rl.loss.with_trunk first")
         self._diagnostics: dict[str, torch.Tensor] = {}
         out = super().forward(tensordict)
         for name, value in self._diagnostics.items():
@@ -175,13 +214,14 @@ def a2c_objective(agent, settings: LossConfig, *, group: str | None = None, omeg
     average = settings.normalize_advantage == "batch"
     if omega_head:
         loss = CompositeA2CLoss(
-            agent.get_policy_operator(), agent.get_value_operator(),
+            agent.get_policy_head(), agent.get_value_head(),
             omega_matters_key="omega_matters" if settings.mask_omega else None, **common)
         loss.set_keys(action="action")  # the composite action lives at the root key
+        loss.trunk_keys = tuple(head_inputs(agent))
         advantage = GAE.for_recurrent(gamma=settings.gamma, lmbda=settings.lmbda,
                                       value_network=agent.get_value_operator(), average_gae=average)
         return loss, advantage
-    return _group_objective(DiagnosedA2CLoss(agent.get_policy_operator(), agent.get_value_operator(), **common),
+    return _group_objective(DiagnosedA2CLoss(agent.get_policy_head(), agent.get_value_head(), **common),
                             agent, settings, group, stop_label)
 
 
@@ -192,7 +232,7 @@ def ppo_objective(agent, settings: LossConfig, *, group: str, stop_label: StopLa
     ``settings.clip_epsilon``), the same value loss, entropy bonus, group keys, GAE and
     advantage standardisation as :func:`a2c_objective`. The advantages are estimated once per
     batch; :func:`lags_rl.learner.update` then takes ``ppo_epochs`` passes over its minibatches."""
-    loss = DiagnosedClipPPOLoss(agent.get_policy_operator(), agent.get_value_operator(),
+    loss = DiagnosedClipPPOLoss(agent.get_policy_head(), agent.get_value_head(),
                                 clip_epsilon=settings.clip_epsilon, entropy_coeff=settings.entropy_coeff,
                                 critic_coeff=settings.critic_coeff, loss_critic_type="l2", normalize_advantage=False)
     return _group_objective(loss, agent, settings, group, stop_label)
@@ -204,6 +244,7 @@ def _group_objective(loss, agent, settings: LossConfig, group: str | None, stop_
     if group:
         loss.set_keys(action=(group, "action"), sample_log_prob=(group, "action_log_prob"), **keys)
     loss.stop_label = stop_label
+    loss.trunk_keys = tuple(head_inputs(agent))
     advantage = OneCallGAE(agent.get_value_operator(), gamma=settings.gamma, lmbda=settings.lmbda,
                            average_gae=settings.normalize_advantage == "batch")
     advantage.set_keys(**keys)

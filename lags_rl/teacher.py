@@ -81,12 +81,13 @@ class Teacher:
 
     LABEL = "teacher_action"
 
-    def __init__(self, config, policy, group: str = "robot") -> None:
+    def __init__(self, config, policy, group: str = "robot", head=None) -> None:
         from envs import BeamSensor
         from torchrl.data import LazyTensorStorage, ReplayBuffer
         from torchrl.data.replay_buffers.samplers import RandomSampler
 
         self.settings, self.policy, self.group = config.teacher, policy, group
+        self.head = head  # the actor's head, for decisions that already hold the trunk's output
         self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
         self.scoring, self.rho = config.scoring, float(config.env.rho)
         self.keys = list(policy.in_keys)  # the group's observations, and the team decision for the turns
@@ -120,10 +121,12 @@ class Teacher:
     def add(self, labelled: TensorDictBase) -> None:
         self.aggregate.extend(labelled)
 
-    def cross_entropy(self, labelled: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def cross_entropy(self, labelled: TensorDictBase, embedded: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean ``-log pi(teacher's action)`` over the decisions and robots of ``labelled``, and
-        (detached) the share of them where the student's most likely action is the teacher's."""
-        dist = self.policy.get_dist(labelled.clone(False))
+        (detached) the share of them where the student's most likely action is the teacher's.
+        ``embedded``: ``labelled`` holds the trunk's output already (the learner computed it for
+        the loss), so only the actor's head runs."""
+        dist = (self.head if embedded else self.policy).get_dist(labelled.clone(False))
         labels = labelled.get((self.group, self.LABEL))
         log_prob = dist.log_prob(labels)
         agreement = (dist.mode == labels).float().mean().detach()

@@ -12,6 +12,7 @@ from tensordict import TensorDict
 from kit import first_batch
 from lags_rl.config import ConfigError, load_config
 from lags_rl.learner import build_learner, minibatches, update
+from lags_rl.loss import with_trunk
 from lags_rl.team_env import GROUP
 from lags_rl.train import main
 
@@ -37,7 +38,7 @@ def test_the_objective_is_the_clipped_surrogate_of_the_group_s_ratios(ppo_config
         log_prob = learner.agent.get_policy_operator().get_dist(batch.clone()).log_prob(batch.get((GROUP, "action")))
     shift = torch.linspace(-0.6, 0.6, log_prob.numel()).reshape(log_prob.shape)  # ratios e^-0.6 .. e^0.6
     batch.set((GROUP, "action_log_prob"), log_prob - shift)  # as if an older policy had collected it
-    out = learner.loss(batch)
+    out = learner.loss(with_trunk(learner.agent, batch)[0])
     ratio = shift.exp()
     advantage = batch.get((GROUP, "advantage"))[..., 0]
     eps = ppo_config.loss.clip_epsilon

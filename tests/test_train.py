@@ -19,6 +19,7 @@ from lags_rl.models import ActorHead
 from lags_rl.checkpoint import CheckpointError, export_checkpoint, load_checkpoint
 from lags_rl.collect import make_collector
 from lags_rl.learner import acting_policy, build_learner, explained_variance, update
+from lags_rl.loss import with_trunk
 from lags_rl.train import train
 from lags_rl.learner import save as save_checkpoint
 
@@ -453,8 +454,8 @@ def test_a_stacked_batch_gets_the_advantages_and_loss_of_its_rows(tiny_config):
         _advantages(learner, row)
         for key in ("advantage", "value_target", "state_value"):
             torch.testing.assert_close(stacked.get(key)[i], row.get(key), rtol=1e-5, atol=1e-6)
-    both = learner.loss(stacked)
-    alone = [learner.loss(row) for row in rows]
+    both = learner.loss(with_trunk(learner.agent, stacked)[0])
+    alone = [learner.loss(with_trunk(learner.agent, row)[0]) for row in rows]
     for key in ("loss_objective", "loss_critic", "loss_entropy"):  # means over 2 x 16 and over 16
         torch.testing.assert_close(both[key], (alone[0][key] + alone[1][key]) / 2, rtol=1e-5, atol=1e-6)
 
@@ -574,7 +575,7 @@ def test_masked_omega_gets_no_gradient_where_it_did_not_matter(tiny_config):
         data = batch.clone()
         data.set("omega_matters", matters.reshape(16, 1))
         learner.agent.zero_grad(set_to_none=True)
-        loss = learner.loss(data)["loss_objective"]
+        loss = learner.loss(with_trunk(learner.agent, data)[0])["loss_objective"]
         loss.backward()
         return loss.detach(), head.linear.weight.grad.clone(), head.linear.bias.grad.clone()
 
@@ -591,7 +592,8 @@ def test_masked_omega_gets_no_gradient_where_it_did_not_matter(tiny_config):
     torch.testing.assert_close(loss_one - loss_none, -(batch.get("advantage")[5, 0] * log_p_omega).detach() / 16)
     every = objective(torch.ones(16, dtype=torch.bool))[0]
     tiny_config.loss.mask_omega = False  # unmasked: torchrl's joint log-prob, the same value when omega always matters
-    torch.testing.assert_close(build_learner(tiny_config).loss(batch.clone())["loss_objective"], every)
+    unmasked = build_learner(tiny_config)
+    torch.testing.assert_close(unmasked.loss(with_trunk(unmasked.agent, batch.clone())[0])["loss_objective"], every)
 
 
 def test_update_logs_each_head_entropy_and_the_policy_lag(tiny_config):
