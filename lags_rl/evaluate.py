@@ -25,7 +25,8 @@ do not change them; ``--common-random-numbers`` leaves the label out of that key
 Outputs in ``--out`` (checked to be writable before the first episode; a folder that already
 holds results needs ``--resume`` or ``--overwrite``): ``episodes.jsonl`` and ``figure_data.jsonl``
 (each episode as it finishes), ``summary_by_robots.csv`` (one row per method, robot count and
-size class, every episode), ``summary.csv`` / ``summary_by_size.csv`` / ``summary_pooled.csv``
+size class, every episode) and ``summary_by_robots_pooled.csv`` (the same over every map at
+once), ``summary.csv`` / ``summary_by_size.csv`` / ``summary_pooled.csv``
 (the one-robot episodes: Table 4 per map / size class / over every map), ``summary_team.csv``
 (the team episodes), ``coverage.png`` (Figure 6), ``paths_<map>.png`` (Figure 7), ``scaling.png``
 and ``paths_<map>_<N>robots.png``.
@@ -243,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown_table(summary["team"], TEAM_SUMMARY_FIELDS))
         written += ["summary_team.csv"]
     if summary["by_robots"]:
-        written += ["summary_by_robots.csv"]
+        written += ["summary_by_robots.csv", "summary_by_robots_pooled.csv"]
     print(f"wrote {args.out}/" + ", ".join(written) + ("" if args.no_figures else ", figures"))
     if summary["capped"]:
         pairs = ", ".join(f"{m} on {name}" for m, name in summary["capped"][:4]) + (", ..." if len(summary["capped"]) > 4 else "")

@@ -16,6 +16,7 @@ from kit import TEST_MAPS_DIR, room, two_rooms
 from lags_rl.episode import path_length_to
 from lags_rl.evaluate import main
 from lags_rl.evaluation import episode_starts, team_episode_starts
+from lags_rl.evaluation.summary import as_team_rows
 from lags_rl.methods import METHODS, EpisodeSettings, is_team_method, make_method
 from lags_rl.plots import scaling_figure
 
@@ -440,3 +441,30 @@ def test_team_summaries_give_the_ratio_to_the_reference_with_as_many_robots(tmp_
             assert row["ratio_to_reference_95_low"] == ""  # one map per size class: no interval
     assigned = [r for r in table if r["method"] == "mr-assign" and r["robots"] == "2"]
     assert any(abs(float(r["ratio_to_reference_95"]) - 1.0) > 1e-6 for r in assigned)  # not the reference itself
+
+
+def test_the_pooled_team_summary_is_the_ratio_of_sums_over_every_map(tmp_path):
+    """summary_by_robots_pooled.csv: one row per (method, robot count) over both size classes at
+    once, its ratio the ratio of sums over all their episodes, its interval over the two maps."""
+    out = run_team_eval(tmp_path, "--no-figures", "--reference", "nf", methods="nf,assign", robots="1,2")
+    rows = as_team_rows({"row": r} for r in episode_rows(out))
+    with open(out / "summary_by_robots.csv") as fh:
+        by_size = list(csv.DictReader(fh))
+    with open(out / "summary_by_robots_pooled.csv") as fh:
+        pooled = {(r["method"], int(r["robots"])): r for r in csv.DictReader(fh)}
+    assert len({r["size"] for r in by_size}) == 2  # two size classes to pool
+    assert set(pooled) == {(m, n) for m in ("nf", "assign") for n in (1, 2)}
+    nf = {(r["map"], r["episode"], r["robots"]): r["makespan_to_95"] for r in rows if r["method"] == "nf"}
+    for (method, robots), row in pooled.items():
+        assert row["size"] == "all"
+        group = [r for r in rows if r["method"] == method and r["robots"] == robots]
+        assert int(row["episodes"]) == len(group) == sum(int(r["episodes"]) for r in by_size
+                                                         if r["method"] == method and int(r["robots"]) == robots)
+        assert float(row["path_length"]) == pytest.approx(np.mean([r["path_length"] for r in group]), abs=1e-4)
+        pairs = [(r["makespan_to_95"], nf[(r["map"], r["episode"], robots)]) for r in group]
+        pairs = [(a, b) for a, b in pairs if a is not None and b]
+        assert float(row["ratio_to_reference_95"]) == pytest.approx(sum(a for a, _ in pairs) / sum(b for _, b in pairs),
+                                                                abs=1e-4)
+        if method == "assign" and len({r["map"] for r in group}) == 2:  # the interval resamples the two maps
+            assert float(row["ratio_to_reference_95_low"]) <= float(row["ratio_to_reference_95"]) <= \
+                float(row["ratio_to_reference_95_high"])

@@ -18,7 +18,7 @@ from .jobs import EvaluationError, row_key
 EPISODES = "episodes.jsonl"
 FIGURE_DATA = "figure_data.jsonl"  # per episode: what the figures draw (trace, targets, driven cells)
 OUTPUTS = (EPISODES, FIGURE_DATA, "summary.csv", "summary_by_size.csv", "summary_pooled.csv", "summary_team.csv",
-           "summary_by_robots.csv", "coverage.png", "scaling.png", "paths_*.png")
+           "summary_by_robots.csv", "summary_by_robots_pooled.csv", "coverage.png", "scaling.png", "paths_*.png")
 SETTINGS_FILE = "settings.json"  # the options every episode of a folder must share (checked by --resume)
 
 

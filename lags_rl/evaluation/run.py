@@ -56,7 +56,7 @@ def run_evaluation(
     """Evaluate the methods of ``specs`` (label -> (method, options)) on the maps with every robot
     count of ``robots`` (default one robot; :func:`~.jobs.make_jobs`, the ``team`` labels a team
     job at every count) and write the outputs into ``out``. Returns the summaries (``by_map``,
-    ``by_size``, ``team``, ``by_robots``), the failed episodes' one-line errors (``failures``) and
+    ``by_size``, ``pooled``, ``team``, ``by_robots``, ``by_robots_pooled``), the failed episodes' one-line errors (``failures``) and
     the (method, map) pairs with an episode cut off at the decision cap (``capped``)."""
     methods = list(specs)
     try:
@@ -98,6 +98,7 @@ def run_evaluation(
     pooled = summarise_pooled(single_rows, reference)
     by_team = summarise_team(team_rows, maps, reference_method=reference)
     by_robots = summarise_team(as_team_rows(results), maps, reference_method=reference)
+    by_robots_pooled = summarise_team(as_team_rows(results), maps, reference_method=reference, pooled=True)
     if single_rows:
         write_text_atomic(out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
         write_text_atomic(out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))
@@ -106,9 +107,11 @@ def run_evaluation(
         write_text_atomic(out / "summary_team.csv", csv_text(by_team, TEAM_SUMMARY_FIELDS))
     if rows:
         write_text_atomic(out / "summary_by_robots.csv", csv_text(by_robots, BY_ROBOTS_FIELDS))
+        write_text_atomic(out / "summary_by_robots_pooled.csv", csv_text(by_robots_pooled, BY_ROBOTS_FIELDS))
     written = write_figures(out, maps, methods, jobs, results, figure_episodes, by_robots) if figures and rows else {}
     if tensorboard is not None:
         log_to_tensorboard(tensorboard, by_map, by_size, {k: out / v for k, v in written.items()}, by_team)
     capped = sorted({(r["method"], r["map"]) for r in rows if r["stop_reason"] == "max_steps"})
-    return {"by_map": by_map, "by_size": by_size, "pooled": pooled, "team": by_team, "by_robots": by_robots, "failures": failures,
+    return {"by_map": by_map, "by_size": by_size, "pooled": pooled, "team": by_team, "by_robots": by_robots,
+            "by_robots_pooled": by_robots_pooled, "failures": failures,
             "capped": capped}

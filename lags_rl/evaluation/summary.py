@@ -157,8 +157,10 @@ def as_team_rows(results: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str = "nf",
-                   reference_method: str | None = None) -> list[dict[str, Any]]:
-    """One row per (method, robot count, map size) of team episodes: means over episodes (the
+                   reference_method: str | None = None, pooled: bool = False) -> list[dict[str, Any]]:
+    """One row per (method, robot count, map size) of team episodes (with ``pooled``, per (method,
+    robot count) over every map at once, ``size`` = ``"all"``, the interval resampling all the
+    maps: ``summary_by_robots_pooled.csv``): means over episodes (the
     makespans over those that reached the rate), the share that reached 95 %, and the ratios of
     makespan to 95 %: to the same method with one robot (``ratio_to_1_robot_95``), to ``mr-nf``
     (``ratio_to_mr_nf_95``), to ``nf`` (``ratio_to_nf_95``; its old name ``mr-nf`` where the
@@ -169,7 +171,7 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str 
     """
     if not any(r["method"] == nf for r in rows):
         nf = "mr-nf"
-    sizes = {m.name: size_of(m) for m in maps}
+    sizes = {m.name: "all" if pooled else size_of(m) for m in maps}
     groups: dict[tuple[str, int, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         groups[(row["method"], row["robots"], sizes[row["map"]])].append(row)
@@ -181,7 +183,7 @@ def summarise_team(rows: list[dict[str, Any]], maps: Sequence[GridMap], nf: str 
                              for r in group)
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    order = sorted(groups, key=lambda k: ([int(v) for v in k[2].split("x")], methods.index(k[0]), k[1]))
+    order = sorted(groups, key=lambda k: ([int(v) for v in k[2].split("x") if v.isdigit()], methods.index(k[0]), k[1]))
     out = []
     for method, robots, size in order:  # by size, then method (as listed), then robot count
         group = groups[(method, robots, size)]
