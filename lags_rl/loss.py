@@ -14,8 +14,9 @@ The losses hold the actor's and the critic's heads only (``get_policy_head``,
 Table 3) once on each batch, with the gradient, and both terms read its output
 (:func:`with_trunk`, called by :func:`lags_rl.learner.update`). torchrl's operators would each
 run the trunk, twice per step; the gradient is the same. A loss given a batch whose trunk output
-carries no gradient (e.g. the embedding the collector stored) refuses it in one line. The advantage estimators hold the whole value operator (their values
-are taken without a gradient, before the step).
+carries no gradient (e.g. the embedding the collector stored) refuses it in one line. The
+advantage estimators hold the whole value operator (their values are taken without a gradient,
+before the step).
 """
 
 from __future__ import annotations
