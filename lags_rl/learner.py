@@ -75,8 +75,7 @@ def build_learner(config: TrainConfig, resume: str | Path | None = None) -> Lear
     passes = (config.loss.ppo_epochs, config.loss.ppo_minibatches) if ppo else (1, 1)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.optim.lr)
     scheduler, total_updates = _polynomial_schedule(config.optim, frames_per_update(config), optimizer)
-    teacher = (Teacher(config, agent.get_policy_operator(), GROUP, agent.get_policy_head())
-               if config.teacher.enabled else None)
+    teacher = Teacher(config, agent, GROUP) if config.teacher.enabled else None
     learner = Learner(agent, loss, advantage, optimizer, scheduler, total_updates, teacher, acting_policy(agent, config),
                       passes, config.loss.critic_warmup_frames)
     if resume is not None:

@@ -81,16 +81,17 @@ class Teacher:
 
     LABEL = "teacher_action"
 
-    def __init__(self, config, policy, group: str = "robot", head=None) -> None:
+    def __init__(self, config, agent, group: str = "robot") -> None:
         from envs import BeamSensor
         from torchrl.data import LazyTensorStorage, ReplayBuffer
         from torchrl.data.replay_buffers.samplers import RandomSampler
 
-        self.settings, self.policy, self.group = config.teacher, policy, group
-        self.head = head  # the actor's head, for decisions that already hold the trunk's output
+        self.settings, self.group = config.teacher, group
+        self.policy = agent.get_policy_operator()  # the whole actor: trunk, then head
+        self.head = agent.get_policy_head()  # for decisions that already hold the trunk's output
         self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
         self.scoring, self.rho = config.scoring, float(config.env.rho)
-        self.keys = list(policy.in_keys)  # the group's observations, and the team decision for the turns
+        self.keys = list(self.policy.in_keys)  # the group's observations, and the team decision for the turns
         self.turn_radius = turn_radius(config)
         self.aggregate = ReplayBuffer(storage=LazyTensorStorage(self.settings.buffer_frames), sampler=RandomSampler(),
                                       batch_size=self.settings.replay_batch_size)

@@ -56,8 +56,9 @@ def run_evaluation(
     """Evaluate the methods of ``specs`` (label -> (method, options)) on the maps with every robot
     count of ``robots`` (default one robot; :func:`~.jobs.make_jobs`, the ``team`` labels a team
     job at every count) and write the outputs into ``out``. Returns the summaries (``by_map``,
-    ``by_size``, ``pooled``, ``team``, ``by_robots``, ``by_robots_pooled``), the failed episodes' one-line errors (``failures``) and
-    the (method, map) pairs with an episode cut off at the decision cap (``capped``)."""
+    ``by_size``, ``pooled``, ``team``, ``by_robots``, ``by_robots_pooled``), the failed episodes'
+    one-line errors (``failures``) and the (method, map) pairs with an episode cut off at the
+    decision cap (``capped``)."""
     methods = list(specs)
     try:
         maps = [load_map(p) for p in map_paths]
@@ -97,8 +98,9 @@ def run_evaluation(
     by_size = summarise(add_sizes(single_rows, maps), "size", reference)
     pooled = summarise_pooled(single_rows, reference)
     by_team = summarise_team(team_rows, maps, reference_method=reference)
-    by_robots = summarise_team(as_team_rows(results), maps, reference_method=reference)
-    by_robots_pooled = summarise_team(as_team_rows(results), maps, reference_method=reference, pooled=True)
+    every_row = as_team_rows(results)  # one-robot episodes as teams of one
+    by_robots = summarise_team(every_row, maps, reference_method=reference)
+    by_robots_pooled = summarise_team(every_row, maps, reference_method=reference, pooled=True)
     if single_rows:
         write_text_atomic(out / "summary.csv", csv_text(by_map, SUMMARY_FIELDS))
         write_text_atomic(out / "summary_by_size.csv", csv_text(by_size, SUMMARY_FIELDS))
