@@ -16,6 +16,7 @@ import textwrap
 from pathlib import Path
 
 import matplotlib
+import matplotlib.lines
 import matplotlib.ticker
 
 matplotlib.use("Agg")
@@ -361,8 +362,11 @@ def curves_figure(runs: dict[str, Path], tags: list[str], window: int = 200):
     """One panel per TensorBoard ``tag``, one line per run: the running mean over ``window``
     points (episodes for ``episode/*``, updates for ``train/*``) against the frames trained. A
     run without a tag (``train/teacher_agreement`` of a run without a teacher) is left out of that
-    panel; a tag no run has is an error."""
-    fig, axes = plt.subplots(1, len(tags), figsize=(4.2 * len(tags), 3.4), squeeze=False)
+    panel; a tag no run has is an error. One legend for every panel, below them, so that it covers
+    no curve."""
+    fig, axes = plt.subplots(1, len(tags), figsize=(4.2 * len(tags), 3.4 + 0.22 * len(runs)), squeeze=False,
+                             layout="constrained")
+    colours = dict(zip(runs, plt.cm.tab10.colors))  # one colour per run in every panel
     for ax, tag in zip(axes[0], tags):
         curves = {}
         for label, run_dir in runs.items():
@@ -371,7 +375,6 @@ def curves_figure(runs: dict[str, Path], tags: list[str], window: int = 200):
             except ValueError:
                 if len(runs) == 1 or label == list(runs)[-1] and not curves:
                     raise
-        colours = dict(zip(runs, plt.cm.tab10.colors))  # one colour per run in every panel
         for label, (frames, values) in curves.items():
             colour = colours[label]
             w = max(1, min(window, len(values)))
@@ -381,9 +384,9 @@ def curves_figure(runs: dict[str, Path], tags: list[str], window: int = 200):
         ax.set_xlabel("frames (decisions)")
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    handles = [matplotlib.lines.Line2D([], [], color=colours[label], linewidth=1.4) for label in runs]
+    fig.legend(handles, list(runs), loc="outside lower center", ncols=min(len(runs), 3), fontsize=8, frameon=False)
     fig.suptitle(f"running means over {window} points", fontsize=9)
-    fig.tight_layout()
     return fig
 
 

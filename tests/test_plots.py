@@ -206,3 +206,32 @@ def test_training_curves_are_read_from_the_runs_tensorboard_events_and_drawn(tmp
     assert out.stat().st_size > 5000
     assert main(["curves", str(tmp_path / "a"), "--tags", "episode/missing", "--out", str(out)]) == 1
     assert "no scalar 'episode/missing'" in capsys.readouterr().err
+
+
+def test_training_curves_have_one_legend_below_the_panels_that_covers_no_curve(tmp_path):
+    """Three runs, two panels: no panel holds a legend; the figure's one legend names every run
+    in its colour and lies below every panel (a legend in the first panel hid its curves)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from lags_rl.plots import curves_figure
+
+    runs = {}
+    for k, name in enumerate(("first run", "second run", "a third run with a long name")):
+        writer = SummaryWriter(str(tmp_path / str(k)))
+        for step in range(40):
+            writer.add_scalar("episode/makespan", 300.0 - k * 20 + step, global_step=10 * step)
+            writer.add_scalar("train/entropy", 1.0 + k, global_step=10 * step)
+        writer.close()
+        runs[name] = tmp_path / str(k)
+    fig = curves_figure(runs, ["episode/makespan", "train/entropy"], window=5)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == list(runs)
+    colours = [to_hex(line.get_color()) for line in fig.axes[0].get_lines()]
+    assert [to_hex(h.get_color()) for h in legend.legend_handles] == colours and len(set(colours)) == 3
+    box = legend.get_window_extent(renderer)
+    assert all(box.y1 <= ax.get_window_extent(renderer).y0 for ax in fig.axes)
+    assert fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1 and fig.bbox.y0 <= box.y0
+    plt.close(fig)
