@@ -1,14 +1,19 @@
-"""The teacher of the candidate pointer: the LAGS rule at omega = 0 on the run's own candidates,
-stopping where the true explored rate passes rho, as a batched torch function of the group env's
-observations (``teacher.rule=lags-fixed``); for a team with ``model.turn_order``, the same rule
-taken in the policy's turns (each robot without the candidates near the targets chosen before it).
+"""The teacher of the candidate pointer: a rule on the run's own candidates, stopping where the
+true explored rate passes rho, as a batched torch function of the group env's observations; for a
+team with ``model.turn_order``, taken in the policy's turns (each robot without the candidates near
+the targets chosen before it). ``teacher.rule`` names it:
 
-:func:`rule_scores` is eq. 10-14 for every candidate slot of a batch of decisions (the numpy
-reference, one decision at a time, is :func:`lags_rl.agent.fused_scores`);
-:func:`teacher_actions` is :func:`lags_rl.agent.select_action` at omega = 0 for each robot, with
-the stop read from the privileged explored rate (training only: the student never sees it). The
-labels are what ``lags-fixed:omega=0`` on the same candidates would do in each state the student
-reaches (DAgger's expert query), so they cost no extra episode.
+* ``lags-fixed``: the LAGS rule at omega = 0. :func:`rule_scores` is eq. 10-14 for every candidate
+  slot of a batch of decisions (the numpy reference, one decision at a time, is
+  :func:`lags_rl.agent.fused_scores`); :func:`teacher_actions` is
+  :func:`lags_rl.agent.select_action` at omega = 0 for each robot.
+* ``coordinated``: Burgard et al.'s coordinated exploration (the ``coordinated`` team rule) on the
+  candidates: :func:`coordinated_actions`.
+
+The stop is read from the privileged explored rate (training only: the student never sees it).
+The labels are what the rule on the same candidates would do in each state the student reaches
+(DAgger's expert query), so they cost no extra episode. :class:`TeacherRule` is the rule of a
+config; the ``teacher`` evaluation method runs it as a policy (:mod:`lags_rl.methods.teacher_rule`).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from .config import LagsScoring, turn_radius
+from .config import TEACHER_RULES, LagsScoring, turn_radius
 
 
 def local_scores(mi: torch.Tensor, clearance: torch.Tensor, max_gain: float, scoring: LagsScoring) -> torch.Tensor:
@@ -70,9 +75,74 @@ def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsS
     return torch.where(stop, torch.full_like(best, k), best)
 
 
+def coordinated_actions(observation: TensorDictBase, rho: float, sensor_radius: float, beta: float = 1.0,
+                        step: torch.Tensor | None = None, turn_radius: float | None = None) -> torch.Tensor:
+    """Burgard et al.'s coordinated exploration (``coordinated``, :class:`lags_rl.methods.team.
+    CoordinatedFrontiers`) on the run's candidates, in the policy's turns: each candidate starts with
+    utility 1; the robot whose turn it is takes its candidate with the largest ``U - beta * d / R``
+    (``d`` its path length, ``R`` the sensor radius), and every candidate within ``R`` of that
+    target loses ``1 - dist / R`` of its utility (Euclidean) for the robots after it. With
+    ``turn_radius`` the candidates the policy's turn mask leaves out are left out here too, so the
+    label is always an action the student can take. Stop (slot K) as :func:`teacher_actions`."""
+    from .turns import TurnOrderedCategorical
+
+    mask = observation.get("candidate_mask").bool()
+    points = observation.get("candidate_points")
+    cost = beta * observation.get("candidate_distance").to(torch.float64) / sensor_radius
+    stop = (observation.get("explored_rate")[..., 0] > rho) | ~mask.any(-1)
+    k = mask.shape[-1]
+    allowed = torch.cat([mask & ~stop.unsqueeze(-1), torch.ones_like(mask[..., :1]), torch.zeros_like(mask[..., :1])], -1)
+    logits = torch.zeros(allowed.shape, dtype=torch.float64)
+    claimed: list[tuple[torch.Tensor, torch.Tensor]] = []  # (target cell [..., 2], chose a target [...]) per turn
+    low = torch.finfo(torch.float64).min
+
+    def choose(t, robot, masked):
+        own = lambda x: x.gather(robot.ndim, robot.reshape(*robot.shape, *([1] * (x.ndim - robot.ndim)))  # noqa: E731
+                                 .expand(*robot.shape, 1, *x.shape[robot.ndim + 1:])).squeeze(robot.ndim)
+        cells = own(points).to(torch.float64)  # [..., K, 2]
+        utility = torch.ones(cells.shape[:-1], dtype=torch.float64)
+        for target, chose in claimed:
+            near = (1.0 - (cells - target.unsqueeze(-2)).norm(dim=-1) / sensor_radius).clamp(min=0.0)
+            utility = utility - near * chose.unsqueeze(-1)
+        score = utility - own(cost)
+        valid = masked[..., :k] > low
+        score = torch.where(valid, score, torch.full_like(score, -torch.inf))
+        best = score.argmax(-1)
+        action = torch.where(valid.any(-1), best, torch.full_like(best, k))  # no valid candidate: stop
+        target = cells.gather(-2, best.reshape(*best.shape, 1, 1).expand(*best.shape, 1, 2)).squeeze(-2)
+        claimed.append((target, action < k))
+        return action
+
+    radius = -1.0 if turn_radius is None else turn_radius  # None: no turn mask (the robots still take turns)
+    actions, _ = TurnOrderedCategorical(logits, allowed, points, step, radius)._take_turns(choose)
+    return torch.where(stop, torch.full_like(actions, k), actions)
+
+
+class TeacherRule:
+    """The rule ``config.teacher.rule`` names (or ``rule``), with the run's scoring, sensor, rho and
+    turns: called with a batch of group observations (and the team decision, for the turns), it
+    gives every robot's action ``(..., N)``."""
+
+    def __init__(self, config, rule: str | None = None) -> None:
+        from envs import BeamSensor
+
+        self.rule = rule or config.teacher.rule
+        if self.rule not in TEACHER_RULES[1:]:
+            raise ValueError(f"teacher.rule: must be one of {', '.join(TEACHER_RULES[1:])}, got {self.rule!r}")
+        self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+        self.scoring, self.rho = config.scoring, float(config.env.rho)
+        self.sensor_radius = float(config.env.sensor_radius)
+        self.turn_radius = turn_radius(config)
+
+    def __call__(self, observation: TensorDictBase, step: torch.Tensor | None = None) -> torch.Tensor:
+        if self.rule == "coordinated":
+            return coordinated_actions(observation, self.rho, self.sensor_radius, 1.0, step, self.turn_radius)
+        return teacher_actions(observation, self.max_gain, self.scoring, self.rho, step, self.turn_radius)
+
+
 class Teacher:
     """DAgger for the candidate pointer (``config.teacher``): the teacher labels every state the
-    student's own rollouts reach (:func:`teacher_actions`), the labelled decisions are aggregated
+    student's own rollouts reach (:class:`TeacherRule`), the labelled decisions are aggregated
     (the latest ``buffer_frames``, a torchrl ``ReplayBuffer``), and the actor is trained on them by
     cross-entropy. For the first ``imitation_frames`` this is all the actor learns (the critic
     learns its value loss meanwhile); after them the cross-entropy on each batch is added to the
@@ -82,17 +152,14 @@ class Teacher:
     LABEL = "teacher_action"
 
     def __init__(self, config, agent, group: str = "robot") -> None:
-        from envs import BeamSensor
         from torchrl.data import LazyTensorStorage, ReplayBuffer
         from torchrl.data.replay_buffers.samplers import RandomSampler
 
         self.settings, self.group = config.teacher, group
         self.policy = agent.get_policy_operator()  # the whole actor: trunk, then head
         self.head = agent.get_policy_head()  # for decisions that already hold the trunk's output
-        self.max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
-        self.scoring, self.rho = config.scoring, float(config.env.rho)
+        self.rule = TeacherRule(config)
         self.keys = list(self.policy.in_keys)  # the group's observations, and the team decision for the turns
-        self.turn_radius = turn_radius(config)
         self.aggregate = ReplayBuffer(storage=LazyTensorStorage(self.settings.buffer_frames), sampler=RandomSampler(),
                                       batch_size=self.settings.replay_batch_size)
 
@@ -113,8 +180,7 @@ class Teacher:
         """The decisions of ``batch`` flattened, with the policy's inputs and the teacher's label
         ``(group, "teacher_action")``; added to the aggregate while imitating (``add``)."""
         flat = batch.reshape(-1)
-        labels = teacher_actions(flat.get((self.group, "observation")), self.max_gain, self.scoring, self.rho,
-                                 flat.get("step_count", None), self.turn_radius)
+        labels = self.rule(flat.get((self.group, "observation")), flat.get("step_count", None))
         labelled = flat.select(*self.keys)
         labelled.set((self.group, self.LABEL), labels)
         return labelled

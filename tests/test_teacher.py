@@ -200,6 +200,23 @@ def team_reference(obs: dict, step: int, max_gain: float, scoring: LagsScoring, 
     return actions
 
 
+def team_decisions(config, decisions: int, seed: int):
+    """(observation, team decision ``step_count``) of the team env at each of ``decisions``
+    decisions of random valid actions (a new episode after each end)."""
+    env = make_team_env(config.maps, config, seed=seed)
+    rng = np.random.default_rng(seed)
+    td = env.reset()
+    for _ in range(decisions):
+        yield td.get(team_key("observation")), td.get("step_count")
+        mask = td.get(team_key("action_mask"))[:, :-2].numpy()
+        action = [int(rng.choice(np.flatnonzero(row))) if row.any() else mask.shape[1] for row in mask]
+        td.set(team_key("action"), torch.tensor(action))
+        td = env.step(td).get("next")
+        if td.get("done").any():
+            td = env.reset()
+    env.close()
+
+
 def test_the_team_teacher_takes_the_rule_in_the_policys_turns(teacher_config):
     """Three robots, turns: teacher_actions equals team_reference decision by decision on the
     team env's observations, and no two robots of a decision are taught targets within the radius
@@ -208,25 +225,16 @@ def test_the_team_teacher_takes_the_rule_in_the_policys_turns(teacher_config):
 
     config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=3),
                                  model=dataclasses.replace(teacher_config.model, turn_order=True))
-    env = make_team_env(config.maps, config, seed=2)
-    rng = np.random.default_rng(2)
     max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
-    td, checked, radius = env.reset(), 0, 4.0
-    for _ in range(30):
-        obs = td.get(team_key("observation"))
-        step = int(td.get("step_count")[0])
-        got = teacher_actions(obs, max_gain, config.scoring, config.env.rho, td.get("step_count"), radius)
+    checked, radius = 0, 4.0
+    for obs, step in team_decisions(config, 30, seed=2):
+        got = teacher_actions(obs, max_gain, config.scoring, config.env.rho, step, radius)
         numpy_obs = {key: obs.get(key).numpy() for key in ("candidate_mask", "candidate_mi", "candidate_distance",
                                                             "candidate_clearance", "candidate_points",
                                                             "explored_rate", "candidate_is_local")}
-        assert got.tolist() == team_reference(numpy_obs, step, max_gain, config.scoring, config.env.rho, radius)
+        assert got.tolist() == team_reference(numpy_obs, int(step[0]), max_gain, config.scoring, config.env.rho,
+                                              radius)
         checked += 1
-        mask = td.get(team_key("action_mask"))[:, :-2].numpy()
-        action = [int(rng.choice(np.flatnonzero(row))) if row.any() else mask.shape[1] for row in mask]
-        td.set(team_key("action"), torch.tensor(action))
-        td = env.step(td).get("next")
-        if td.get("done").any():
-            td = env.reset()
     assert checked == 30
 
 
@@ -268,3 +276,121 @@ def test_the_team_picture_of_a_map_larger_than_the_image_shows_it_reduced():
     r, c = 19 // 2, 4 // 2
     block = picture[r * scale: (r + 1) * scale, c * scale: (c + 1) * scale].reshape(-1, 3)
     assert (block != 255).any(axis=1).mean() > 0.5  # the robot's colour at its reduced cell, not white floor
+
+
+def coordinated_reference(obs: dict, step: int, rho: float, sensor_radius: float, radius: float) -> list[int]:
+    """Burgard's rule by hand on the candidates, in the turn order of ``step``: each robot takes,
+    among its candidates not within ``radius`` (Chebyshev) of a target chosen before it (unless
+    that leaves none), the largest utility minus path / R, the utility 1 less ``1 - dist / R`` for
+    every target chosen before within R (Euclidean), the first of equal scores; stop past rho or
+    with no candidate."""
+    n, k = obs["candidate_mask"].shape
+    actions, chosen = [k] * n, []
+    for turn in range(n):
+        robot = (step + turn) % n
+        mask, points = obs["candidate_mask"][robot].astype(bool), obs["candidate_points"][robot].astype(float)
+        if obs["explored_rate"][robot][0] > rho or not mask.any():
+            continue
+        for target in chosen:
+            narrower = mask & np.array([np.abs(points[j] - target).max() > radius for j in range(k)])
+            if narrower.any():
+                mask = narrower
+        best, best_score = None, -np.inf
+        for j in np.flatnonzero(mask):
+            utility = 1.0 - sum(max(0.0, 1.0 - float(np.hypot(*(points[j] - t))) / sensor_radius) for t in chosen)
+            score = utility - obs["candidate_distance"][robot][j] / sensor_radius
+            if score > best_score:
+                best, best_score = j, score
+        actions[robot] = int(best)
+        chosen.append(points[best])
+    return actions
+
+
+def test_the_coordinated_teacher_is_burgards_rule_on_the_candidates_in_the_policys_turns(teacher_config):
+    """Three robots, turns: coordinated_actions (through TeacherRule, as DAgger calls it) equals
+    coordinated_reference decision by decision on the team env's observations; some decisions
+    have robots whose choice the discount changed (a robot's pick differs from its nearest
+    candidate), so the test sees the discount."""
+    import dataclasses
+
+    from lags_rl.teacher import TeacherRule
+
+    config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=3),
+                                 model=dataclasses.replace(teacher_config.model, turn_order=True),
+                                 teacher=dataclasses.replace(teacher_config.teacher, rule="coordinated"))
+    rule = TeacherRule(config)
+    checked, discounted = 0, 0
+    keys = ("candidate_mask", "candidate_distance", "candidate_points", "explored_rate")
+    for obs, step in team_decisions(config, 30, seed=5):
+        got = rule(obs, step).tolist()
+        numpy_obs = {key: obs.get(key).numpy() for key in keys}
+        assert got == coordinated_reference(numpy_obs, int(step[0]), config.env.rho, config.env.sensor_radius,
+                                            config.env.teammate_radius)
+        for robot, action in enumerate(got):
+            mask = numpy_obs["candidate_mask"][robot].astype(bool)
+            if action < mask.shape[0] and mask.any():
+                nearest = int(np.argmin(np.where(mask, numpy_obs["candidate_distance"][robot], np.inf)))
+                discounted += action != nearest
+        checked += 1
+    assert checked == 30 and discounted > 0
+
+
+def test_dagger_teaches_the_coordinated_rule_to_a_turn_ordered_team(teacher_config):
+    import dataclasses
+
+    config = dataclasses.replace(teacher_config, env=dataclasses.replace(teacher_config.env, robots=2),
+                                 model=dataclasses.replace(teacher_config.model, turn_order=True),
+                                 teacher=dataclasses.replace(teacher_config.teacher, rule="coordinated"))
+    labelled, before, after = dagger_on_one_batch(config, 70)
+    assert labelled.get((GROUP, Teacher.LABEL)).shape == (config.collector.frames_per_batch, 2)
+    assert after >= 0.9 and after > before
+
+
+def test_the_teacher_method_with_one_robot_is_lags_fixed_at_omega_0_up_to_rho(test_maps_dir):
+    """``teacher`` (rule lags-fixed, the shipped team config's lattice candidates) drives one robot
+    along the path of ``lags-fixed:omega=0:source=lattice`` until rho, then stops there: the same
+    path to 95 % and trace up to it, an end at the first decision past rho."""
+    from envs import load_map
+    from lags_rl.methods import EpisodeSettings, make_method
+
+    grid_map = load_map(test_maps_dir / "gen_60x80_s1_0.png")
+    settings = EpisodeSettings()
+    start = grid_map.random_start(np.random.default_rng(0))
+    teacher = make_method("teacher").run(grid_map, [start], settings, np.random.default_rng(0))
+    rule = make_method("lags-fixed", omega=0.0, source="lattice").run(grid_map, start, settings,
+                                                                              np.random.default_rng(0))
+    assert teacher.path_length_to_95 == pytest.approx(rule.path_length_to_95)
+    up_to = [point for point in rule.trace if point[0] <= rule.path_length_to_95]
+    assert np.allclose(np.array(teacher.trace[:len(up_to)]), np.array(up_to))
+    assert teacher.path_length < rule.path_length and teacher.explored_rate > settings.rho
+
+
+def test_the_teacher_method_names_a_bad_rule_or_config_in_one_line(tmp_path):
+    from lags_rl.methods import make_method
+
+    with pytest.raises(ValueError, match="teacher: rule must be one of lags-fixed, coordinated, got 'nf'"):
+        make_method("teacher", rule="nf")
+    with pytest.raises(ValueError, match="teacher: config: .*nowhere.yaml: no such config file"):
+        make_method("teacher", config=str(tmp_path / "nowhere.yaml"))
+    with pytest.raises(ValueError, match="model.kind=lags; the teacher labels the candidate pointer"):
+        make_method("teacher", config="configs/lags.yaml")
+
+
+def test_the_coordinated_teacher_weighs_the_discount_against_the_path_in_sensor_radii():
+    """Robot 0 takes A; robot 1's candidate B lies 10 cells from A (utility 1 - 10/20 = 0.5) at a
+    path of 10, C is undiscounted at 25: B scores 0.5 - 0.5 = 0 and C 1 - 1.25 = -0.25, so B; with
+    the path weighed half (beta 0.5), C. Past rho every robot stops."""
+    from lags_rl.teacher import coordinated_actions
+
+    obs = TensorDict({
+        "candidate_mask": torch.tensor([[True, True, False], [True, True, False]]),
+        "candidate_points": torch.tensor([[[10, 10], [60, 60], [0, 0]], [[10, 20], [40, 40], [0, 0]]]),
+        "candidate_distance": torch.tensor([[5.0, 50.0, 0.0], [10.0, 25.0, 0.0]]),
+        "explored_rate": torch.tensor([[0.5], [0.5]]),
+    }, batch_size=[2])
+    step = torch.zeros(1, dtype=torch.long)
+    assert coordinated_actions(obs, 0.95, 20.0, 1.0, step, 4.0).tolist() == [0, 0]
+    assert coordinated_actions(obs, 0.95, 20.0, 0.5, step, 4.0).tolist() == [0, 1]
+    assert coordinated_actions(obs, 0.95, 20.0, 1.0, step, 12.0).tolist() == [0, 1]  # B within the turn radius of A
+    obs.get("explored_rate").fill_(0.97)
+    assert coordinated_actions(obs, 0.95, 20.0, 1.0, step, 4.0).tolist() == [3, 3]

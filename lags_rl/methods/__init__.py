@@ -32,6 +32,7 @@ from .team import (
     is_team_method,
 )
 from .team_learned import PointerMethod, TeamLearned
+from .teacher_rule import TeacherMethod
 
 __all__ = [
     "ANY_TEAM",
@@ -55,6 +56,7 @@ __all__ = [
     "Oracle",
     "PlainOracle",
     "PointerMethod",
+    "TeacherMethod",
     "TeamLearned",
     "TeamOracle",
     "AssignedFrontiers",
