@@ -84,7 +84,7 @@ def coordinated_actions(observation: TensorDictBase, rho: float, sensor_radius: 
     target loses ``1 - dist / R`` of its utility (Euclidean) for the robots after it. With
     ``turn_radius`` the candidates the policy's turn mask leaves out are left out here too, so the
     label is always an action the student can take. Stop (slot K) as :func:`teacher_actions`."""
-    from .turns import TurnOrderedCategorical
+    from .turns import TurnOrderedCategorical, of_robot
 
     mask = observation.get("candidate_mask").bool()
     points = observation.get("candidate_points")
@@ -97,14 +97,12 @@ def coordinated_actions(observation: TensorDictBase, rho: float, sensor_radius: 
     low = torch.finfo(torch.float64).min
 
     def choose(t, robot, masked):
-        own = lambda x: x.gather(robot.ndim, robot.reshape(*robot.shape, *([1] * (x.ndim - robot.ndim)))  # noqa: E731
-                                 .expand(*robot.shape, 1, *x.shape[robot.ndim + 1:])).squeeze(robot.ndim)
-        cells = own(points).to(torch.float64)  # [..., K, 2]
+        cells = of_robot(points, robot).to(torch.float64)  # [..., K, 2]
         utility = torch.ones(cells.shape[:-1], dtype=torch.float64)
         for target, chose in claimed:
             near = (1.0 - (cells - target.unsqueeze(-2)).norm(dim=-1) / sensor_radius).clamp(min=0.0)
             utility = utility - near * chose.unsqueeze(-1)
-        score = utility - own(cost)
+        score = utility - of_robot(cost, robot)
         valid = masked[..., :k] > low
         score = torch.where(valid, score, torch.full_like(score, -torch.inf))
         best = score.argmax(-1)
@@ -114,7 +112,7 @@ def coordinated_actions(observation: TensorDictBase, rho: float, sensor_radius: 
         return action
 
     radius = -1.0 if turn_radius is None else turn_radius  # None: no turn mask (the robots still take turns)
-    actions, _ = TurnOrderedCategorical(logits, allowed, points, step, radius)._take_turns(choose)
+    actions, _ = TurnOrderedCategorical(logits, allowed, points, step, radius).take_turns(choose)
     return torch.where(stop, torch.full_like(actions, k), actions)
 
 

@@ -24,6 +24,13 @@ import torch
 from torch.distributions import Distribution, constraints
 
 
+def of_robot(x: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """``x[..., robot, ...]``: the row of robot ``robot`` ``[...]`` (one per team decision) of a
+    group tensor ``x`` ``[..., N, ...]``."""
+    index = robot.reshape(*robot.shape, *([1] * (x.ndim - robot.ndim)))
+    return x.gather(robot.ndim, index.expand(*robot.shape, 1, *x.shape[robot.ndim + 1:])).squeeze(robot.ndim)
+
+
 class TurnOrderedCategorical(Distribution):
     """Masked categoricals over ``logits`` ``[..., N, A]`` (A = K + 2: K candidates, stop,
     continue), taken in turn; ``mask`` ``[..., N, A]``, ``points`` the candidates' cells
@@ -50,7 +57,7 @@ class TurnOrderedCategorical(Distribution):
         return constraints.integer_interval(0, self.logits.shape[-1] - 1)
 
     # ----------------------------------------------------------------------------- turns
-    def _take_turns(self, choose) -> tuple[torch.Tensor, torch.Tensor]:
+    def take_turns(self, choose) -> tuple[torch.Tensor, torch.Tensor]:
         """Go through the turns: ``choose(t, robot, masked_logits)`` gives the action ``[...]`` of
         the robot at turn t; returns (actions ``[..., N]``, the masks they were chosen under)."""
         k = self.points.shape[-2]
@@ -58,8 +65,7 @@ class TurnOrderedCategorical(Distribution):
         actions = torch.zeros(self.logits.shape[:-1], dtype=torch.long, device=self.logits.device)
         for t in range(self.logits.shape[-2]):
             robot = self.turn_robot[..., t]  # [...]
-            pick = lambda x: x.gather(robot.ndim, robot.reshape(*robot.shape, *([1] * (x.ndim - robot.ndim)))  # noqa: E731
-                                      .expand(*robot.shape, 1, *x.shape[robot.ndim + 1:])).squeeze(robot.ndim)
+            pick = lambda x: of_robot(x, robot)  # noqa: E731
             mask = pick(masks)
             action = choose(t, robot, self.logits_under(pick(self.logits), mask))
             actions.scatter_(-1, robot.unsqueeze(-1), action.unsqueeze(-1))
@@ -83,13 +89,13 @@ class TurnOrderedCategorical(Distribution):
     def sample(self, sample_shape: torch.Size = torch.Size()) -> torch.Tensor:
         if len(sample_shape):
             raise ValueError("TurnOrderedCategorical draws one joint action per team decision (no sample_shape)")
-        actions, self._masks = self._take_turns(
+        actions, self._masks = self.take_turns(
             lambda t, robot, logits: torch.distributions.Categorical(logits=logits).sample())
         return actions
 
     @property
     def mode(self) -> torch.Tensor:
-        actions, self._masks = self._take_turns(lambda t, robot, logits: logits.argmax(-1))
+        actions, self._masks = self.take_turns(lambda t, robot, logits: logits.argmax(-1))
         return actions
 
     @property
@@ -98,7 +104,7 @@ class TurnOrderedCategorical(Distribution):
 
     def masks_for(self, actions: torch.Tensor) -> torch.Tensor:
         """The mask each robot chose ``actions`` ``[..., N]`` under."""
-        return self._take_turns(lambda t, robot, logits: actions.gather(-1, robot.unsqueeze(-1)).squeeze(-1))[1]
+        return self.take_turns(lambda t, robot, logits: actions.gather(-1, robot.unsqueeze(-1)).squeeze(-1))[1]
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         value = value.long()
