@@ -399,7 +399,7 @@ def test_every_method_declares_its_team_sizes():
     from lags_rl.methods import DEPRECATED, describe_sizes, method_class, team_sizes
 
     expected = {"nf": "1-8", "coordinated": "1-8", "assign": "1-8", "lags-fixed": "1-8", "oracle": "1-8",
-                "pointer": "1-8", "mi": "1", "ls": "1", "lags": "1", "gs": "1", "oracle-plain": "1"}
+                "pointer": "1-8", "teacher": "1-8", "mi": "1", "ls": "1", "lags": "1", "gs": "1", "oracle-plain": "1"}
     assert {n: describe_sizes(team_sizes(n)) for n in METHODS if n not in DEPRECATED} == expected
     assert all(METHODS[n].name == n for n in expected)  # a class keeps its own name beside its old aliases
     assert method_class("nf", 1).__name__ == "NearestFrontier" and method_class("nf", 4).__name__ == "TeamNearestFrontier"
