@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from envs import GridMap
 from envs.resources import data_path
 
-from ..config import TEACHER_RULES, ConfigError, TrainConfig, load_config
+from ..config import TEACHER_RULES, ConfigError, load_config
 from ..teacher import TeacherRule
 from ..team_env import team_key
 from .base import ANY_TEAM, Cell, EpisodeResult, EpisodeSettings, register_method
@@ -39,8 +39,7 @@ class TeacherMethod:
     config: str = DEFAULT_CONFIG
     team = True
     team_sizes = ANY_TEAM
-    _run_config: TrainConfig | None = field(default=None, init=False, repr=False)
-    _method: Any = field(default=None, init=False, repr=False)
+    _method: TeamLearned | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.rule not in TEACHER_RULES[1:]:
@@ -54,16 +53,15 @@ class TeacherMethod:
                              f"labels the candidate pointer (model.kind=candidate)")
         env = dataclasses.replace(config.env, robots=max(2, config.env.robots))  # its task as a team's (any size runs)
         model = dataclasses.replace(config.model, turn_order=True)
-        self._run_config = dataclasses.replace(config, env=env, model=model)
+        config = dataclasses.replace(config, env=env, model=model)
+        rule = TeacherRule(config, self.rule)
+
+        def act(td):
+            td.set(team_key("action"), rule(td.get(team_key("observation")), td.get("step_count")))
+            return td
+
+        self._method = TeamLearned.from_policy(act, config)
 
     def run(self, grid_map: GridMap, starts: Sequence[Cell], settings: EpisodeSettings,
             rng: np.random.Generator) -> EpisodeResult:
-        if self._method is None:
-            rule = TeacherRule(self._run_config, self.rule)
-
-            def act(td):
-                td.set(team_key("action"), rule(td.get(team_key("observation")), td.get("step_count")))
-                return td
-
-            self._method = TeamLearned.from_policy(act, self._run_config)
         return self._method.run(grid_map, starts, settings, rng)
