@@ -63,6 +63,7 @@ class ExplorationGymEnv(gym.Env):
                 "action_mask": spaces.MultiBinary(k + 1),
                 "explored_rate": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32),
                 "unexplored_cells": spaces.Box(0.0, float(h * w), shape=(1,), dtype=np.float32),
+                "candidate_true_gain": spaces.Box(0.0, float(self.task.sensor.max_gain), shape=(k,), dtype=np.float32),
             }
         )
         self.action_space = spaces.Discrete(k + 1)

@@ -59,6 +59,7 @@ One ``gymnasium.spaces.Dict`` per robot, the robot's own view (K = ``max_candida
 | `teammate_targets` | (N-1, 2) int64 | their current targets, (-1, -1) for none (N > 1 only) |
 | `explored_rate` | (1,) float32 | known-free cells of the explored component over its size |
 | `unexplored_cells` | (1,) float32 | cells of that component not yet known free (the true area still to explore) |
+| `candidate_true_gain` | (K,) float32 | cells of that component, not yet known free, that a scan at the candidate reveals on the true map (for a privileged teacher; a policy must not read it) |
 | `action_mask` | (K + 2,) int8 (`MultiBinary`) | valid actions: the filled candidate slots (minus those near a teammate's target with `mask_teammate_targets=True`), stop (always), continue (while the robot has a target). A stopped robot: stop only. |
 
 ### Actions
@@ -221,6 +222,7 @@ def robot_observation_space(task: ExplorationTask) -> spaces.Dict:
         "action_mask": spaces.MultiBinary(task.n_actions),
         "explored_rate": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32),
         "unexplored_cells": spaces.Box(0.0, float(h * w), shape=(1,), dtype=np.float32),
+        "candidate_true_gain": spaces.Box(0.0, float(task.sensor.max_gain), shape=(k,), dtype=np.float32),
     }
     if n > 1:
         mates = np.broadcast_to(last, (n - 1, 2)).copy()

@@ -231,6 +231,9 @@ class ExplorationTask:
       several robots, "continue to my current target" (valid while the robot has one).
     * ``explored_rate`` (1,) float32 and ``unexplored_cells`` (1,) float32, the free cells still to
       explore: both read the true map, for a privileged critic (a policy must not read them).
+    * ``candidate_true_gain`` (K,) float32: what a scan from each candidate would add to the
+      explored rate's numerator on the true map (:meth:`ExplorationWorld.true_gain`), for a
+      privileged teacher (``teacher.rule=true-gain``; a policy must not read it).
 
     Action of a robot: an integer; ``i < K`` drives to candidate ``i``, ``K`` stops, and with
     several robots ``K + 1`` keeps its current target. Choosing an empty slot wastes the step: the
@@ -509,6 +512,8 @@ class ExplorationTask:
         points[:n] = cand.points
         mi = np.zeros(k, dtype=np.float32)
         mi[:n] = cand.mi
+        true_gain = np.zeros(k, dtype=np.float32)
+        true_gain[:n] = world.true_gain(cand.points)
         distance = np.zeros(k, dtype=np.float32)
         clearance = np.zeros(k, dtype=np.float32)
         if n:
@@ -530,6 +535,7 @@ class ExplorationTask:
             "action_mask": np.append(mask, n == 0 or not self.config.end_at_rho),
             "explored_rate": np.array([world.explored_rate], dtype=np.float32),
             "unexplored_cells": np.array([world.unexplored_cells], dtype=np.float32),
+            "candidate_true_gain": true_gain,
         }
         if team:
             obs.update(self._teammate_view(robot, image, points, mask))

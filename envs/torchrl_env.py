@@ -65,6 +65,7 @@ class ExplorationEnv(EnvBase):
             action_mask=Binary(n=k + 1, shape=(k + 1,), dtype=torch.bool),
             explored_rate=Bounded(0.0, 1.0, shape=(1,), dtype=torch.float32),
             unexplored_cells=Unbounded(shape=(1,), dtype=torch.float32),
+            candidate_true_gain=Bounded(0.0, max_gain, shape=(k,), dtype=torch.float32),
             path_length=Unbounded(shape=(1,), dtype=torch.float32),
             entropy=Unbounded(shape=(1,), dtype=torch.float32),
             efficiency=Unbounded(shape=(1,), dtype=torch.float32),

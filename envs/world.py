@@ -286,6 +286,18 @@ class ExplorationWorld:
         flat = self.belief.flat_index(points)
         return self.sensor.gain(self.belief.padded.reshape(-1), self.belief.padded_width, flat)
 
+    def true_gain(self, points: np.ndarray) -> np.ndarray:
+        """What a scan from each (N, 2) cell would add to the explored rate's numerator: the cells of
+        the start's free component, not yet known free, that the scan reveals on the true map ->
+        (N,) counts. Privileged (it reads the true map): for a teacher in training, never a policy."""
+        points = np.asarray(points, dtype=np.int64).reshape(-1, 2)
+        if not len(points):
+            return np.zeros(0, dtype=np.int64)
+        flat = self._visibility.flat_index(points)
+        cells = flat[:, None] + self._visibility.offsets[None, :]
+        fresh = self._counted_flat[cells].astype(bool) & (self.belief.padded.reshape(-1)[cells] != FREE)
+        return np.count_nonzero(self._visibility.visible(flat) & fresh, axis=1)
+
     # ----------------------------------------------------------------- planning
     def _cached(self, key: str, compute, per_position: bool = True):
         """``compute()``, reused until the belief (or, if ``per_position``, a robot) changes."""

@@ -35,7 +35,7 @@ MODEL_KINDS = ("lags", "candidate")  # ModelConfig.kind: lags_rl.models.make_age
 ADVANTAGE_NORMALISATIONS = ("batch", "none")  # LossConfig.normalize_advantage
 LOSS_ALGORITHMS = ("a2c", "ppo")  # LossConfig.algorithm: lags_rl.loss.a2c_objective, ppo_objective
 COLLECTOR_BACKENDS = ("process", "ray")  # CollectorConfig.backend: lags_rl.collect.make_collector
-TEACHER_RULES = ("none", "lags-fixed", "coordinated")  # TeacherConfig.rule: lags_rl.teacher
+TEACHER_RULES = ("none", "lags-fixed", "true-gain", "coordinated")  # TeacherConfig.rule: lags_rl.teacher
 
 
 RAY_INSTALL = 'pip install -e ".[distributed]"'  # the optional extra that brings Ray (pyproject.toml)
@@ -173,7 +173,7 @@ class RayConfig:
 class TeacherConfig:
     """A rule the candidate pointer imitates before and during RL (lags_rl.teacher, docs/training.md)."""
 
-    rule: str = "none"  # "lags-fixed": the LAGS rule at omega = 0 on the run's own candidates, stopping once the true explored rate passes env.rho (training only); "coordinated": Burgard et al.'s coordinated rule on them (utility minus path in sensor radii, the utility near targets chosen before discounted), the same stop; "none": A2C from scratch
+    rule: str = "none"  # "lags-fixed": the LAGS rule at omega = 0 on the run's own candidates, stopping once the true explored rate passes env.rho (training only); "true-gain": the same rule reading each candidate's true gain (the known map: what its scan adds to the explored rate) in place of its MI, a privileged teacher; "coordinated": Burgard et al.'s coordinated rule on them (utility minus path in sensor radii, the utility near targets chosen before discounted), the same stop; "none": A2C from scratch
     imitation_frames: int = 0  # the first frames are DAgger: the student acts, the teacher labels every state it reaches, the actor learns only the labels (cross-entropy), the critic its value loss
     clone_coef: float = 1.0  # after imitation_frames: weight of the cloning term added to the A2C loss, decaying linearly to 0 over clone_decay_frames
     clone_decay_frames: int = 50_000  # frames over which the cloning term decays to 0 after imitation (0: pure A2C at once)

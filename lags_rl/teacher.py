@@ -7,6 +7,11 @@ the targets chosen before it). ``teacher.rule`` names it:
   slot of a batch of decisions (the numpy reference, one decision at a time, is
   :func:`lags_rl.agent.fused_scores`); :func:`teacher_actions` is
   :func:`lags_rl.agent.select_action` at omega = 0 for each robot.
+* ``true-gain``: the same rule reading each candidate's true gain (``candidate_true_gain``: the
+  cells its scan would add to the explored rate, on the known map) where eq. 10-11 read its MI.
+  A privileged teacher (no explorer can know it): the MI counts unknown cells behind walls or
+  outside the building that no scan will ever reveal as free; the true gain does not, so the rule
+  rejects the candidates that would reveal nothing and goes to the nearest that reveals enough.
 * ``coordinated``: Burgard et al.'s coordinated exploration (the ``coordinated`` team rule) on the
   candidates: :func:`coordinated_actions`.
 
@@ -50,15 +55,17 @@ def rule_scores(mi: torch.Tensor, distance: torch.Tensor, clearance: torch.Tenso
 
 
 def teacher_actions(observation: TensorDictBase, max_gain: float, scoring: LagsScoring, rho: float,
-                    step: torch.Tensor | None = None, turn_radius: float | None = None) -> torch.Tensor:
+                    step: torch.Tensor | None = None, turn_radius: float | None = None,
+                    gain: str = "candidate_mi") -> torch.Tensor:
     """The teacher's action for every robot of a batch of group observations (``(..., N)`` int64):
     the best valid candidate by :func:`rule_scores` at omega = 0 (ties: the lower slot), or stop
     (slot K) once the true explored rate is above ``rho`` or no candidate is left. With
     ``turn_radius`` (a team with ``model.turn_order``) the robots choose in the policy's turns
     (``step``: the team decision, :class:`lags_rl.turns.TurnOrderedCategorical`): each takes its
-    best candidate not within ``turn_radius`` of a target chosen before it in that decision."""
+    best candidate not within ``turn_radius`` of a target chosen before it in that decision.
+    ``gain``: the observation key eq. 10-11 read (``candidate_true_gain`` for ``true-gain``)."""
     mask = observation.get("candidate_mask").bool()
-    scores = rule_scores(observation.get("candidate_mi"), observation.get("candidate_distance"),
+    scores = rule_scores(observation.get(gain), observation.get("candidate_distance"),
                          observation.get("candidate_clearance"), mask, 0.0, max_gain, scoring)
     stop = (observation.get("explored_rate")[..., 0] > rho) | ~mask.any(-1)
     k = mask.shape[-1]
@@ -135,7 +142,8 @@ class TeacherRule:
     def __call__(self, observation: TensorDictBase, step: torch.Tensor | None = None) -> torch.Tensor:
         if self.rule == "coordinated":
             return coordinated_actions(observation, self.rho, self.sensor_radius, 1.0, step, self.turn_radius)
-        return teacher_actions(observation, self.max_gain, self.scoring, self.rho, step, self.turn_radius)
+        gain = "candidate_true_gain" if self.rule == "true-gain" else "candidate_mi"
+        return teacher_actions(observation, self.max_gain, self.scoring, self.rho, step, self.turn_radius, gain)
 
 
 class Teacher:

@@ -563,6 +563,26 @@ def test_gain_candidate_plane_encodes_each_candidates_mi():
             break
 
 
+def test_the_observation_holds_each_candidates_true_gain_for_a_privileged_teacher():
+    """``candidate_true_gain``: the world's true gain at each filled slot (at most its MI, less
+    where the MI counts cells a scan will never reveal as free), zero in the empty slots."""
+    env = ExplorationEnv(two_rooms(), small_config(start=(5, 3)), seed=0)
+    td, below = env.reset(), 0
+    for _ in range(6):
+        mask = td["candidate_mask"].numpy()
+        gain = td["candidate_true_gain"].numpy()
+        world = env.task.world
+        np.testing.assert_array_equal(gain[mask], world.true_gain(td["candidate_points"].numpy()[mask]))
+        assert (gain[~mask] == 0).all() and (gain <= td["candidate_mi"].numpy()).all()
+        below += int((gain[mask] < td["candidate_mi"].numpy()[mask]).sum())
+        if not mask.any():
+            break
+        td = step_action(env, td, 0)
+        if td["done"].item():
+            break
+    assert below > 0
+
+
 def test_unknown_candidate_plane_is_an_error():
     with pytest.raises(ValueError, match="candidate_plane"):
         small_config(candidate_plane="colour")

@@ -64,6 +64,44 @@ def test_the_teacher_picks_what_select_action_picks_at_omega_0_on_the_envs_obser
     assert (got[::5] == k).all() and (got[1::5] < k).any()
 
 
+def test_the_true_gain_teacher_is_the_rule_reading_each_candidates_true_gain_for_its_mi(test_maps_dir):
+    """``teacher.rule=true-gain`` on the env's observations: the numpy rule (select_action at
+    omega = 0) given ``candidate_true_gain`` as the MI; on these decisions it differs from
+    ``lags-fixed`` somewhere (so the key is read)."""
+    from lags_rl.teacher import TeacherRule
+
+    config = load_config(None, [f"maps=[{test_maps_dir / 'gen_60x80_s1_0.png'}]", "model.kind=candidate",
+                                "env.candidate_source=lattice", "env.max_steps=40", "teacher.rule=true-gain"])
+    seen = observations(config, 40, seed=3)
+    max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+    got = TeacherRule(config)(seen)
+    rows = [{key: seen.get(key)[t, 0].numpy() for key in (*TABLE, "explored_rate")} for t in range(40)]
+    for t, row in enumerate(rows):
+        row["candidate_mi"] = seen.get("candidate_true_gain")[t, 0].numpy()
+    assert got[:, 0].tolist() == [reference(row, max_gain, config.scoring, config.env.rho) for row in rows]
+    assert (got != TeacherRule(config, "lags-fixed")(seen)).any()
+
+
+def test_the_true_gain_teacher_skips_a_near_candidate_whose_scan_reveals_no_free_cell():
+    """A near candidate with a large MI but no true gain (it looks at unknown walls) and a far one
+    with both: ``lags-fixed`` takes the near one, ``true-gain`` the far one."""
+    from lags_rl.teacher import TeacherRule
+
+    config = load_config(None, ["model.kind=candidate", "teacher.rule=true-gain"])
+    max_gain = float(BeamSensor(config.env.sensor_radius, config.env.sensor_beams).max_gain)
+    obs = TensorDict({
+        "candidate_mask": torch.tensor([[True, True]]),
+        "candidate_mi": torch.tensor([[0.5, 0.5]]) * max_gain,
+        "candidate_true_gain": torch.tensor([[0.0, 0.5]]) * max_gain,
+        "candidate_distance": torch.tensor([[5.0, 40.0]]),
+        "candidate_clearance": torch.tensor([[5.0, 5.0]]),
+        "candidate_points": torch.tensor([[[10, 10], [40, 40]]]),
+        "explored_rate": torch.tensor([[0.5]]),
+    }, batch_size=[1])
+    assert TeacherRule(config, "lags-fixed")(obs).tolist() == [0]
+    assert TeacherRule(config)(obs).tolist() == [1]
+
+
 @pytest.mark.parametrize("use_local", [True, False])
 def test_the_batched_rule_equals_the_numpy_rule_on_random_tables_with_ties(use_local):
     rng = np.random.default_rng(0)
@@ -368,7 +406,7 @@ def test_the_teacher_method_with_one_robot_is_lags_fixed_at_omega_0_up_to_rho(te
 def test_the_teacher_method_names_a_bad_rule_or_config_in_one_line(tmp_path):
     from lags_rl.methods import make_method
 
-    with pytest.raises(ValueError, match="teacher: rule must be one of lags-fixed, coordinated, got 'nf'"):
+    with pytest.raises(ValueError, match="teacher: rule must be one of lags-fixed, true-gain, coordinated, got 'nf'"):
         make_method("teacher", rule="nf")
     with pytest.raises(ValueError, match="teacher: config: .*nowhere.yaml: no such config file"):
         make_method("teacher", config=str(tmp_path / "nowhere.yaml"))

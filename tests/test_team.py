@@ -18,7 +18,7 @@ from reference import reference_distances
 GOLDEN = REPO / "tests" / "data" / "single_robot_episodes.json"
 
 
-ADDED_SINCE = ("unexplored_cells",)  # observation keys newer than the recording: checked apart
+ADDED_SINCE = ("unexplored_cells", "candidate_true_gain")  # observation keys newer than the recording: checked apart
 
 
 def digest(obs: dict) -> str:
@@ -48,6 +48,8 @@ def record_single_robot_episodes() -> list[dict]:
                 obs, reward, terminated, truncated, info = task.step(action, rng)
                 free = task.world.free_cells  # the newer key agrees with the recorded explored rate
                 assert obs["unexplored_cells"][0] == free - round(float(obs["explored_rate"][0]) * free)
+                mask = obs["candidate_mask"]
+                assert (obs["candidate_true_gain"][mask] == task.world.true_gain(obs["candidate_points"][mask])).all()
                 steps.append({"action": action, "reward": reward.hex(), "obs": digest(obs), "terminated": terminated,
                               "truncated": truncated, "path_length": info["path_length"].hex(),
                               "stop_reason": info["stop_reason"]})

@@ -98,6 +98,31 @@ def test_mi_gain_matches_brute_force_on_the_belief():
     assert world.mi_gain(np.array([world.position]))[0] == 0  # nothing left to see from here
 
 
+def test_true_gain_counts_the_free_cells_of_the_component_a_scan_there_would_newly_reveal():
+    """``true_gain`` against a brute-force scan of the true map: the cells it reveals that are free,
+    in the start's component (not the closet) and not yet known free; at most the MI (which also
+    counts unknown walls and cells a wall hides), and less somewhere; from a scanned cell, 0."""
+    from scipy import ndimage
+
+    grid_map = two_rooms()
+    world = ExplorationWorld(grid_map, start=(3, 3), sensor=BeamSensor(6, 180))
+    labels, _ = ndimage.label(grid_map.free, structure=np.ones((3, 3)))
+    component = labels == labels[3, 3]
+    assert component.sum() == world.free_cells and not component[2, 19]  # the closet is apart
+    points = np.argwhere(grid_map.free)
+    for _ in range(2):
+        belief = np.asarray(world.belief.array)
+        want = [sum(component[cell] and belief[cell] != FREE
+                    for cell in brute_force_scan(grid_map.occupied, (int(r), int(c)), 6, 180)) for r, c in points]
+        got = world.true_gain(points)
+        assert got.tolist() == want
+        mi = world.mi_gain(points)
+        assert (got <= mi).all() and (got < mi).any()
+        assert world.true_gain(np.array([world.position]))[0] == 0
+        world.move_to((3, 9))  # to the door: a second, partly known state
+    assert world.true_gain(np.zeros((0, 2), dtype=np.int64)).shape == (0,)
+
+
 def test_mi_gain_rejects_points_outside():
     world = ExplorationWorld(corridor_map(), start=(2, 2), sensor=BeamSensor(3, 90))
     with pytest.raises(ValueError, match="outside"):

@@ -29,7 +29,7 @@ DEFAULT_CONFIG = str(data_path("configs") / "multi_robot_team.yaml")  # the ship
 @register_method("teacher")
 @dataclass
 class TeacherMethod:
-    """A training run's teacher as a policy (``teacher:rule=lags-fixed|coordinated:config=PATH``):
+    """A training run's teacher as a policy (``teacher:rule=lags-fixed|true-gain|coordinated:config=PATH``):
     the rule on the candidates of the run config ``config`` (default: ``configs/multi_robot_team.yaml``),
     a team taking it in the policy's turns (``model.turn_order`` is set for it, as a team's teacher
     needs). With one robot ``rule=lags-fixed`` is ``lags-fixed:omega=0`` on those candidates up
