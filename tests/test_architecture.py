@@ -18,7 +18,7 @@ LAYERS = [
     ["envs"],
     ["lags_rl", "lags_rl.threads", "lags_rl.dataclass_tree", "lags_rl.config", "lags_rl.distributed", "lags_rl.progress", "lags_rl.stopping"],
     ["lags_rl.models", "lags_rl.agent", "lags_rl.lags_head", "lags_rl.episode", "lags_rl.loss", "lags_rl.teacher",
-     "lags_rl.turns", "lags_rl.stop_classifier", "lags_rl.ensemble"],
+     "lags_rl.turns", "lags_rl.stop_classifier", "lags_rl.ensemble", "lags_rl.gain_model"],
     ["lags_rl.team_env"],
     ["lags_rl.rollout", "lags_rl.checkpoint", "lags_rl.collect"],
     ["lags_rl.learner"],
@@ -27,7 +27,7 @@ LAYERS = [
     ["lags_rl.evaluation"],
     ["lags_rl.evaluate"],
     ["lags_rl.monitor"],
-    ["lags_rl.train", "lags_rl.fit_stop"],
+    ["lags_rl.train", "lags_rl.fit_stop", "lags_rl.fit_gain"],
     ["lags_rl.bench"],
 ]
 

@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from envs import GridMap
+from envs import BeamSensor, GridMap
 from envs.resources import data_path
 
 from ..checkpoint import CheckpointError, config_of, load_checkpoint, load_weights
 from ..config import TrainConfig, load_config
+from ..gain_model import GainModelError, load_gain_model, predict_gain
 from ..models import make_agent
 from ..rollout import run_policy_episode
 from ..team_env import GROUP, team_key
@@ -109,6 +110,26 @@ class OmegaSchedule:
         return td
 
 
+class LearnedGainView:
+    """Before ``policy`` and the decision rule see the group observation, its ``candidate_mi``
+    becomes the learned gain of each candidate (:func:`lags_rl.gain_model.predict_gain`, from the
+    belief plane of the image at full resolution)."""
+
+    def __init__(self, net, max_gain: float, policy) -> None:
+        self.net, self.max_gain, self.policy = net, max_gain, policy
+
+    def __call__(self, td):
+        mi_key = team_key("observation", "candidate_mi")
+        mi = td.get(mi_key)
+        mask = td.get(team_key("observation", "candidate_mask"))[0].bool()
+        points = td.get(team_key("observation", "candidate_points"))[0][mask]
+        belief = td.get(team_key("observation", "image"))[0, 0]
+        gain = mi.clone()
+        gain[0, mask] = predict_gain(self.net, belief, points, mi[0, mask], self.max_gain)
+        td.set(mi_key, gain)
+        return self.policy(td)
+
+
 @register_method("lags-fixed")
 @dataclass
 class FixedOmegaLags:
@@ -117,7 +138,9 @@ class FixedOmegaLags:
     ``late_omega`` makes it a two-phase schedule (``lags-fixed:omega=0:late_omega=0.5:switch_at=0.8``:
     omega 0 until 80 % explored, then 0.5), to probe whether a state-dependent weight could beat
     the best constant one. ``clearance_fallback=false`` runs the task without its narrow-corridor
-    fallback (:class:`envs.task.TaskConfig`), as the paper's rule.
+    fallback (:class:`envs.task.TaskConfig`), as the paper's rule. ``gain_model=PATH`` makes the
+    rule read each candidate's learned gain (:mod:`lags_rl.gain_model`, fitted for its sensor)
+    where eq. 10-11 read its MI.
     """
 
     team_sizes = ONE_ROBOT  # with more robots: team.TeamLags, with this omega
@@ -126,8 +149,15 @@ class FixedOmegaLags:
     late_omega: float | None = None
     switch_at: float = 0.5
     clearance_fallback: bool = True
+    gain_model: str | None = None
+    _gain: tuple | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        if self.gain_model is not None:
+            try:
+                self._gain = load_gain_model(self.gain_model)
+            except GainModelError as exc:
+                raise ValueError(f"lags-fixed: gain_model: {exc}") from None
         checked = ("omega", "switch_at") + (("late_omega",) if self.late_omega is not None else ())
         for name in checked:
             value = getattr(self, name)
@@ -135,8 +165,16 @@ class FixedOmegaLags:
                 raise ValueError(f"lags-fixed: {name} must be in [0, 1], got {value!r}")
 
     def run(self, grid_map: GridMap, start: Cell, settings: EpisodeSettings, rng: np.random.Generator) -> EpisodeResult:
-        config = load_config(None, [f"env.candidate_source={self.source}",
-                                    f"env.clearance_fallback={str(self.clearance_fallback).lower()}"])
+        overrides = [f"env.candidate_source={self.source}", f"env.clearance_fallback={str(self.clearance_fallback).lower()}"]
         late = self.omega if self.late_omega is None else self.late_omega
-        schedule = OmegaSchedule(self.omega, late, self.switch_at)
-        return run_policy_episode(schedule, config, grid_map, start, settings, rng, learned_stop=False)
+        policy = OmegaSchedule(self.omega, late, self.switch_at)
+        if self._gain is not None:
+            net, info = self._gain
+            if (settings.sensor_radius, settings.sensor_beams) != (info.sensor_radius, info.sensor_beams):
+                raise ValueError(f"lags-fixed: gain_model: {self.gain_model} was fitted for a sensor of "
+                                 f"{info.sensor_radius:g} cells and {info.sensor_beams} beams, not {settings.sensor_radius:g} "
+                                 f"and {settings.sensor_beams}")
+            overrides.append(f"env.image_size=[{grid_map.height},{grid_map.width}]")  # the belief at full resolution
+            policy = LearnedGainView(net, float(BeamSensor(info.sensor_radius, info.sensor_beams).max_gain), policy)
+        config = load_config(None, overrides)
+        return run_policy_episode(policy, config, grid_map, start, settings, rng, learned_stop=False)
