@@ -312,12 +312,19 @@ def bench_evaluate(maps: list[GridMap], quick: bool) -> list[Record]:
 def bench_decision(maps: list[GridMap], quick: bool) -> list[Record]:
     """One decision of each learned method in its own loop (candidates, network, the drive and
     its scans): whole episodes from seeded starts, wall time over decisions, median over the
-    episodes; beside them the fixed rule (``lags-fixed:omega=0``, BO candidates, no network) and NF."""
+    episodes; beside them the fixed rule (``lags-fixed:omega=0``, BO candidates, no network), the
+    same rule on lattice candidates reading the MI and the learned gain
+    (:mod:`lags_rl.gain_model`, the shipped ``checkpoints/gain_model.pt``), and NF."""
+    from envs.resources import data_path
     from lags_rl.methods import EpisodeSettings, make_method
 
     settings = EpisodeSettings()
     runs = 2 if quick else 5
-    methods = {"lags": {}, "lags-pointer": {}, "lags-fixed:omega=0": {"omega": 0.0}, "nf": {}}
+    lattice = {"omega": 0.0, "source": "lattice"}
+    gain_model = str(data_path("checkpoints") / "gain_model.pt")
+    methods = {"lags": {}, "lags-pointer": {}, "lags-fixed:omega=0": {"omega": 0.0},
+               "lags-fixed:omega=0:source=lattice": lattice,
+               "lags-fixed:omega=0:source=lattice:gain_model": {**lattice, "gain_model": gain_model}, "nf": {}}
     out: list[Record] = []
     for label, options in methods.items():
         method = make_method(label.split(":")[0], **options)
